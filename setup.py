@@ -1,0 +1,33 @@
+"""ament_python package `marl_ros`: the learners, the learner node, recording and the CLI
+(`marl_ros/`) and the simulators with their nodes (`sim_nodes/`)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "marl_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["marl_ros", "marl_ros.*", "sim_nodes", "sim_nodes.*"]),
+    package_data={"sim_nodes": ["maps/*.txt"], "marl_ros": ["configs/*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/msg_docs", glob("msg_docs/*.md")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="marl_ros maintainers",
+    maintainer_email="maintainers@marl-ros.org",
+    description="Multi-action RL with learned sub-action relationships, as a ROS 2 service.",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    extras_require={"ray": ["ray[default]"]},
+    entry_points={
+        "console_scripts": [
+            "marl-ros = marl_ros.cli:main",
+        ],
+    },
+)
