@@ -28,6 +28,12 @@ setup(
     entry_points={
         "console_scripts": [
             "marl-ros = marl_ros.cli:main",
+            "gridworld_sim = sim_nodes.node:main_gridworld",
+            "pst_sim = sim_nodes.node:main_pst",
+            "helicopter_sim = sim_nodes.node:main_helicopter",
+            "learner = marl_ros.learner_node:main",
+            "recorder = marl_ros.recording.recorder:main",
+            "replay = marl_ros.recording.replay:main",
         ],
     },
 )
