@@ -3,11 +3,18 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from marl_ros.procs import DomainLease
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -15,3 +22,54 @@ def ros_env() -> Iterator[dict[str, str]]:
     """Environment for child processes on a private, localhost-only ROS graph."""
     with DomainLease() as lease:
         yield lease.env
+
+
+class ColconInstall:
+    """A colcon workspace holding a built copy of this package."""
+
+    def __init__(self, workspace: Path) -> None:
+        self.workspace = workspace
+        self.prefix = workspace / "install" / "marl_ros"
+        self.env = _sourced_env(workspace / "install" / "setup.sh")
+
+    def executable(self, name: str) -> Path:
+        """What `ros2 run marl_ros <name>` would start."""
+        return self.prefix / "lib" / "marl_ros" / name
+
+
+def _sourced_env(setup_script: Path) -> dict[str, str]:
+    out = subprocess.run(
+        ["sh", "-c", f'. "{setup_script}" && env -0'],
+        check=True,
+        capture_output=True,
+        env=_venv_env(),
+    ).stdout.decode()
+    return dict(item.split("=", 1) for item in out.split("\0") if "=" in item)
+
+
+def _venv_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+_NOT_SOURCES = shutil.ignore_patterns(
+    ".venv", ".git", "build", "install", "log", "__pycache__", "*.egg-info", ".*_cache", "runs"
+)
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
+    """`colcon build` of a copy of this package in a fresh workspace, once per test session."""
+    workspace = tmp_path_factory.mktemp("colcon_ws")
+    shutil.copytree(REPO_ROOT, workspace / "src" / "marl_ros", ignore=_NOT_SOURCES)
+    result = subprocess.run(
+        [str(Path(sys.executable).parent / "colcon"), "build"],
+        cwd=workspace,
+        env=_venv_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, f"colcon build failed:\n{result.stdout}\n{result.stderr}"
+    return ColconInstall(workspace)
