@@ -1,0 +1,283 @@
+"""The common base of the three simulated domains: the step result, validated parameters, the
+validation of sub-action indices, the random generator and the episode bookkeeping.
+
+Interface (Gymnasium-like, RLPy's separation of domain and agent), see the domain spec:
+
+    env = make_domain("pst", n_uavs=3)
+    state = env.reset(seed=7)          # np.ndarray float64
+    result = env.step([0, 1, 2])       # one index per sub-action
+    result.state, result.rewards, result.terminal, result.truncated, result.reward
+
+Seeding: `reset(seed=s)` makes a new `numpy.random.Generator` from `s`; `reset()` keeps the
+current generator and continues its stream (so later episodes differ from the first but the whole
+run is reproducible). A domain that was never seeded seeds itself with `DEFAULT_SEED` (0) on its
+first `reset()`: runs are deterministic unless a caller asks for something else.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+
+DEFAULT_SEED = 0
+
+
+class Substitution(NamedTuple):
+    """An illegal-but-in-range sub-action that the domain replaced by a legal one."""
+
+    sub_action: int  # position in the composite action
+    name: str  # the sub-action's name, e.g. "uav2"
+    requested: int  # index that was asked for
+    applied: int  # index that was applied instead
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    """What one `step` returns.
+
+    `rewards` holds one reward per sub-action; they sum to `reward`, the domain's single (RLPy)
+    reward. `truncated` is True when the episode reached the step cap without being terminal
+    (a learner still bootstraps from `state`). `substituted` lists the sub-actions that were
+    illegal in the state they were sent in and what was applied instead (PST only).
+    """
+
+    state: np.ndarray
+    rewards: np.ndarray
+    terminal: bool
+    truncated: bool
+    reward: float
+    substituted: tuple[Substitution, ...] = field(default=())
+
+    @property
+    def done(self) -> bool:
+        """The episode is over (terminal or truncated): call `reset()` before stepping again."""
+        return self.terminal or self.truncated
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One domain parameter: its type, default, allowed range and meaning (also what a ROS node
+    declares as the parameter's descriptor)."""
+
+    name: str
+    kind: type  # float, int, bool or str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+
+    def range_text(self) -> str:
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "a string"
+        kind = "an integer" if self.kind is int else "a number"
+        return f"{kind} in [{_fmt(self.low)}, {_fmt(self.high)}]"
+
+    def validate(self, value: Any) -> Any:
+        """Return `value` converted to `kind`, or raise ValueError naming the parameter and its
+        allowed range."""
+        problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
+        if self.kind is bool:
+            if isinstance(value, bool | np.bool_):
+                return bool(value)
+            raise ValueError(problem)
+        if self.kind is str:
+            if isinstance(value, str) and value:
+                return value
+            raise ValueError(problem)
+        if isinstance(value, bool | np.bool_):
+            raise ValueError(problem)
+        if self.kind is int:
+            if not isinstance(value, numbers.Integral):
+                raise ValueError(problem)
+            value = int(value)
+        else:
+            if not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ValueError(problem)
+            value = float(value)
+        if (self.low is not None and value < self.low) or (
+            self.high is not None and value > self.high
+        ):
+            raise ValueError(problem)
+        return value
+
+
+def _fmt(x: float | None) -> str:
+    if x is None:
+        return "inf"
+    return f"{x:g}"
+
+
+class Domain:
+    """Base class of the simulated domains. Subclasses set the class attributes and implement
+    `_initial_state`, `_transition` and, if some indices can be illegal, `valid_mask`."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]  # one line for people: what the domain is
+    PARAMETERS: ClassVar[tuple[Parameter, ...]]
+    gamma: ClassVar[float]
+    episode_cap: ClassVar[int]
+
+    # set per instance by subclasses (they may depend on parameters)
+    sub_action_names: tuple[str, ...]
+    sub_action_sizes: tuple[int, ...]
+    sub_action_choices: tuple[tuple[str, ...], ...]  # what each index means, per sub-action
+    state_labels: tuple[str, ...]  # one name per entry of the state vector
+
+    def __init__(self, **params: Any) -> None:
+        self.params: dict[str, Any] = self.validate_params(params)
+        self._rng: np.random.Generator | None = None
+        self._steps = 0
+        self._started = False
+        self._done = False
+        self._state = np.zeros(0)
+
+    # ----- parameters -------------------------------------------------------------------------
+
+    @classmethod
+    def parameter_names(cls) -> tuple[str, ...]:
+        return tuple(p.name for p in cls.PARAMETERS)
+
+    @classmethod
+    def validate_params(cls, params: Mapping[str, Any]) -> dict[str, Any]:
+        """All parameters with defaults filled in, each validated; unknown names are refused
+        with the list of valid ones."""
+        known = {p.name: p for p in cls.PARAMETERS}
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise ValueError(
+                f"unknown parameter{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(repr(u) for u in unknown)} for domain '{cls.name}'; "
+                f"valid parameters: {', '.join(known) or '(none)'}"
+            )
+        return {
+            name: p.validate(params[name]) if name in params else p.default
+            for name, p in known.items()
+        }
+
+    # ----- sizes and names ----------------------------------------------------------------------
+
+    @property
+    def n_sub_actions(self) -> int:
+        return len(self.sub_action_sizes)
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_labels)
+
+    @property
+    def steps(self) -> int:
+        """Steps taken in the current episode."""
+        return self._steps
+
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the current observable state."""
+        return self._state.copy()
+
+    @property
+    def rng(self) -> np.random.Generator | None:
+        """The domain's generator (None before the first reset)."""
+        return self._rng
+
+    # ----- episode -------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode and return its first state. `seed` given: a new Generator from it;
+        `None`: keep the current generator (or seed `DEFAULT_SEED` if there is none yet)."""
+        if seed is not None:
+            if isinstance(seed, bool | np.bool_) or not isinstance(seed, numbers.Integral):
+                raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+            if seed < 0:
+                raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+            self._rng = np.random.default_rng(int(seed))
+        elif self._rng is None:
+            self._rng = np.random.default_rng(DEFAULT_SEED)
+        self._steps = 0
+        self._started = True
+        self._done = False
+        self._state = self._initial_state()
+        return self._state.copy()
+
+    def step(self, indices: Sequence[int] | np.ndarray) -> StepResult:
+        """Apply one composite action (one index per sub-action) and return the result."""
+        if self._done or not self._started:
+            raise RuntimeError(
+                f"{self.name}: the episode ended at step {self._steps}; call reset() before "
+                "step()"
+                if self._started
+                else f"{self.name}: call reset() before the first step()"
+            )
+        idx = self.check_indices(indices)
+        state, rewards, terminal, reward, substituted = self._transition(idx)
+        self._steps += 1
+        truncated = not terminal and self._steps >= self.episode_cap
+        self._done = terminal or truncated
+        self._state = state
+        return StepResult(state.copy(), rewards, terminal, truncated, reward, substituted)
+
+    def check_indices(self, indices: Sequence[int] | np.ndarray) -> list[int]:
+        """The indices as a list of Python ints, or ValueError naming the offending sub-action
+        and its allowed range (wrong count, non-integer, NaN, bool, out of range)."""
+        sizes = self.sub_action_sizes
+        try:
+            n = len(indices)
+        except TypeError:
+            raise ValueError(
+                f"{self.name}: expected a sequence of {len(sizes)} sub-action indices "
+                f"({', '.join(self.sub_action_names)}), got {indices!r}"
+            ) from None
+        if n != len(sizes):
+            raise ValueError(
+                f"{self.name}: expected {len(sizes)} sub-action indices "
+                f"({', '.join(self.sub_action_names)}), got {n}"
+            )
+        out = []
+        for i, value in enumerate(indices):
+            if type(value) is int and 0 <= value < sizes[i]:  # fast path
+                out.append(value)
+                continue
+            if isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_):
+                k = int(value)
+                if 0 <= k < sizes[i]:
+                    out.append(k)
+                    continue
+            raise ValueError(
+                f"{self.name}: sub-action {i} '{self.sub_action_names[i]}' needs an integer "
+                f"index in 0..{sizes[i] - 1}, got {value!r}"
+            )
+        return out
+
+    def valid_mask(self) -> list[np.ndarray]:
+        """Which indices are legal now: one boolean array per sub-action. Default: all legal.
+        The arrays are read-only and may be shared between calls."""
+        masks = getattr(self, "_all_legal", None)
+        if masks is None:
+            masks = []
+            for size in self.sub_action_sizes:
+                m = np.ones(size, dtype=bool)
+                m.flags.writeable = False
+                masks.append(m)
+            self._all_legal = masks
+        return list(masks)
+
+    # ----- for subclasses ----------------------------------------------------------------------
+
+    def _initial_state(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _transition(
+        self, idx: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, bool, float, tuple[Substitution, ...]]:
+        """(next state, per-sub-action rewards, terminal, single reward, substitutions)."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
+        return f"{type(self).__name__}({args})"
