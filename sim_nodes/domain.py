@@ -36,7 +36,7 @@ class Substitution(NamedTuple):
     applied: int  # index that was applied instead
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StepResult:
     """What one `step` returns.
 
@@ -106,6 +106,22 @@ class Parameter:
         ):
             raise ValueError(problem)
         return value
+
+
+def physics_field(physics: Mapping[str, Any], key: str, length: int | None = None) -> Any:
+    """One entry of a snapshot's physics, with its length checked."""
+    try:
+        value = physics[key]
+    except (KeyError, TypeError):
+        raise ValueError(f"snapshot physics lacks {key!r}") from None
+    if length is not None:
+        try:
+            n = len(value)
+        except TypeError:
+            n = None
+        if n != length:
+            raise ValueError(f"snapshot physics {key!r} must have {length} entries, got {value!r}")
+    return value
 
 
 def _fmt(x: float | None) -> str:
@@ -267,7 +283,63 @@ class Domain:
             self._all_legal = masks
         return list(masks)
 
+    # ----- exact continuation ------------------------------------------------------------------
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything needed to continue exactly from here (hidden state and the generator's
+        state included), as plain Python data. `restore` takes it back."""
+        return {
+            "domain": self.name,
+            "params": dict(self.params),
+            "steps": self._steps,
+            "started": self._started,
+            "done": self._done,
+            "rng": None if self._rng is None else self._rng.bit_generator.state,
+            "physics": self._physics(),
+        }
+
+    def restore(self, snapshot: Mapping[str, Any]) -> np.ndarray:
+        """Continue from a `snapshot()` of a domain with the same name and parameters; the
+        physics may have been edited (e.g. to test a rule from a chosen state), and is validated.
+        Returns the restored state."""
+        try:
+            name, params = snapshot["domain"], snapshot["params"]
+            steps, started, done = snapshot["steps"], snapshot["started"], snapshot["done"]
+            rng_state, physics = snapshot["rng"], snapshot["physics"]
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"not a {self.name} snapshot: missing {err}") from None
+        if name != self.name or dict(params) != self.params:
+            raise ValueError(
+                f"snapshot of {name} {dict(params)} cannot be restored into {self.name} "
+                f"{self.params}"
+            )
+        if not isinstance(steps, int) or not 0 <= steps <= self.episode_cap:
+            raise ValueError(f"snapshot 'steps' must be in 0..{self.episode_cap}, got {steps!r}")
+        state = self._restore_physics(physics)
+        if rng_state is None:
+            self._rng = None
+        else:
+            rng = np.random.default_rng(0)
+            try:
+                rng.bit_generator.state = rng_state
+            except (TypeError, ValueError, KeyError) as err:
+                raise ValueError(f"snapshot 'rng' is not a generator state: {err}") from None
+            self._rng = rng
+        self._steps = steps
+        self._started = bool(started)
+        self._done = bool(done)
+        self._state = state
+        return state.copy()
+
     # ----- for subclasses ----------------------------------------------------------------------
+
+    def _physics(self) -> dict[str, Any]:
+        """The domain's own state (observable and hidden) as plain Python data."""
+        raise NotImplementedError
+
+    def _restore_physics(self, physics: Mapping[str, Any]) -> np.ndarray:
+        """Validate and set `_physics()` data; return the observable state vector."""
+        raise NotImplementedError
 
     def _initial_state(self) -> np.ndarray:
         raise NotImplementedError

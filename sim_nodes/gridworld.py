@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter
+from sim_nodes.domain import Domain, Parameter, physics_field
 
 EMPTY, WALL, START, GOAL, PIT = 0, 1, 2, 3, 4
 STEP_REWARD = -0.001
@@ -124,6 +124,20 @@ class GridWorld(Domain):
     def _initial_state(self) -> np.ndarray:
         self._row, self._col = self.start
         return np.array((float(self._row), float(self._col)))
+
+    def _physics(self) -> dict:
+        return {"row": self._row, "col": self._col}
+
+    def _restore_physics(self, physics) -> np.ndarray:
+        r, c = physics_field(physics, "row"), physics_field(physics, "col")
+        if not (isinstance(r, int) and isinstance(c, int) and 0 <= r < self.rows
+                and 0 <= c < self.cols) or self._cells[r][c] == WALL:
+            raise ValueError(
+                f"snapshot cell ({r!r}, {c!r}) is not a free cell of the "
+                f"{self.rows}x{self.cols} map"
+            )
+        self._row, self._col = r, c
+        return np.array((float(r), float(c)))
 
     def _transition(self, idx: list[int]):
         dr = idx[0] - 1

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter
+from sim_nodes.domain import Domain, Parameter, physics_field
 
 DT = 0.01
 SUBSTEPS = 10
@@ -135,6 +135,35 @@ class Helicopter(Domain):
             c[self._control_of[k]] = _clip(self.levels[k][i])
         return c
 
+    def _physics(self) -> dict:
+        return {"state": list(self._s), "quaternion": list(self._q), "gusts": list(self._gust),
+                "t": self._t, "controls": list(self._controls)}
+
+    def _restore_physics(self, physics) -> np.ndarray:
+        parts = {}
+        for key, n in (("state", 12), ("quaternion", 4), ("gusts", 6), ("controls", 4)):
+            values = physics_field(physics, key, n)
+            try:
+                floats = [float(v) for v in values]
+            except (TypeError, ValueError):
+                floats = [math.nan]
+            if not all(math.isfinite(v) for v in floats):
+                raise ValueError(f"snapshot physics {key!r} must be finite numbers, got {values!r}")
+            parts[key] = floats
+        t = physics_field(physics, "t")
+        if not isinstance(t, int) or not 0 <= t <= self.episode_cap:
+            raise ValueError(f"snapshot physics 't' must be in 0..{self.episode_cap}, got {t!r}")
+        s, q = parts["state"], parts["quaternion"]
+        if any(abs(a - b) > 1e-12 for a, b in zip(s[9:12], q[1:4], strict=True)):
+            raise ValueError("snapshot state[9:12] must equal the quaternion's vector part")
+        self._s, self._q, self._gust, self._controls, self._t = (
+            s, q, parts["gusts"], parts["controls"], t)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(*q)
+        ex, ey, ez = -s[0], -s[1], -s[2]
+        self._world_pos = [r00 * ex + r10 * ey + r20 * ez, r01 * ex + r11 * ey + r21 * ez,
+                           r02 * ex + r12 * ey + r22 * ez]
+        return np.array(s)
+
     # ----- dynamics -------------------------------------------------------------------------
 
     def _transition(self, idx: list[int]):
@@ -245,12 +274,7 @@ class Helicopter(Domain):
         self._world_pos = [px, py, pz]
         self._t += 1
 
-        terminal = abs(qw) < MIN_QW
-        if not terminal:
-            for k in range(9):
-                if abs(s[k]) > STATE_LIMITS[k]:
-                    terminal = True
-                    break
+        terminal = terminal_reason(s, qw) is not None
         n_sub = len(idx)
         if terminal:
             reward = -CRASH_COST_PER_STEP * (self.episode_cap - self._t)
@@ -267,6 +291,18 @@ class Helicopter(Domain):
                 third = yaw / 3.0
                 rewards = np.array((forward + third, sideways + third, downward + third))
         return np.array(s), rewards, terminal, reward, ()
+
+
+def terminal_reason(state, qw: float) -> str | None:
+    """Why `state` (the 12 observable values) with quaternion real part `qw` is terminal:
+    "position", "velocity", "angular rate" or "orientation" (more than 30 degrees from the
+    start orientation); None when it is not terminal. Limits are exclusive, as in RLPy."""
+    for k in range(9):
+        if abs(state[k]) > STATE_LIMITS[k]:
+            return ("position", "velocity", "angular rate")[k // 3]
+    if abs(qw) < MIN_QW:
+        return "orientation"
+    return None
 
 
 def _rotation(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter, Substitution
+from sim_nodes.domain import Domain, Parameter, Substitution, physics_field
 
 BASE, REFUEL, COMMS, SURVEIL = 0, 1, 2, 3
 RETREAT, LOITER, ADVANCE = 0, 1, 2
@@ -34,19 +34,20 @@ def legal_moves(loc: int, fuel: int, actuator: int) -> tuple[bool, bool, bool]:
     return retreat, loiter, advance
 
 
+def _key(loc: int, fuel: int, actuator: int) -> int:
+    """Legality depends only on (location, fuel > 0, actuator): a small integer key."""
+    return 4 * loc + (2 if fuel > 0 else 0) + (1 if actuator else 0)
+
+
 def _mask(legal: tuple[bool, bool, bool]) -> np.ndarray:
     m = np.array(legal, dtype=bool)
     m.flags.writeable = False
     return m
 
 
-# One shared read-only mask per (location, fuel > 0, actuator): a lookup instead of a computation.
-_MASKS = {
-    (loc, has_fuel, act): _mask(legal_moves(loc, 1 if has_fuel else 0, act))
-    for loc in range(4)
-    for has_fuel in (False, True)
-    for act in (0, 1)
-}
+# Lookups instead of computations: legality as tuples (to check) and shared read-only masks.
+_LEGAL = [legal_moves(key // 4, (key // 2) % 2, key % 2) for key in range(16)]
+_MASKS = [_mask(legal) for legal in _LEGAL]
 
 
 class PST(Domain):
@@ -98,10 +99,27 @@ class PST(Domain):
         self._sens = [1] * n
         return self._vector()
 
+    def _physics(self) -> dict:
+        return {"loc": list(self._loc), "fuel": list(self._fuel), "act": list(self._act),
+                "sens": list(self._sens)}
+
+    def _restore_physics(self, physics) -> np.ndarray:
+        n = self.n_uavs
+        parts = {}
+        for key, high in (("loc", SURVEIL), ("fuel", FULL_FUEL), ("act", 1), ("sens", 1)):
+            values = physics_field(physics, key, n)
+            if not all(isinstance(v, int) and 0 <= v <= high for v in values):
+                raise ValueError(f"snapshot physics {key!r} must be integers in 0..{high}, "
+                                 f"got {values!r}")
+            parts[key] = [int(v) for v in values]
+        self._loc, self._fuel, self._act, self._sens = (
+            parts["loc"], parts["fuel"], parts["act"], parts["sens"])
+        return self._vector()
+
     def valid_mask(self) -> list[np.ndarray]:
         """Per UAV, which of RETREAT, LOITER, ADVANCE are legal in the current state."""
         return [
-            _MASKS[(loc, fuel > 0, act)]
+            _MASKS[_key(loc, fuel, act)]
             for loc, fuel, act in zip(self._loc, self._fuel, self._act, strict=True)
         ]
 
@@ -112,39 +130,53 @@ class PST(Domain):
         # Illegal sub-actions are replaced (LOITER if legal, else RETREAT) and reported.
         substituted = []
         for i in range(n):
-            legal = _MASKS[(loc[i], fuel[i] > 0, act[i])]
+            legal = _LEGAL[4 * loc[i] + (2 if fuel[i] > 0 else 0) + act[i]]
             if not legal[idx[i]]:
                 applied = LOITER if legal[LOITER] else RETREAT
                 substituted.append(Substitution(i, self.sub_action_names[i], idx[i], applied))
                 idx[i] = applied
 
-        # 1. move
-        new_loc = [loc[i] + idx[i] - 1 for i in range(n)]
-        # 2. fuel: burned unless loitering at REFUEL or BASE (judged at the new location)
-        burned = [not (idx[i] == LOITER and new_loc[i] <= REFUEL) for i in range(n)]
-        new_fuel = [fuel[i] - 1 if burned[i] else fuel[i] for i in range(n)]
-        # 3. failures: N actuator uniforms, then N sensor uniforms
-        u = self._rng.random(2 * n).tolist()
+        # One pass over the UAVs; the numbered rules are the spec's, in its order.
+        u = self._rng.random(2 * n).tolist()  # 3. N actuator uniforms, then N sensor uniforms
         p_act, p_sens = self._p_act, self._p_sens
-        new_act = [1 if (act[i] and u[i] > p_act) else 0 for i in range(n)]
-        new_sens = [1 if (sens[i] and u[n + i] > p_sens) else 0 for i in range(n)]
+        new_loc, new_fuel, new_act, new_sens = [], [], [], []
+        comms = False
+        healthy = 0
+        n_burned = 0
+        n_crashed = 0
+        shares = []  # per UAV: (its fuel reward, whether it crashed)
         for i in range(n):
-            # 4. refuel when staying at REFUEL; 5. repair when staying at BASE
-            if loc[i] == REFUEL and new_loc[i] == REFUEL:
-                new_fuel[i] = FULL_FUEL
-            elif loc[i] == BASE and new_loc[i] == BASE:
-                new_act[i] = 1
-                new_sens[i] = 1
-        # 6. communication and surveillance, judged in the old state
-        comms = COMMS in loc
-        healthy = sum(1 for i in range(n) if loc[i] == SURVEIL and sens[i])
-        # 7. crash
-        crashed = [new_fuel[i] <= 0 and new_loc[i] != REFUEL for i in range(n)]
-        n_crashed = sum(crashed)
+            old = loc[i]
+            a = idx[i]
+            where = old + a - 1  # 1. move
+            # 2. fuel is burned unless loitering at REFUEL or BASE (judged at the new location)
+            burn = not (a == LOITER and where <= REFUEL)
+            f = fuel[i] - 1 if burn else fuel[i]
+            # 3. a failed part stays failed; RLPy keeps a part running when u > p
+            ac = 1 if (act[i] and u[i] > p_act) else 0
+            se = 1 if (sens[i] and u[n + i] > p_sens) else 0
+            if old == where:
+                if old == REFUEL:  # 4. refuel when staying at REFUEL
+                    f = FULL_FUEL
+                elif old == BASE:  # 5. repair when staying at BASE
+                    ac = se = 1
+            # 6. communication and surveillance are judged in the old state
+            if old == COMMS:
+                comms = True
+            elif old == SURVEIL and sens[i]:
+                healthy += 1
+            # 7. crash: out of fuel anywhere but REFUEL
+            crash = f <= 0 and where != REFUEL
+            new_loc.append(where)
+            new_fuel.append(f)
+            new_act.append(ac)
+            new_sens.append(se)
+            shares.append((FUEL_BURN_REWARD if burn else 0.0, crash))
+            n_burned += burn
+            n_crashed += crash
         terminal = n_crashed > 0
 
         surveil = SURVEIL_REWARD * min(1, healthy) if comms else 0.0
-        n_burned = sum(burned)
         reward = surveil + (CRASH_REWARD if terminal else 0.0) + FUEL_BURN_REWARD * n_burned
 
         # Per-UAV shares: own fuel, an equal share of surveillance, the crash split over the
@@ -152,12 +184,7 @@ class PST(Domain):
         surveil_share = surveil / n
         crash_share = CRASH_REWARD / n_crashed if terminal else 0.0
         rewards = np.array(
-            [
-                surveil_share
-                + (FUEL_BURN_REWARD if burned[i] else 0.0)
-                + (crash_share if crashed[i] else 0.0)
-                for i in range(n)
-            ]
+            [surveil_share + fuel_r + (crash_share if crash else 0.0) for fuel_r, crash in shares]
         )
 
         self._loc, self._fuel, self._act, self._sens = new_loc, new_fuel, new_act, new_sens
