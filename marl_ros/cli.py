@@ -8,7 +8,7 @@ import importlib
 import sys
 
 # Module that owns each sub-command, in the order `marl-ros --help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("marl_ros.demo", "marl_ros.experiment")
 
 
 class UserError(Exception):
