@@ -1,0 +1,302 @@
+"""The per-step protocol shared by the in-process runner and the learner node: which transition
+is learned when, and which random draws happen in which order.
+
+    agent = Agent(learner, features)
+    actions = agent.begin_episode(state, masks)                  # first composite action
+    while actions is not None:
+        result = env.step(actions.tolist())
+        actions = agent.step(result.rewards, result.state, result.terminal, result.truncated,
+                             env.valid_mask())               # learn, then the next action
+    # None: the episode ended (terminal or truncated); call begin_episode with the new state
+
+`step` first chooses the next action a' in s' with the current Theta (one epsilon-greedy draw,
+`Learner.act`), then learns from (s, a, r, s', a') (`Learner.update`), then returns a'. On a
+terminal step no a' is drawn and the target is r. On truncation (the step cap, not terminal) a'
+is drawn as usual, the update bootstraps from s' with it, and None is returned.
+
+Seeding (the sim node copies it, so that a lockstep ROS run is bit-identical to the in-process
+run). For run seed `seed`:
+
+- training domain: the first episode calls `env.reset(seed=seed)`, every later episode
+  `env.reset()`, continuing the domain's generator;
+- learner: `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))`, stream 0 of the seed
+  (`marl_ros.learners.learner_rng`); all of training's randomness (exploration, tie-breaks) is
+  drawn from it, inside `begin_episode` / `step` only;
+- evaluation (runner only): a separate copy of the domain reset with `evaluation_seed(seed)` =
+  the first 32-bit word of `SeedSequence(seed, spawn_key=(1,))` at the start of every
+  evaluation, and greedy tie-breaks from its own generator `evaluation_rng(seed)` = stream 2,
+  also re-created at every evaluation. Evaluation never touches the training domain or the
+  learner's generator, so training with or without evaluation is identical.
+
+`save(path)` writes the full state (learner arrays and generator state, features spec, pending
+state and action, counters) to one .npz; `Agent.load(path)` continues bit-identically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ros.features import Features, make_features
+from marl_ros.learners import Learner, Transitions, make_learner
+
+CHECKPOINT_FORMAT = "marl_ros.agent/1"
+EVAL_DOMAIN_STREAM = 1
+EVAL_TIES_STREAM = 2
+
+
+def evaluation_seed(seed: int) -> int:
+    """The seed of the evaluation copy of the domain for run seed `seed` (stream 1)."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(EVAL_DOMAIN_STREAM,))
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+def evaluation_rng(seed: int) -> np.random.Generator:
+    """The generator of greedy tie-breaks during evaluation for run seed `seed` (stream 2)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(EVAL_TIES_STREAM,)))
+
+
+class Agent:
+    """A learner and its features driven one transition at a time (see the module docstring)."""
+
+    def __init__(self, learner: Learner, features: Features) -> None:
+        if learner.n_features != features.n_features:
+            raise ValueError(
+                f"learner expects {learner.n_features} state features but the features give "
+                f"{features.n_features}"
+            )
+        self.learner = learner
+        self.features = features
+        self.n_sub_actions = learner.n_sub_actions
+        self._zero_phi = np.zeros(features.n_features)
+        self._phi: np.ndarray | None = None  # features of the current state
+        self._actions: np.ndarray | None = None  # action chosen in it, not yet answered
+        self.total_steps = 0  # transitions learned from
+        self.episodes = 0  # episodes ended
+        self.episode_steps = 0
+        self.episode_return = 0.0  # sum over sub-actions and steps of the current episode
+        self.last_episode_return = float("nan")
+        self.last_episode_steps = 0
+
+    # ----- the loop ---------------------------------------------------------------------------
+
+    @property
+    def in_episode(self) -> bool:
+        return self._actions is not None
+
+    @property
+    def pending_action(self) -> np.ndarray | None:
+        return None if self._actions is None else self._actions.copy()
+
+    def begin_episode(self, state: Any, masks: Any = None) -> np.ndarray:
+        """Start an episode in `state` (legal indices `masks`, e.g. `env.valid_mask()`) and
+        return the first composite action. An unfinished episode is dropped without learning."""
+        phi = self._phi_of(state)
+        self._phi = phi
+        self._actions = self.learner.act(phi, self.learner.legal_array(masks))
+        self.episode_steps = 0
+        self.episode_return = 0.0
+        return self._actions.copy()
+
+    def step(
+        self,
+        rewards: Any,
+        next_state: Any,
+        terminal: bool,
+        truncated: bool = False,
+        masks: Any = None,
+    ) -> np.ndarray | None:
+        """Learn from the answered action (`rewards` per sub-action, the next state and its
+        legal `masks`) and return the next composite action, or None when the episode ended
+        (terminal, or truncated: then the update still bootstraps from `next_state`)."""
+        if self._actions is None:
+            raise RuntimeError("Agent.step called outside an episode; call begin_episode first")
+        r = np.asarray(rewards, dtype=float)
+        if r.shape != (self.n_sub_actions,) or not np.all(np.isfinite(r)):
+            raise ValueError(
+                f"rewards must be {self.n_sub_actions} finite numbers, got {np.asarray(rewards)!r}"
+            )
+        learner = self.learner
+        if terminal:
+            next_phi, next_actions = self._zero_phi, None
+            legal = learner.padding_legal
+        else:
+            next_phi = self._phi_of(next_state)
+            legal = learner.legal_array(masks)
+            next_actions = learner.act(next_phi, legal)
+        learner.update(self._phi, self._actions, r, next_phi, next_actions, legal, bool(terminal))
+        self.total_steps += 1
+        self.episode_steps += 1
+        self.episode_return += float(r.sum())
+        if terminal or truncated:
+            self.episodes += 1
+            self.last_episode_return = self.episode_return
+            self.last_episode_steps = self.episode_steps
+            self._phi = None
+            self._actions = None
+            return None
+        self._phi = next_phi
+        self._actions = next_actions
+        return next_actions.copy()
+
+    def _phi_of(self, state: Any) -> np.ndarray:
+        s = np.asarray(state, dtype=float)
+        if s.shape != (self.features.state_dim,) or not np.all(np.isfinite(s)):
+            raise ValueError(
+                f"state must be {self.features.state_dim} finite numbers, got {s!r}"
+            )
+        return self.features(s)
+
+    def greedy_action(
+        self, state: Any, masks: Any = None, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """The greedy composite action in `state` with ties broken by `rng` (never the learner's
+        generator: evaluation must not consume training randomness)."""
+        rng = rng if rng is not None else np.random.default_rng(0)
+        return self.learner.act(
+            self._phi_of(state), self.learner.legal_array(masks), greedy=True, rng=rng
+        )
+
+    # ----- offline ----------------------------------------------------------------------------
+
+    def transitions(
+        self,
+        states: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_states: np.ndarray,
+        terminals: np.ndarray,
+        next_masks: np.ndarray | None = None,
+        next_actions: np.ndarray | None = None,
+    ) -> Transitions:
+        """A `Transitions` batch from logged states (T, D), actions (T, N), rewards (T, N),
+        next states, terminal flags, legal indices of the next states (T, N, A; None: all
+        legal) and optionally the next actions taken (for gtd's SARSA target)."""
+        states = np.asarray(states, float)
+        next_states = np.asarray(next_states, float)
+        terminals = np.asarray(terminals, bool)
+        phi = np.stack([self._phi_of(s) for s in states]) if len(states) else np.zeros(
+            (0, self.features.n_features)
+        )
+        next_phi = np.stack(
+            [self._zero_phi if t else self._phi_of(s) for s, t in zip(next_states, terminals,
+                                                                     strict=True)]
+        ) if len(states) else np.zeros((0, self.features.n_features))
+        pad = self.learner.padding_legal
+        if next_masks is None:
+            legal = np.broadcast_to(pad, (len(states), *pad.shape)).copy()
+        else:
+            legal = np.asarray(next_masks, bool) & pad
+        return Transitions(
+            phi, np.asarray(actions, np.intp), np.asarray(rewards, float), next_phi, terminals,
+            legal, None if next_actions is None else np.asarray(next_actions, np.intp),
+        )
+
+    def fit(self, batch: Transitions) -> Agent:
+        """Batch learning (LSPI/LSTDQ policy iteration, or TD passes over the batch)."""
+        self.learner.fit(batch)
+        return self
+
+    # ----- public state -------------------------------------------------------------------------
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.learner.theta
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self.learner.omega
+
+    # ----- checkpoints ------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        meta = {
+            "format": CHECKPOINT_FORMAT,
+            "features": self.features.spec(),
+            "total_steps": self.total_steps,
+            "episodes": self.episodes,
+            "episode_steps": self.episode_steps,
+            "episode_return": self.episode_return,
+            "last_episode_return": self.last_episode_return,
+            "last_episode_steps": self.last_episode_steps,
+            "in_episode": self._actions is not None,
+        }
+        state = {"agent_meta": np.array(json.dumps(meta))}
+        if self._actions is not None:
+            state["agent_phi"] = self._phi.copy()
+            state["agent_actions"] = self._actions.copy()
+        for key, value in self.learner.state_dict().items():
+            state[f"learner_{key}"] = value
+        return state
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the full state to `path` (.npz), atomically (a crash never leaves half a
+        file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                np.savez(handle, **self.state_dict())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, np.ndarray]) -> Agent:
+        try:
+            meta = json.loads(str(state["agent_meta"]))
+            if meta.get("format") != CHECKPOINT_FORMAT:
+                raise ValueError(f"unknown checkpoint format {meta.get('format')!r}")
+            learner_state = {k[len("learner_"):]: v for k, v in state.items()
+                             if k.startswith("learner_")}
+            config = json.loads(str(learner_state["config"]))
+            features = make_features(**meta["features"])
+            learner = make_learner(**config)
+            learner.load_state_dict(learner_state)
+            agent = cls(learner, features)
+            for key in ("total_steps", "episodes", "episode_steps", "episode_return",
+                        "last_episode_return", "last_episode_steps"):
+                setattr(agent, key, meta[key])
+            if meta["in_episode"]:
+                agent._phi = np.asarray(state["agent_phi"], float).copy()
+                agent._actions = np.asarray(state["agent_actions"]).astype(np.intp)
+        except (KeyError, TypeError, json.JSONDecodeError) as err:
+            raise ValueError(f"not a complete marl_ros agent checkpoint ({err!r})") from None
+        return agent
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Agent:
+        """An agent from a file written by `save` (ValueError naming the file if it is missing
+        parts, truncated or not a checkpoint)."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                state = {key: data[key] for key in data.files}
+            return cls.from_state_dict(state)
+        except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
+            raise ValueError(f"cannot load agent checkpoint {str(path)!r}: {err}") from None
+
+
+def make_agent(
+    algo: str,
+    method: str,
+    features: Features,
+    sub_action_sizes: tuple[int, ...] | list[int],
+    gamma: float,
+    seed: int,
+    **hyper: Any,
+) -> Agent:
+    """`Agent(make_learner(algo, method, features.n_features, sizes, gamma, seed, **hyper),
+    features)`."""
+    learner = make_learner(algo, method, features.n_features, sub_action_sizes, gamma, seed,
+                           **hyper)
+    return Agent(learner, features)
