@@ -49,7 +49,11 @@ def _end_of_episode(env, result) -> str:
 
 def random_legal_action(env, rng: np.random.Generator) -> list[int]:
     """One index per sub-action, uniformly among the indices legal now."""
-    return [int(rng.choice(np.flatnonzero(mask))) for mask in env.valid_mask()]
+    choice = []
+    for mask in env.valid_mask():
+        legal = np.flatnonzero(mask)
+        choice.append(int(legal[int(rng.random() * len(legal))]))
+    return choice
 
 
 def play(env, episodes: int, seed: int, max_steps: int, out=print) -> list[tuple[int, float]]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
@@ -88,6 +89,8 @@ class Parameter:
                 return bool(value)
             raise ValueError(problem)
         if self.kind is str:
+            if isinstance(value, os.PathLike):
+                value = os.fspath(value)
             if isinstance(value, str) and value:
                 return value
             raise ValueError(problem)

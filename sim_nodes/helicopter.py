@@ -172,7 +172,8 @@ class Helicopter(Domain):
         s = self._s
         qw, qx, qy, qz = self._q
 
-        # Gusts, once per control step (RLPy's expression and order of draws)
+        # Gusts, once per control step (RLPy's expression and order of draws). Without noise
+        # the draw is skipped: it could not change anything, and nothing else uses the generator.
         g = self._gust
         if self.noise_level > 0.0:
             n = self._rng.standard_normal(6).tolist()

@@ -138,7 +138,8 @@ def test_unknown_map_lists_the_shipped_ones():
 def test_any_map_file_loads(tmp_path):
     path = tmp_path / "rooms.txt"
     path.write_text("0 0 1 0 0\n0 0 0 0 3\n2 0 1 0 0\n")
-    env = make_domain("gridworld", noise=0.0, map=str(path))
+    env = make_domain("gridworld", noise=0.0, map=path)  # a str or a path object
+    assert env.params["map"] == str(path)
     assert env.reset(seed=0).tolist() == [2.0, 0.0]
     _, cells = walk(env, [(UP, RIGHT), (STAY, RIGHT), (STAY, RIGHT), (STAY, RIGHT)])
     assert cells == [(1, 1), (1, 2), (1, 3), (1, 4)]
