@@ -8,7 +8,13 @@ import importlib
 import sys
 
 # Module that owns each sub-command, in the order `marl-ros --help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("marl_ros.demo", "marl_ros.experiment")
+COMMAND_MODULES: tuple[str, ...] = (
+    "marl_ros.demo",
+    "marl_ros.experiment",
+    "marl_ros.recording.recorder",
+    "marl_ros.recording.replay",
+    "marl_ros.recording.inspection",
+)
 
 
 class UserError(Exception):

@@ -1,0 +1,223 @@
+"""`replay` / `marl-ros replay FILE`: publish a recording's messages again, like `ros2 bag play`.
+
+    replay run.mcap                              # recorded timing
+    marl-ros replay run.mcap --rate 10 --topics /sim/observation
+    marl-ros replay run --start-offset 5 --loop  # a bag folder, from 5 s in, over and over
+    marl-ros replay run.mcap --fast -w 1         # as fast as subscribers take them
+
+The recorded CDR bytes are published unchanged (raw publish) on their topics with the recorded
+QoS (`qos.offer_for_replay`), in log-time order, message k at `(t_k - t_first) / rate` after the
+start. `--fast` drops the timing but keeps order, and waits for reliable subscribers to
+acknowledge each batch so that nothing is overwritten. Every option is also a declared ROS
+parameter (same name with `_`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+NODE_NAME = "replay"
+
+
+def _parameters() -> list[tuple[str, Any, str, tuple[float, float] | None]]:
+    return [
+        ("file", "", "the recording: an .mcap file or a rosbag2 bag folder", None),
+        ("rate", 1.0, "playback speed factor (2.0 plays twice as fast)", (0.001, 1000.0)),
+        ("start_offset", 0.0, "seconds into the recording to start from", (0.0, 1e9)),
+        ("topics", [], "replay only these topics (default: all recorded topics)", None),
+        ("loop", False, "start again at the end, until interrupted", None),
+        ("fast", False, "ignore the recorded timing: publish as fast as subscribers take it",
+         None),
+        ("wait_matching_subscriptions", 0,
+         "before publishing, wait until every topic has this many subscriptions", (0, 10000)),
+        ("wait_timeout", 10.0, "seconds to wait for those subscriptions", (0.0, 3600.0)),
+        ("queue_depth", 1000, "publisher history depth per topic", (1, 1_000_000)),
+    ]
+
+
+def _make_node_class() -> type:
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+    from rclpy.qos import ReliabilityPolicy
+
+    from marl_ros.recording.mcap_io import RecordingError, open_recording
+    from marl_ros.recording.msgdefs import message_class
+    from marl_ros.recording.qos import offer_for_replay
+    from marl_ros.recording.recorder import _descriptor
+
+    class Replay(Node):
+        """Publishes a recording's raw messages on their topics with their recorded timing."""
+
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__(NODE_NAME, **kwargs)
+            for name, default, description, bounds in _parameters():
+                self.declare_parameter(name, default, _descriptor(default, description, bounds))
+            self.p = {name: self.get_parameter(name).value for name, *_ in _parameters()}
+            if not self.p["file"]:
+                raise ValueError("parameter 'file' is required (the recording to replay)")
+            self.recording = open_recording(self.p["file"])
+            recorded = self.recording.topics
+            wanted = list(self.p["topics"]) or sorted(recorded)
+            missing = [t for t in wanted if t not in recorded]
+            if missing:
+                raise RecordingError(
+                    f"{self.p['file']} has no topic {', '.join(missing)} (it has: "
+                    f"{', '.join(sorted(recorded)) or 'no topics'})")
+            self.publishers_by_topic: dict[str, Any] = {}
+            for topic in wanted:
+                info = recorded[topic]
+                try:
+                    msg_class = message_class(info.type)
+                except LookupError as err:
+                    self.get_logger().warning(f"Not replaying '{topic}': {err}")
+                    continue
+                qos = offer_for_replay(info.offered_qos, self.p["queue_depth"])
+                self.publishers_by_topic[topic] = self.create_publisher(msg_class, topic, qos)
+            self.published = 0
+
+        def wait_for_subscriptions(self, stop: threading.Event) -> None:
+            needed = self.p["wait_matching_subscriptions"]
+            if not needed:
+                return
+            deadline = time.monotonic() + self.p["wait_timeout"]
+            while not stop.is_set():
+                short = [t for t, pub in self.publishers_by_topic.items()
+                         if pub.get_subscription_count() < needed]
+                if not short:
+                    return
+                if time.monotonic() > deadline:
+                    self.get_logger().warning(
+                        f"Publishing anyway: after {self.p['wait_timeout']:.1f} s, "
+                        f"{', '.join(short)} have fewer than {needed} subscriptions")
+                    return
+                time.sleep(0.01)
+
+        def _acknowledged(self) -> None:
+            for pub in self.publishers_by_topic.values():
+                if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                    pub.wait_for_all_acked(Duration(seconds=5))
+
+        def play(self, stop: threading.Event) -> None:
+            rate, fast = self.p["rate"], self.p["fast"]
+            start = self.recording.start_ns + int(self.p["start_offset"] * 1e9)
+            batch = max(1, self.p["queue_depth"] // 2)
+            topics = list(self.publishers_by_topic)
+            while not stop.is_set():
+                first = None
+                t0 = time.perf_counter()
+                for msg in self.recording.messages(topics=topics, start_ns=start):
+                    if first is None:
+                        first = msg.log_time
+                    if not fast:
+                        target = t0 + (msg.log_time - first) / 1e9 / rate
+                        while (remaining := target - time.perf_counter()) > 0:
+                            if stop.wait(min(remaining, 0.1)):
+                                return
+                    if stop.is_set():
+                        return
+                    self.publishers_by_topic[msg.topic].publish(msg.data)
+                    self.published += 1
+                    if fast and self.published % batch == 0:
+                        self._acknowledged()
+                if not self.p["loop"] or first is None:
+                    break
+            self._acknowledged()
+
+    return Replay
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", nargs="?", help="recording: .mcap file or rosbag2 bag folder")
+    parser.add_argument("-r", "--rate", type=float, help="playback speed factor (default 1.0)")
+    parser.add_argument("--start-offset", type=float, metavar="SECONDS",
+                        help="start this many seconds into the recording")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
+    parser.add_argument("-l", "--loop", action="store_true", default=None,
+                        help="play again from the start at the end")
+    parser.add_argument("--fast", action="store_true", default=None,
+                        help="no recorded timing: as fast as reliable subscribers take it")
+    parser.add_argument("-w", "--wait-matching-subscriptions", type=int, metavar="N",
+                        help="first wait until every topic has N subscriptions")
+    parser.add_argument("--wait-timeout", type=float, metavar="SECONDS")
+    parser.add_argument("--queue-depth", type=int)
+
+
+def _overrides(args: argparse.Namespace) -> list[Any]:
+    from rclpy.parameter import Parameter
+
+    out = []
+    for name, default, _, _ in _parameters():
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        if isinstance(default, list):
+            out.append(Parameter(name, Parameter.Type.STRING_ARRAY, list(value)))
+        else:
+            out.append(Parameter(name, value=type(default)(value)))
+    return out
+
+
+def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
+    """Replay until the end (or SIGINT/SIGTERM); raises UserError for a bad recording."""
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.signals import SignalHandlerOptions
+
+    from marl_ros.cli import UserError
+
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        try:
+            node = _make_node_class()(parameter_overrides=_overrides(args))
+        except (ParameterException, ValueError) as err:
+            raise UserError(str(err)) from None
+        node.wait_for_subscriptions(stop)
+        node.play(stop)
+        node.get_logger().info(f"Replayed {node.published} messages from '{node.p['file']}'")
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `replay` executable."""
+    from rclpy.utilities import remove_ros_args
+
+    from marl_ros.cli import UserError
+
+    full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
+    parser = argparse.ArgumentParser(prog=NODE_NAME, description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(remove_ros_args(full)[1:])
+    try:
+        return run(args, full)
+    except UserError as err:
+        print(f"{NODE_NAME}: error: {err}", file=sys.stderr)
+        return 2
+
+
+def add_parser(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "replay", help="publish a recording's messages again (like `ros2 bag play`)",
+        description="Publish the messages of an MCAP recording on their topics with their "
+        "recorded timing and QoS (like `ros2 bag play`).",
+    )
+    add_arguments(parser)
+    parser.set_defaults(func=lambda args: run(args, None))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
