@@ -1,0 +1,425 @@
+"""The learner node: a thin adapter between the topics of `marl_ros.interface` and an `Agent`
+(`marl_ros.agent`), running any learner of `marl_ros.learners` (default: relationship-regularized
+`gtd`, method `mar`).
+
+    ros2 run marl_ros learner --ros-args -p algo:=gtd -p alpha:=0.1 -p checkpoint:=run.npz
+    python -m marl_ros.learner_node --ros-args -p sims:="['/sim0', '/sim1']"
+
+It learns the number of sub-actions, their sizes and the state length from the first
+observation, so it drives any simulator that speaks the topics (msg_docs/). The features and the
+discount come from the sim's latched `sim_info` when `features:=auto` / `gamma:=-1.0` (the
+defaults); a sim without `sim_info` gets Gaussian RBFs on its state and gamma 0.9, with a warning,
+after `info_timeout` seconds.
+
+Streams: `sims` lists the namespaces of the sims it serves ('' = its own namespace). Each
+(namespace, sim session) stream gets its own `Agent` (its own current state and pending action),
+and all of them share one learner: experience is pooled into one Theta and one Omega. With one
+lockstep sim the sequence of calls is exactly the in-process runner's (`Agent.begin_episode` on
+the first observation of an episode, `Agent.step` on each next one), so Theta, Omega and the
+returns are bit-identical to `marl_ros.experiment.run_seed` with the same seeds.
+
+Which observation is acted on (per stream, lockstep): the next step of the current episode, the
+first step of a new episode, any step of a sim session it has not seen yet (a restarted sim, or
+this learner restarted from a checkpoint: it joins the running episode without learning from the
+gap). The same observation again (the sim re-sent it) gets the same command again. Anything else
+(stale or unknown step ids, malformed messages, a different shape) is counted, logged once per
+kind and never applied. In realtime mode any newer step of the current episode is acted on.
+
+Checkpoints (`Agent.save` format, loadable with `Agent.load`): every `checkpoint_every` steps and
+at the end (max_steps / max_episodes reached, SIGINT or SIGTERM). `resume_from` continues from a
+checkpoint (or from an offline-learned agent file); its learner settings replace the parameters.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from marl_ros import interface as ifc
+from marl_ros.agent import Agent, make_agent
+from marl_ros.features import FEATURE_NAMES, Features, make_features
+from marl_ros.learners import ALGOS, learner_params
+from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+
+FALLBACK_GAMMA = 0.9
+MAX_SESSIONS_PER_STREAM = 4
+RECENT_RETURNS = 10
+
+LEARNER_PARAMS = (
+    NodeParam("algo", str, "gtd", "learner: gtd (Alg. 4), gq (Greedy-GQ), lspi (Alg. 3), lstdq",
+              choices=ALGOS),
+    NodeParam("seed", int, 0, "run seed (the learner's generator is stream 0 of it)", 0,
+              2**32 - 1),
+    NodeParam("features", str, "auto", "state features: auto (from the sim's sim_info, else "
+              "rbf) or one of " + ", ".join(FEATURE_NAMES),
+              choices=("auto", *FEATURE_NAMES)),
+    NodeParam("features_params", str, "{}", "JSON object of feature parameters, e.g. "
+              "{\"centers\": 7}"),
+    NodeParam("gamma", float, -1.0, "discount; negative: the sim's (sim_info), else 0.9", -1.0,
+              1.0),
+    NodeParam("sims", list, [""], "namespaces of the sims served ('' = this node's own)"),
+    NodeParam("mode", str, "lockstep", "lockstep: act on the next step only; realtime: act on "
+              "the newest observation", choices=("lockstep", "realtime")),
+    NodeParam("publish_every", int, 100, "publish Omega and sum|Omega| every this many steps",
+              1),
+    NodeParam("stats_rate_hz", float, 2.0, "learner_stats messages per second", 0.0, 100.0,
+              low_open=True),
+    NodeParam("checkpoint", str, "", "checkpoint file (.npz); '' = none"),
+    NodeParam("checkpoint_every", int, 10000, "steps between checkpoints (0: only at the end)",
+              0),
+    NodeParam("resume_from", str, "", "checkpoint or agent file to continue from; '' = start "
+              "fresh"),
+    NodeParam("max_steps", int, 0, "stop after this many learning steps in total (0: never)",
+              0),
+    NodeParam("max_episodes", int, 0, "stop after this many finished episodes (0: never)", 0),
+    NodeParam("info_timeout", float, 2.0, "seconds to wait for sim_info when features or gamma "
+              "are auto", 0.0, 60.0),
+)
+
+
+@dataclass
+class Session:
+    """One sim session on one stream: its Agent and the last observation answered."""
+
+    agent: Agent
+    key: tuple[int, int] | None = None  # (episode, step) last acted on
+    last_command: Any = None
+
+
+@dataclass
+class Stream:
+    index: int
+    namespace: str
+    command_pub: Any
+    info: dict[str, Any] | None = None
+    first_seen: float | None = None
+    sessions: collections.OrderedDict[int, Session] = field(
+        default_factory=collections.OrderedDict)
+
+
+class LearnerNode(ManagedNode):
+    """Observation -> Agent -> command, for one or several sims; Omega, stats, checkpoints."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("learner", **kwargs)
+        p = declare(self, LEARNER_PARAMS)
+        self.p = p
+        self.hyper = declare(self, learner_params(p["algo"]))
+        try:
+            self.features_params = json.loads(p["features_params"])
+            if not isinstance(self.features_params, dict):
+                raise ValueError
+        except ValueError:
+            raise ParameterError(
+                "parameter 'features_params' must be a JSON object, got "
+                f"{p['features_params']!r}") from None
+        self.mode = p["mode"]
+        self.rejections = ifc.Rejections()
+        self.agent_template: Agent | None = None  # learner + features, once known
+        self.spec: ifc.ObservationSpec | None = None
+        self.command_encoder: ifc.CommandEncoder | None = None
+        self.total_steps = 0
+        self.total_episodes = 0
+        self.last_return = math.nan
+        self.recent_returns: collections.deque[float] = collections.deque(
+            maxlen=RECENT_RETURNS)
+        self._td_sum = 0.0
+        self._td_count = 0
+        self._stats_steps = 0
+        self._stats_time = time.monotonic()
+        self._started = time.monotonic()
+        if p["resume_from"]:
+            try:
+                agent = Agent.load(p["resume_from"])
+            except ValueError as err:
+                raise ParameterError(f"parameter 'resume_from': {err}") from None
+            self._adopt(agent.learner, agent.features)
+            self.total_steps = int(agent.total_steps)
+            self.total_episodes = int(agent.episodes)
+            self.last_return = float(agent.last_episode_return)
+            cfg = agent.learner.config()
+            self.get_logger().info(
+                f"resumed from {p['resume_from']}: {cfg['algo']}/{cfg['method']}, "
+                f"{self.total_steps} steps, {self.total_episodes} episodes")
+
+        self.omega_pub = self.create_publisher(ifc.Float64MultiArray, ifc.OMEGA, ifc.LATCHED_QOS)
+        self.omega_sum_pub = self.create_publisher(ifc.Float64, ifc.OMEGA_ABS_SUM,
+                                                   ifc.LATCHED_QOS)
+        self.stats_pub = self.create_publisher(ifc.Float64MultiArray, ifc.LEARNER_STATS,
+                                               ifc.STREAM_QOS)
+        self.episodes_pub = self.create_publisher(ifc.Float64MultiArray, ifc.EPISODES,
+                                                  ifc.STREAM_QOS)
+        namespaces = p["sims"] or [""]
+        if len(set(namespaces)) != len(namespaces):
+            raise ParameterError(f"parameter 'sims' lists a namespace twice: {namespaces}")
+        self.streams: list[Stream] = []
+        for k, ns in enumerate(namespaces):
+            stream = Stream(k, ns, self.create_publisher(
+                ifc.Float64MultiArray, ifc.namespaced(ns, ifc.COMMAND), ifc.STEP_QOS))
+            self.create_subscription(
+                ifc.Float64MultiArray, ifc.namespaced(ns, ifc.OBSERVATION),
+                lambda msg, s=stream: self._on_observation(s, msg), ifc.STEP_QOS)
+            self.create_subscription(
+                ifc.String, ifc.namespaced(ns, ifc.SIM_INFO),
+                lambda msg, s=stream: self._on_info(s, msg), ifc.LATCHED_QOS)
+            self.streams.append(stream)
+        self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
+        if self.agent_template is not None:
+            self._publish_omega()
+        self.get_logger().info(
+            f"learner {p['algo']}/{self.hyper['method']} seed {p['seed']}, {self.mode}, serving "
+            f"{', '.join(repr(s) for s in namespaces)}; checkpoint "
+            f"{p['checkpoint'] or '(none)'}")
+
+    # ----- building the learner -------------------------------------------------------------
+
+    def _adopt(self, learner: Any, features: Features) -> None:
+        self.learner = learner
+        self.features = features
+        self.agent_template = Agent(learner, features)
+
+    def _create_learner(self, stream: Stream, obs: ifc.Observation) -> bool:
+        """Build features and learner from the first observation (and sim_info); False while
+        still waiting for sim_info."""
+        p = self.p
+        needs_info = p["features"] == "auto" or p["gamma"] < 0
+        info = stream.info
+        if needs_info and info is None:
+            now = time.monotonic()
+            if stream.first_seen is None:
+                stream.first_seen = now
+            if now - stream.first_seen < p["info_timeout"]:
+                return False  # the sim re-sends its observation; sim_info is latched
+            self.get_logger().warning(
+                f"no sim_info from {stream.namespace or 'own namespace'!r} after "
+                f"{p['info_timeout']:g} s: using rbf features and gamma {FALLBACK_GAMMA}")
+        gamma = p["gamma"] if p["gamma"] >= 0 else (
+            float(info["gamma"]) if info is not None else FALLBACK_GAMMA)
+        try:
+            features = self._features(obs.spec, info)
+            agent = make_agent(p["algo"], self.hyper["method"], features, obs.spec.sub_action_sizes,
+                               gamma, p["seed"],
+                               **{k: v for k, v in self.hyper.items() if k != "method"})
+        except ValueError as err:
+            self.get_logger().error(f"cannot build the learner for {obs.spec.describe()}: {err}")
+            self.exit_code = 1
+            self.stop("error")
+            return False
+        self._adopt(agent.learner, agent.features)
+        self.get_logger().info(
+            f"learning {p['algo']}/{self.hyper['method']} on {obs.spec.describe()}; features "
+            f"{features.spec()} (F = {features.n_features}), gamma {gamma:g}")
+        self._publish_omega()
+        return True
+
+    def _features(self, spec: ifc.ObservationSpec, info: dict[str, Any] | None) -> Features:
+        """The state features, chosen as `marl_ros.experiment.features_for` chooses them for
+        the in-process runner, with the domain facts taken from sim_info."""
+        params = dict(self.features_params)
+        name = self.p["features"]
+        if name == "auto":
+            domain = info.get("domain") if info else None
+            name = domain if domain in FEATURE_NAMES else "rbf"
+        if name == "gridworld" and info is not None:
+            params.setdefault("rows", int(info["rows"]))
+            params.setdefault("cols", int(info["cols"]))
+        if name == "pst":
+            params.setdefault("n_uavs", spec.n_sub_actions)
+        if name == "rbf":
+            params.setdefault("state_dim", spec.state_dim)
+        features = make_features(name, **params)
+        if features.state_dim != spec.state_dim:
+            raise ValueError(f"features {name!r} expect {features.state_dim} state entries, the "
+                             f"sim sends {spec.state_dim}")
+        return features
+
+    # ----- messages ---------------------------------------------------------------------------
+
+    def _reject(self, kind: str, reason: str, stream: Stream) -> None:
+        if self.rejections.add(kind):
+            self.get_logger().warning(
+                f"rejected observation on {stream.namespace or 'own namespace'!r} ({kind}): "
+                f"{reason}; further '{kind}' rejections are only counted")
+
+    def _on_info(self, stream: Stream, msg: Any) -> None:
+        try:
+            stream.info = ifc.decode_sim_info(msg)
+        except ifc.MalformedMessage as err:
+            self._reject("sim_info-" + err.kind, err.reason, stream)
+
+    def _on_observation(self, stream: Stream, msg: Any) -> None:
+        if self.stop_reason is not None:
+            return
+        try:
+            obs = ifc.decode_observation(msg, self.spec)
+        except ifc.MalformedMessage as err:
+            self._reject(err.kind, err.reason, stream)
+            return
+        if self.spec is None:
+            if self.agent_template is None and not self._create_learner(stream, obs):
+                return
+            if not self._accept_spec(obs.spec, stream):
+                return
+        session = stream.sessions.get(obs.session)
+        if session is None:
+            session = Session(Agent(self.learner, self.features))
+            stream.sessions[obs.session] = session
+            while len(stream.sessions) > MAX_SESSIONS_PER_STREAM:
+                stream.sessions.popitem(last=False)
+            if len(stream.sessions) > 1:
+                self.get_logger().info(
+                    f"new sim session {obs.session} on {stream.namespace or 'own namespace'!r} "
+                    f"(a restarted sim): joining at episode {obs.episode} step {obs.step}")
+        else:
+            stream.sessions.move_to_end(obs.session)
+        key = (obs.episode, obs.step)
+        last = session.key
+        agent = session.agent
+        if last is None:
+            self._begin(stream, session, obs)
+        elif key == last:
+            if session.last_command is not None:  # the sim re-sent: answer again, learn nothing
+                stream.command_pub.publish(session.last_command)
+        elif (obs.episode == last[0] and agent.in_episode
+              and (obs.step == last[1] + 1 or (self.mode == "realtime" and obs.step > last[1]))):
+            self._step(stream, session, obs)
+        elif obs.episode > last[0] and (obs.step == 0 or self.mode == "realtime"):
+            self._begin(stream, session, obs)
+        else:
+            kind = "stale" if key < last else "unknown-step"
+            self._reject(kind, f"observation for episode {obs.episode} step {obs.step}, last "
+                               f"acted on episode {last[0]} step {last[1]}", stream)
+
+    def _accept_spec(self, spec: ifc.ObservationSpec, stream: Stream) -> bool:
+        learner = self.learner
+        if (spec.sub_action_sizes != tuple(learner.sub_action_sizes)
+                or spec.state_dim != self.features.state_dim):
+            self._reject("layout", f"observation shape {spec.describe()} does not fit the "
+                                   f"learner (sub-action sizes {learner.sub_action_sizes}, "
+                                   f"state of {self.features.state_dim})", stream)
+            return False
+        self.spec = spec
+        self.command_encoder = ifc.CommandEncoder(spec.sub_action_names)
+        return True
+
+    def _send(self, stream: Stream, session: Session, obs: ifc.Observation,
+              actions: np.ndarray) -> None:
+        msg = self.command_encoder.encode(obs.session, obs.episode, obs.step, actions)
+        session.last_command = msg
+        stream.command_pub.publish(msg)
+
+    def _begin(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
+        try:
+            actions = session.agent.begin_episode(obs.state, obs.masks)
+        except ValueError as err:
+            self._reject("value", str(err), stream)
+            return
+        session.key = (obs.episode, obs.step)
+        self._send(stream, session, obs, actions)
+
+    def _step(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
+        agent = session.agent
+        try:
+            actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks)
+        except ValueError as err:
+            self._reject("value", str(err), stream)
+            return
+        session.key = (obs.episode, obs.step)
+        self.total_steps += 1
+        steps = self.total_steps
+        td = self.learner.last_td_error
+        self._td_sum += float(np.abs(td).mean())
+        self._td_count += 1
+        if actions is None:
+            self._episode_ended(stream, obs, agent)
+        if steps % self.p["publish_every"] == 0:
+            self._publish_omega()
+        every = self.p["checkpoint_every"]
+        if every and steps % every == 0:
+            self._save()
+        if self.p["max_steps"] and steps >= self.p["max_steps"]:
+            self.stop("max_steps")
+        elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
+            self.stop("max_episodes")
+        elif actions is not None:
+            self._send(stream, session, obs, actions)
+
+    def _episode_ended(self, stream: Stream, obs: ifc.Observation, agent: Agent) -> None:
+        self.total_episodes += 1
+        self.last_return = float(agent.last_episode_return)
+        self.recent_returns.append(self.last_return)
+        self.episodes_pub.publish(ifc.encode_episode({
+            "stream": stream.index, "session": obs.session, "episode": obs.episode,
+            "length": agent.last_episode_steps, "return": self.last_return,
+            "steps": self.total_steps,
+        }))
+
+    # ----- outputs ----------------------------------------------------------------------------
+
+    def _publish_omega(self) -> None:
+        omega = self.learner.omega
+        names = (self.spec.sub_action_names if self.spec is not None
+                 else tuple(f"a{i}" for i in range(omega.shape[0])))
+        self.omega_pub.publish(ifc.encode_omega(omega, names))
+        self.omega_sum_pub.publish(ifc.Float64(data=float(np.abs(omega).sum())))
+
+    def stats(self) -> dict[str, float]:
+        now = time.monotonic()
+        dt = now - self._stats_time
+        rate = (self.total_steps - self._stats_steps) / dt if dt > 0 else 0.0
+        self._stats_time, self._stats_steps = now, self.total_steps
+        td = self._td_sum / self._td_count if self._td_count else math.nan
+        self._td_sum, self._td_count = 0.0, 0
+        omega_sum = (float(np.abs(self.learner.omega).sum()) if self.agent_template is not None
+                     else math.nan)
+        return {
+            "steps": self.total_steps, "episodes": self.total_episodes,
+            "steps_per_second": rate, "td_error": td, "last_return": self.last_return,
+            "mean_return": (float(np.mean(self.recent_returns)) if self.recent_returns
+                            else math.nan),
+            "omega_abs_sum": omega_sum, "rejected": self.rejections.total,
+            "streams": sum(1 for s in self.streams if s.sessions),
+        }
+
+    def _publish_stats(self) -> None:
+        self.stats_pub.publish(ifc.encode_stats(self.stats()))
+
+    def _save(self) -> str | None:
+        path = self.p["checkpoint"]
+        if not path or self.agent_template is None:
+            return None
+        saver = Agent(self.learner, self.features)
+        saver.total_steps = self.total_steps
+        saver.episodes = self.total_episodes
+        saver.last_episode_return = self.last_return
+        saver.save(path)
+        return path
+
+    def finish(self) -> None:
+        if self.agent_template is not None:
+            self._publish_omega()
+            self._publish_stats()
+        path = self._save()
+        theta_ok = self.agent_template is None or bool(np.all(np.isfinite(self.learner.theta)))
+        self.get_logger().info(
+            f"stopped ({self.stop_reason}) after {self.total_steps} steps, "
+            f"{self.total_episodes} episodes; last return {self.last_return:.6g}; rejected "
+            f"observations: {self.rejections.summary()}; "
+            f"{'checkpoint ' + path if path else 'no checkpoint written'}"
+            f"{'' if theta_ok else '; THETA NOT FINITE'}")
+
+
+def main(args: list[str] | None = None) -> int:
+    """The `learner` executable (ROS arguments from `args` or sys.argv)."""
+    return run_node(LearnerNode, args, prog="learner")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
