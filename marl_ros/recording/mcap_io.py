@@ -639,25 +639,13 @@ def _repair_file(file: Path) -> RepairReport:
     channels: dict[int, int] = {}
     report = RepairReport(file, already_complete=False)
     try:
+        # A file whose end is whole repeats every schema and channel in its summary: use them,
+        # so that messages after a damaged chunk (which may have held the channels) are kept.
+        for record in _summary_records(file):
+            _repair_record(record, schemas, channels, writer)
         for kind, record in _scan(file):
-            if kind == "schema":
-                schemas[record.id] = record
-            elif kind == "channel":
-                schema = schemas.get(record.schema_id)
-                type_name = schema.name if schema is not None else ""
-                definition = MessageDefinition(
-                    type_name,
-                    schema.encoding if schema is not None else "",
-                    schema.data.decode("utf-8", "replace") if schema is not None else "",
-                )
-                try:
-                    qos = parse_offered_qos(record.metadata.get("offered_qos_profiles"))
-                except (ValueError, yaml.YAMLError):
-                    qos = []
-                channels[record.id] = writer.add_topic(
-                    record.topic, type_name, qos, record.metadata.get("topic_type_hash", ""),
-                    definition,
-                )
+            if kind in ("schema", "channel"):
+                _repair_record(record, schemas, channels, writer)
             elif kind == "message" and record.channel_id in channels:
                 writer.write(channels[record.channel_id], record.log_time, record.data,
                              record.publish_time, record.sequence)
@@ -674,3 +662,41 @@ def _repair_file(file: Path) -> RepairReport:
         raise
     os.replace(tmp, file)
     return report
+
+
+def _summary_records(file: Path) -> list[Any]:
+    """Schemas then channels of the summary section, or [] when it cannot be read."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(file, "rb") as stream:
+            summary = SeekingReader(stream).get_summary()
+    except Exception:  # noqa: BLE001 - no usable summary: the data section alone decides
+        return []
+    if summary is None:
+        return []
+    return [*summary.schemas.values(), *summary.channels.values()]
+
+
+def _repair_record(record: Any, schemas: dict[int, Any], channels: dict[int, int],
+                   writer: RecordingWriter) -> None:
+    from mcap.records import Schema
+
+    if isinstance(record, Schema):
+        schemas.setdefault(record.id, record)
+        return
+    if record.id in channels:
+        return
+    schema = schemas.get(record.schema_id)
+    type_name = schema.name if schema is not None else ""
+    definition = MessageDefinition(
+        type_name,
+        schema.encoding if schema is not None else "",
+        schema.data.decode("utf-8", "replace") if schema is not None else "",
+    )
+    try:
+        qos = parse_offered_qos(record.metadata.get("offered_qos_profiles"))
+    except (ValueError, yaml.YAMLError):
+        qos = []
+    channels[record.id] = writer.add_topic(
+        record.topic, type_name, qos, record.metadata.get("topic_type_hash", ""), definition)
