@@ -54,16 +54,9 @@ def _parameters() -> list[tuple[str, Any, str, tuple[float, float] | None]]:
 
 
 def _descriptor(default: Any, description: str, bounds: tuple[float, float] | None) -> Any:
-    from rcl_interfaces.msg import (
-        FloatingPointRange,
-        IntegerRange,
-        ParameterDescriptor,
-        ParameterType,
-    )
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     descriptor = ParameterDescriptor(description=description)
-    if isinstance(default, list):
-        descriptor.type = ParameterType.PARAMETER_STRING_ARRAY
     if bounds is not None and isinstance(default, int) and not isinstance(default, bool):
         descriptor.integer_range = [IntegerRange(from_value=int(bounds[0]),
                                                  to_value=int(bounds[1]), step=1)]
@@ -71,6 +64,28 @@ def _descriptor(default: Any, description: str, bounds: tuple[float, float] | No
         descriptor.floating_point_range = [FloatingPointRange(from_value=bounds[0],
                                                               to_value=bounds[1], step=0.0)]
     return descriptor
+
+
+def declare_parameters(
+    node: Any, table: list[tuple[str, Any, str, tuple[float, float] | None]]
+) -> dict[str, Any]:
+    """Declare `(name, default, description, range)` parameters with descriptors; their values.
+
+    A list default is declared as a string array without a value (an empty list would be
+    typed as a byte array), read back as `[]` when nobody set it.
+    """
+    from rclpy.parameter import Parameter
+
+    values = {}
+    for name, default, description, bounds in table:
+        descriptor = _descriptor(default, description, bounds)
+        if isinstance(default, list):
+            node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
+            values[name] = list(node.get_parameter_or(
+                name, Parameter(name, Parameter.Type.STRING_ARRAY, [])).value or [])
+        else:
+            values[name] = node.declare_parameter(name, default, descriptor).value
+    return values
 
 
 def _make_node_class() -> type:
@@ -85,9 +100,7 @@ def _make_node_class() -> type:
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
-            for name, default, description, bounds in _parameters():
-                self.declare_parameter(name, default, _descriptor(default, description, bounds))
-            p = {name: self.get_parameter(name).value for name, *_ in _parameters()}
+            p = declare_parameters(self, _parameters())
             if not p["output"]:
                 raise ValueError("parameter 'output' is required (-o FILE)")
             self._topics = {self._resolve(t) for t in p["topics"] if t}

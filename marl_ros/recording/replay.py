@@ -48,16 +48,14 @@ def _make_node_class() -> type:
     from marl_ros.recording.mcap_io import RecordingError, open_recording
     from marl_ros.recording.msgdefs import message_class
     from marl_ros.recording.qos import offer_for_replay
-    from marl_ros.recording.recorder import _descriptor
+    from marl_ros.recording.recorder import declare_parameters
 
     class Replay(Node):
         """Publishes a recording's raw messages on their topics with their recorded timing."""
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
-            for name, default, description, bounds in _parameters():
-                self.declare_parameter(name, default, _descriptor(default, description, bounds))
-            self.p = {name: self.get_parameter(name).value for name, *_ in _parameters()}
+            self.p = declare_parameters(self, _parameters())
             if not self.p["file"]:
                 raise ValueError("parameter 'file' is required (the recording to replay)")
             self.recording = open_recording(self.p["file"])
