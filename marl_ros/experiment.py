@@ -239,6 +239,7 @@ class SeedRun:
     records: list[dict[str, Any]]
     steps: np.ndarray
     omegas: np.ndarray  # (points, N, N)
+    theta: np.ndarray  # Theta (d x N) at the end of training
     stats: dict[str, Any] = field(default_factory=dict)
 
 
@@ -306,7 +307,7 @@ def run_seed(
     if hasattr(learner, "step_mode"):
         stats["regularizer_step_at_end"] = learner.step_mode
     return SeedRun(method, int(seed), records, np.asarray(sorted(points)), np.stack(omegas),
-                   stats)
+                   agent.theta, stats)
 
 
 # ----- many runs ---------------------------------------------------------------------------------

@@ -54,6 +54,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 from marl_ros import omega as om
 
@@ -269,6 +270,9 @@ class Learner:
         self.padding_legal = padding_mask(sizes)  # (N, A)
         self.padding_legal.flags.writeable = False
         self._mask_cache: tuple[tuple[np.ndarray, ...], np.ndarray] | None = None
+        # Theta entries of padding indices are not parameters: they stay 0 (None: no padding).
+        keep = np.tile(self.padding_legal.T, (self.n_features, 1))
+        self._keep: np.ndarray | None = None if keep.all() else keep.astype(float)
         self.rng = learner_rng(self.seed)
         self.lambda2_eff = 0.0 if self.method == "plain" else self.lambda2
         self._theta = np.zeros((self.n_features * a, n))
@@ -321,6 +325,36 @@ class Learner:
     @property
     def omega_inv(self) -> np.ndarray:
         return self._rel.omega_inv
+
+    def set_parameters(self, theta: np.ndarray, omega: np.ndarray | None = None) -> None:
+        """Warm start: set Theta (d x N) and optionally Omega (symmetric PD, trace 1; its
+        eigenvalues are floored at `omega_floor` and renormalized). Method 'independent' keeps
+        Omega = I/N."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != self._theta.shape or not np.all(np.isfinite(theta)):
+            raise ValueError(
+                f"theta must be a finite {self._theta.shape} array, got shape {theta.shape}"
+            )
+        self._theta[...] = theta
+        if self._keep is not None:
+            self._theta *= self._keep
+        if omega is not None and self.method != "independent":
+            omega = np.asarray(omega, dtype=float)
+            n = self.n_sub_actions
+            if omega.shape != (n, n) or not np.all(np.isfinite(omega)) or not np.allclose(
+                omega, omega.T
+            ):
+                raise ValueError(f"omega must be a finite symmetric {n} x {n} matrix")
+            w, v = np.linalg.eigh(0.5 * (omega + omega.T))
+            if w.min() < -1e-12 * max(1.0, abs(w.max())):
+                raise ValueError("omega must be positive semidefinite")
+            self._rel = om.Relationship(
+                v, om.floored_weights(np.maximum(w, 0.0) / w.sum(), self.omega_floor)
+            )
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Recompute what is cached from Theta and Omega (subclasses)."""
 
     def _theta3(self) -> np.ndarray:
         return self._theta.reshape(self.n_features, self.n_indices, self.n_sub_actions)
@@ -528,12 +562,15 @@ class GTD(Learner):
                 self._theta *= self._step_scalar
         else:
             self._theta[...] = self._theta @ self._step_matrix
+            if self._keep is not None:  # mixing columns must not fill padding entries
+                self._theta *= self._keep
 
     def apply_regularizer(self, theta: np.ndarray) -> np.ndarray:
         """The regularizer part of one update applied to a given d x N Theta (no TD part)."""
         if self._step_scalar is not None:
             return theta * self._step_scalar
-        return theta @ self._step_matrix
+        out = theta @ self._step_matrix
+        return out if self._keep is None else out * self._keep
 
     def td_errors(
         self,
@@ -603,6 +640,9 @@ class GTD(Learner):
 
     def _after_load(self, state: dict[str, np.ndarray]) -> None:
         self._bind_views()
+        self._refresh_step()
+
+    def _refresh(self) -> None:
         self._refresh_step()
 
 
@@ -746,6 +786,13 @@ class LSPI(Learner):
         `policy_iterations` times. `last_report` records the objectives."""
         batch = self.check_batch(batch)
         report = FitReport()
+        with threadpool_limits(1, user_api="blas"):  # small systems: threads only contend
+            self._policy_iteration(batch, report)
+        self.last_report = report
+        self.n_fits += 1
+        return self
+
+    def _policy_iteration(self, batch: Transitions, report: FitReport) -> None:
         for _ in range(self.policy_iterations):
             old = self._theta
             objectives = self._evaluate_policy(batch)
@@ -756,9 +803,6 @@ class LSPI(Learner):
             report.theta_changes.append(change)
             if change < self.policy_tol:
                 break
-        self.last_report = report
-        self.n_fits += 1
-        return self
 
     def psi_matrices(self, batch: Transitions) -> list[np.ndarray]:
         """Psi_i (T, d): rows psi_i^t = phi_i(s_t, a_t^i) - gamma phi_i(s'_t, pi_i(s'_t)), the
@@ -796,7 +840,7 @@ class LSPI(Learner):
         for _ in range(self.alternations):
             self._theta = solve_theta_step(
                 grams, rhs, self._rel.omega_inv, self.lambda1, self.lambda2_eff,
-                decoupled=self._decoupled(),
+                decoupled=self._decoupled(), keep=self._keep,
             )
             objectives.append(objective(self._theta))
             if self.method != "mar":
@@ -864,7 +908,7 @@ class LSTDQ(LSPI):
             old = self._theta
             self._theta = solve_theta_step(
                 mats, rhs_m, self._rel.omega_inv, self.lambda1, self.lambda2_eff,
-                decoupled=self._decoupled(), symmetric=False,
+                decoupled=self._decoupled(), symmetric=False, keep=self._keep,
             )
             if self.method != "mar":
                 break
@@ -886,23 +930,36 @@ def solve_theta_step(
     lambda2: float,
     decoupled: bool = False,
     symmetric: bool = True,
+    keep: np.ndarray | None = None,
 ) -> np.ndarray:
     """Solve [blockdiag_i(blocks_i) + lambda1 I + lambda2 (Omega^-1 (x) I_d)] vec(Theta) =
     vec(rhs) for the d x N Theta (vec stacks the columns). Symmetric positive definite systems
     (LSPI, Eq. 8's Theta-step) by Cholesky (scipy.linalg.cho_factor), others by LU. `decoupled`:
-    Omega^-1 is diagonal in effect (lambda2 = 0 or Omega = I/N), so N separate d x d systems."""
+    Omega^-1 is diagonal in effect (lambda2 = 0 or Omega = I/N), so N separate d x d systems.
+    `keep` (d x N, optional): entries that are parameters; the others (padding) are fixed at 0,
+    i.e. their rows and columns are removed from the system."""
     d, n = rhs.shape
     if decoupled:
-        out = np.empty((d, n))
+        out = np.zeros((d, n))
         for i, block in enumerate(blocks):
             k = block + (lambda1 + lambda2 * omega_inv[i, i]) * np.eye(d)
-            out[:, i] = _solve(k, rhs[:, i], symmetric)
+            if keep is None:
+                out[:, i] = _solve(k, rhs[:, i], symmetric)
+            else:
+                rows = keep[:, i] > 0
+                out[rows, i] = _solve(k[np.ix_(rows, rows)], rhs[rows, i], symmetric)
         return out
     k = np.kron(lambda2 * omega_inv, np.eye(d))
     for i, block in enumerate(blocks):
         k[i * d:(i + 1) * d, i * d:(i + 1) * d] += block
     k.flat[:: d * n + 1] += lambda1
-    return _solve(k, rhs.T.reshape(-1), symmetric).reshape(n, d).T
+    b = rhs.T.reshape(-1)
+    if keep is None:
+        return _solve(k, b, symmetric).reshape(n, d).T
+    rows = keep.T.reshape(-1) > 0
+    vec = np.zeros(d * n)
+    vec[rows] = _solve(k[np.ix_(rows, rows)], b[rows], symmetric)
+    return vec.reshape(n, d).T
 
 
 def _solve(k: np.ndarray, b: np.ndarray, symmetric: bool) -> np.ndarray:

@@ -140,7 +140,7 @@ def _relationship_scaled(theta: np.ndarray, eps: float, floor: float) -> Relatio
     scale = float(np.abs(theta).max()) if theta.size else 0.0
     if scale == 0.0:
         return identity_relationship(n)
-    scaled = theta * (1.0 / scale)
+    scaled = theta / scale  # not theta * (1 / scale): 1 / scale overflows for denormals
     eps_scaled = min(eps / scale / scale, _EPS_CAP)  # inf on overflow, capped
     gram = scaled.T @ scaled
     gram.flat[:: n + 1] += eps_scaled

@@ -14,7 +14,9 @@ learners:
     epsilon: 0.1
     lambda1: 1.0e-8
     lambda2: 1.0e-8
-    batch_size: 1000
+    omega_floor: 0.01
+    batch_size: 500
+    keep_samples: true
   lstdq:
     epsilon: 0.1
     lambda1: 1.0e-4

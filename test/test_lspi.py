@@ -1,0 +1,179 @@
+"""LSPI with the relationship (Algorithm 3): the Theta-step solves Eq. 8's stationarity
+condition, the alternation never increases Eq. 8, LSTD-Q's fixed point, and real learning on
+GridWorld."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marl_ros import omega as om
+from marl_ros.experiment import evaluate_greedy, resolve_config, run_seed
+from marl_ros.features import sub_action_features
+from marl_ros.learners import Transitions, make_learner, solve_theta_step
+
+F = 5
+SIZES = (3, 3, 3)
+
+
+def random_batch(rng: np.random.Generator, t: int = 150) -> Transitions:
+    n, a = len(SIZES), max(SIZES)
+    legal = rng.random((t, n, a)) < 0.8
+    legal[:, :, 0] = True
+    return Transitions(
+        phi=rng.normal(size=(t, F)), actions=rng.integers(0, 3, (t, n)),
+        rewards=rng.normal(size=(t, n)), next_phi=rng.normal(size=(t, F)),
+        terminal=rng.random(t) < 0.1, next_legal=legal,
+    )
+
+
+def explicit_psi(batch: Transitions, theta: np.ndarray, gamma: float) -> list[np.ndarray]:
+    """Psi_i from the paper's definition with explicit phi_i(s, a) = phi(s) (x) e_a vectors."""
+    out = []
+    for i in range(len(SIZES)):
+        rows = []
+        for t in range(len(batch)):
+            q = [theta[:, i] @ sub_action_features(batch.next_phi[t], a, 3) for a in range(3)]
+            q = np.where(batch.next_legal[t, i], q, -np.inf)
+            pi = int(np.argmax(q))
+            psi = sub_action_features(batch.phi[t], batch.actions[t, i], 3)
+            if not batch.terminal[t]:
+                psi = psi - gamma * sub_action_features(batch.next_phi[t], pi, 3)
+            rows.append(psi)
+        out.append(np.array(rows))
+    return out
+
+
+def eq8_gradient(theta, psis, rewards, omega_inv, lambda1, lambda2):  # noqa: ANN001, ANN201
+    t = rewards.shape[0]
+    grad = np.zeros_like(theta)
+    for i, psi in enumerate(psis):
+        grad[:, i] = -(2.0 / t**2) * psi.T @ (rewards[:, i] - psi @ theta[:, i])
+    return grad + lambda1 * theta + lambda2 * theta @ omega_inv
+
+
+def eq8_objective(theta, psis, rewards, omega, lambda1, lambda2, eps):  # noqa: ANN001, ANN201
+    t = rewards.shape[0]
+    inv = np.linalg.inv(omega)
+    loss = sum(np.sum((rewards[:, i] - p @ theta[:, i]) ** 2) for i, p in enumerate(psis))
+    return (loss / t**2 + lambda1 / 2 * np.trace(theta @ theta.T)
+            + lambda2 / 2 * (np.trace(theta @ inv @ theta.T) + eps * np.trace(inv)))
+
+
+def test_psi_matrices_follow_the_definition() -> None:
+    rng = np.random.default_rng(20)
+    batch = random_batch(rng)
+    learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
+    theta = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta)
+    for mine, ref in zip(learner.psi_matrices(batch), explicit_psi(batch, theta, 0.9),
+                         strict=True):
+        np.testing.assert_allclose(mine, ref, atol=1e-14)
+
+
+def test_theta_step_satisfies_eq8_stationarity() -> None:
+    """For a fixed, non-diagonal Omega the Cholesky Theta-step zeroes Eq. 8's gradient."""
+    rng = np.random.default_rng(21)
+    batch = random_batch(rng)
+    theta0 = rng.normal(size=(F * 3, 3))
+    psis = explicit_psi(batch, theta0, 0.9)
+    t = len(batch)
+    a = rng.normal(size=(3, 3))
+    omega = a @ a.T + 0.1 * np.eye(3)
+    omega /= np.trace(omega)
+    omega_inv = np.linalg.inv(omega)
+    lambda1, lambda2 = 1e-3, 5e-3
+    grams = [2.0 / t**2 * p.T @ p for p in psis]
+    rhs = np.stack([2.0 / t**2 * p.T @ batch.rewards[:, i] for i, p in enumerate(psis)], axis=1)
+    theta = solve_theta_step(grams, rhs, omega_inv, lambda1, lambda2)
+    grad = eq8_gradient(theta, psis, batch.rewards, omega_inv, lambda1, lambda2)
+    assert np.linalg.norm(grad) < 1e-12 * np.linalg.norm(rhs) + 1e-15
+    # and it is the minimizer: any perturbation raises the objective
+    base = eq8_objective(theta, psis, batch.rewards, omega, lambda1, lambda2, 0.0)
+    for _ in range(20):
+        other = theta + 1e-3 * rng.normal(size=theta.shape)
+        assert eq8_objective(other, psis, batch.rewards, omega, lambda1, lambda2, 0.0) > base
+
+
+def test_alternation_never_increases_the_objective_and_reports_eq8() -> None:
+    rng = np.random.default_rng(22)
+    batch = random_batch(rng, 200)
+    lambda1, lambda2 = 1e-4, 2e-2
+    learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=lambda1, lambda2=lambda2,
+                           policy_iterations=1, alternations=40, alternation_tol=0.0,
+                           omega_eps=1e-6)
+    theta0 = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta0)
+    learner.fit(batch)
+    objectives = np.array(learner.last_report.objectives[0])
+    assert len(objectives) == 1 + 2 * 40
+    assert np.all(np.diff(objectives) <= 1e-12 * np.abs(objectives[:-1]))
+    assert objectives[-1] < (1 - 1e-3) * objectives[1]  # the Omega-steps did something
+    assert not np.allclose(learner.omega, np.eye(3) / 3)
+    # the reported value is Eq. 8 (eps-smoothed) at the final Theta and Omega, under the policy
+    # that was evaluated (greedy in the starting Theta)
+    psis = explicit_psi(batch, theta0, 0.9)
+    expected = eq8_objective(learner.theta, psis, batch.rewards, learner.omega, lambda1, lambda2,
+                             1e-6)
+    assert abs(objectives[-1] - expected) < 1e-10 * abs(expected)
+
+
+def test_policy_iteration_stops_when_theta_settles() -> None:
+    rng = np.random.default_rng(23)
+    learner = make_learner("lspi", "independent", F, SIZES, 0.9, lambda1=1e-3,
+                           policy_iterations=30, policy_tol=1e-9)
+    learner.fit(random_batch(rng))
+    changes = learner.last_report.theta_changes
+    assert changes[-1] < 1e-9 or len(changes) == 30
+    assert np.all(np.isfinite(learner.theta))
+
+
+def test_lstdq_reaches_its_regularized_fixed_point() -> None:
+    rng = np.random.default_rng(24)
+    batch = random_batch(rng)
+    lambda1, lambda2 = 1e-2, 1e-2
+    learner = make_learner("lstdq", "independent", F, SIZES, 0.9, lambda1=lambda1,
+                           lambda2=lambda2, policy_iterations=1)
+    theta0 = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta0)
+    learner.fit(batch)
+    t = len(batch)
+    for i, psi in enumerate(explicit_psi(batch, theta0, 0.9)):
+        phi_i = np.array([sub_action_features(batch.phi[k], batch.actions[k, i], 3)
+                          for k in range(t)])
+        a_mat, b = phi_i.T @ psi / t, phi_i.T @ batch.rewards[:, i] / t
+        theta_i = learner.theta[:, i]
+        resid = a_mat @ theta_i + (lambda1 + lambda2 * 3) * theta_i - b
+        assert np.linalg.norm(resid) < 1e-10 * np.linalg.norm(b)
+
+
+def test_relationship_helpers_agree_with_the_objective() -> None:
+    rng = np.random.default_rng(25)
+    theta = rng.normal(size=(8, 3))
+    rel = om.relationship(theta, eps=1e-4)
+    inv = np.linalg.inv(rel.omega)
+    expected = 0.5 * 0.1 * np.trace(theta @ theta.T) + 0.5 * 0.2 * (
+        np.trace(theta @ inv @ theta.T) + 1e-4 * np.trace(inv))
+    assert abs(om.regularizer_objective(theta, rel, 0.1, 0.2, 1e-4) - expected) < 1e-10
+
+
+@pytest.mark.parametrize("method", ["mar", "independent"])
+def test_gridworld_lspi_greedy_policy_reaches_the_goal(method: str) -> None:
+    """Real learning with the shipped GridWorld config: after 4000 samples the greedy policy
+    reaches the goal within 30 steps (optimal: 10; a random policy needs ~530 on average) in
+    at least 4 of 5 seeds."""
+    cfg = resolve_config("gridworld", "lspi",
+                         run={"steps": 4000, "eval_every": 4000, "eval_episodes": 1})
+    reached = 0
+    for seed in range(5):
+        run = run_seed(cfg, method, seed)
+        ret, length = evaluate_greedy(run.theta, "gridworld", seed=seed, episodes=3,
+                                      max_steps=30, features=_gridworld_features())
+        reached += length < 30 and ret > 0.9
+    assert reached >= 4
+
+
+def _gridworld_features():  # noqa: ANN202
+    from marl_ros.features import make_features
+
+    return make_features("gridworld")
