@@ -256,10 +256,12 @@ def run_seed(
     method: str,
     seed: int,
     progress: Callable[[int], None] | None = None,
+    on_step: Callable[[int, Any], None] | None = None,
 ) -> SeedRun:
     """Train one agent for `cfg["steps"]` steps with run seed `seed` and evaluate it greedily at
     every evaluation point. Training follows the seeding protocol of `marl_ros.agent` exactly
-    (what the ROS learner and sim nodes reproduce); evaluation does not affect it."""
+    (what the ROS learner and sim nodes reproduce); evaluation does not affect it. `on_step`, if
+    given, sees every training step as (step, StepResult), e.g. to record the states visited."""
     env = make_env(cfg)
     eval_env = make_env(cfg)
     agent = build_agent(cfg, method, seed, env)
@@ -287,6 +289,8 @@ def run_seed(
     actions = agent.begin_episode(env.reset(seed=int(seed)), env.valid_mask())
     for step in range(1, total + 1):
         result = env.step(actions.tolist())
+        if on_step is not None:
+            on_step(step, result)
         actions = agent.step(result.rewards, result.state, result.terminal, result.truncated,
                              env.valid_mask())
         if actions is None:
