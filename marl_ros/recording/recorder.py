@@ -5,11 +5,21 @@
     recorder -o run --bag --regex '/sim/.*'     # a rosbag2 bag folder (metadata.yaml + run_0.mcap)
     recorder -o run.mcap --ros-args -p max_chunk_age:=0.5
 
-Every option is also a declared ROS parameter (same name, `-` -> `_`). Messages are written as
-the serialized CDR bytes received (raw subscriptions: never decoded); log_time is the DDS receive
-time. See `mcap_io` for the file layout and what survives a crash. SIGINT/SIGTERM finish the file;
-a write error (disk full, file-size limit) stops the recorder at once with the count of messages
-that reached the disk, and a non-zero exit status.
+Every option is also a declared ROS parameter (same name with `_`). Messages are written as the
+serialized CDR bytes received (raw subscriptions: never decoded, never re-encoded); log_time (and
+publish_time) is the receive time, taken in the subscription callback as rosbag2 does. See
+`mcap_io` for the file layout and what survives a crash.
+
+Topics are found by looking at the ROS graph every `discovery_period`; a topic is subscribed to
+once it has a publisher, with the QoS all its publishers can serve (reliable / transient-local
+only if every publisher offers it). A topic named in `--topics` that belongs to the marl_ros
+contract (`marl_ros.interface`: observation, command, omega, ...) is subscribed to at once with
+the contract's type and QoS, before any publisher exists, so a run started after the recorder is
+recorded from its first message.
+
+SIGINT/SIGTERM finish the file (exit 0). A write error (disk full, quota, file-size limit) stops
+the recorder at once with a message giving the number of messages that reached the disk in
+complete chunks, and exit status 1; the file is then repairable (`marl-ros inspect --repair`).
 """
 
 from __future__ import annotations
@@ -18,215 +28,198 @@ import argparse
 import re
 import signal
 import sys
-import threading
 import time
 from typing import Any
 
+from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE
 
 NODE_NAME = "recorder"
 
-
-class WriteFailed(RuntimeError):
-    """The output refused data (disk full, quota, file-size limit, I/O error)."""
-
-
-def _parameters() -> list[tuple[str, Any, str, tuple[float, float] | None]]:
-    """(name, default, description, numeric range) of every recorder parameter."""
-    return [
-        ("output", "", "output .mcap file, or bag folder with `bag`", None),
-        ("bag", False, "write a rosbag2 bag folder (metadata.yaml beside NAME_0.mcap)", None),
-        ("overwrite", False, "replace an existing output instead of refusing", None),
-        ("topics", [], "record exactly these topics (with `regex`: either matches)", None),
-        ("regex", "", "record topics whose full name matches this regular expression", None),
-        ("exclude_regex", "", "never record topics matching this regular expression", None),
-        ("include_hidden_topics", False, "also record hidden topics (a `_` name segment)", None),
-        ("chunk_size", DEFAULT_CHUNK_SIZE, "bytes per MCAP chunk before it is closed and written",
-         (1024, 1 << 30)),
-        ("max_chunk_age", DEFAULT_MAX_CHUNK_AGE,
-         "seconds after which an open chunk is closed and written (bounds loss on SIGKILL)",
-         (0.01, 3600.0)),
-        ("discovery_period", 0.1, "seconds between looks at the ROS graph for new topics",
-         (0.01, 60.0)),
-        ("queue_depth", 1000, "subscription history depth per topic (absorbs bursts)",
-         (1, 1_000_000)),
-    ]
+RECORDER_PARAMS = (
+    NodeParam("output", str, "", "output .mcap file, or bag folder with bag:=true"),
+    NodeParam("bag", bool, False, "write a rosbag2 bag folder (metadata.yaml beside "
+              "NAME_0.mcap)"),
+    NodeParam("overwrite", bool, False, "replace an existing output instead of refusing"),
+    NodeParam("topics", list, [""], "record exactly these topics ('' entries are ignored; with "
+              "regex, a topic matching either is recorded; neither: all topics)"),
+    NodeParam("regex", str, "", "record topics whose full name matches this regular expression"),
+    NodeParam("exclude_regex", str, "", "never record topics matching this regular expression"),
+    NodeParam("include_hidden_topics", bool, False, "also record hidden topics (a name segment "
+              "starting with '_')"),
+    NodeParam("chunk_size", int, DEFAULT_CHUNK_SIZE, "bytes of messages per MCAP chunk; a full "
+              "chunk is compressed and written", 1024, 1 << 30),
+    NodeParam("max_chunk_age", float, DEFAULT_MAX_CHUNK_AGE, "seconds after which an open chunk "
+              "is written even if not full (bounds what SIGKILL can lose)", 0.01, 3600.0),
+    NodeParam("discovery_period", float, 0.1, "seconds between looks at the ROS graph for new "
+              "topics", 0.01, 60.0),
+    NodeParam("queue_depth", int, 1000, "subscription history depth per topic (absorbs bursts)",
+              1, 1_000_000),
+)
 
 
-def _descriptor(default: Any, description: str, bounds: tuple[float, float] | None) -> Any:
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+class Recorder(ManagedNode):
+    """Subscribes (raw) to the selected topics as they appear and writes them to MCAP."""
 
-    descriptor = ParameterDescriptor(description=description)
-    if bounds is not None and isinstance(default, int) and not isinstance(default, bool):
-        descriptor.integer_range = [IntegerRange(from_value=int(bounds[0]),
-                                                 to_value=int(bounds[1]), step=1)]
-    elif bounds is not None and isinstance(default, float):
-        descriptor.floating_point_range = [FloatingPointRange(from_value=bounds[0],
-                                                              to_value=bounds[1], step=0.0)]
-    return descriptor
+    def __init__(self, **kwargs: Any) -> None:
+        from marl_ros.recording.mcap_io import RecordingWriter
 
-
-def declare_parameters(
-    node: Any, table: list[tuple[str, Any, str, tuple[float, float] | None]]
-) -> dict[str, Any]:
-    """Declare `(name, default, description, range)` parameters with descriptors; their values.
-
-    A list default is declared as a string array without a value (an empty list would be
-    typed as a byte array), read back as `[]` when nobody set it.
-    """
-    from rclpy.parameter import Parameter
-
-    values = {}
-    for name, default, description, bounds in table:
-        descriptor = _descriptor(default, description, bounds)
-        if isinstance(default, list):
-            node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
-            values[name] = list(node.get_parameter_or(
-                name, Parameter(name, Parameter.Type.STRING_ARRAY, [])).value or [])
-        else:
-            values[name] = node.declare_parameter(name, default, descriptor).value
-    return values
-
-
-def _make_node_class() -> type:
-    from rclpy.node import Node
-
-    from marl_ros.recording.mcap_io import RecordingWriter
-    from marl_ros.recording.msgdefs import message_class
-    from marl_ros.recording.qos import profile_to_dict, request_for_offers
-
-    class Recorder(Node):
-        """Subscribes (raw) to the selected topics as they appear and writes them to MCAP."""
-
-        def __init__(self, **kwargs: Any) -> None:
-            super().__init__(NODE_NAME, **kwargs)
-            p = declare_parameters(self, _parameters())
-            if not p["output"]:
-                raise ValueError("parameter 'output' is required (-o FILE)")
-            self._topics = {self._resolve(t) for t in p["topics"] if t}
-            self._regex = self._compile("regex", p["regex"])
-            self._exclude = self._compile("exclude_regex", p["exclude_regex"])
-            self._hidden = p["include_hidden_topics"]
-            self._depth = p["queue_depth"]
-            self._chunks = 0
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare(self, RECORDER_PARAMS)
+        if not p["output"]:
+            raise ParameterError("parameter 'output' is required (-o FILE)")
+        self._topics = {self.resolve_topic_name(t) for t in p["topics"] if t}
+        self._regex = _compile("regex", p["regex"])
+        self._exclude = _compile("exclude_regex", p["exclude_regex"])
+        self._hidden = p["include_hidden_topics"]
+        self._depth = p["queue_depth"]
+        self._chunks = 0
+        try:
             self.writer = RecordingWriter(
                 p["output"], bag=p["bag"], overwrite=p["overwrite"],
                 chunk_size=p["chunk_size"], max_chunk_age=p["max_chunk_age"],
                 on_chunk=self._chunk_written,
             )
-            self.output = str(self.writer.bag_dir or self.writer.path)
-            self._recorded: dict[str, Any] = {}
-            self._skipped: set[str] = set()
-            self.received = 0
-            self.failure: OSError | None = None
-            self.get_logger().info(f"Recording to '{self.output}'")
-            self._discover()
-            self.create_timer(p["discovery_period"], self._discover)
-            self.create_timer(min(0.1, p["max_chunk_age"] / 4), self._flush_if_due)
+        except FileExistsError:
+            raise ParameterError(f"'{p['output']}' already exists (overwrite:=true / "
+                                 "--overwrite replaces it)") from None
+        except OSError as err:
+            raise ParameterError(f"cannot write '{err.filename or p['output']}': "
+                                 f"{err.strerror or err}") from None
+        self.output = str(self.writer.bag_dir or self.writer.path)
+        self._recorded: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self.received = 0
+        self.failure: OSError | None = None
+        self.get_logger().info(f"Recording to '{self.output}'")
+        self._subscribe_contract_topics()
+        self._discover()
+        self.create_timer(p["discovery_period"], self._discover)
+        self.create_timer(min(0.1, p["max_chunk_age"] / 4), self._flush_if_due)
 
-        def _resolve(self, topic: str) -> str:
-            return self.resolve_topic_name(topic)
+    # ----- which topics ---------------------------------------------------------------------
 
-        @staticmethod
-        def _compile(name: str, pattern: str) -> re.Pattern[str] | None:
-            try:
-                return re.compile(pattern) if pattern else None
-            except re.error as err:
-                raise ValueError(f"parameter '{name}' is not a valid regular expression: "
-                                 f"{err}") from None
+    def _wanted(self, topic: str) -> bool:
+        if self._exclude is not None and self._exclude.fullmatch(topic):
+            return False
+        if not self._hidden and any(s.startswith("_") for s in topic.split("/")):
+            return False
+        if not self._topics and self._regex is None:
+            return True
+        return topic in self._topics or bool(self._regex and self._regex.fullmatch(topic))
 
-        def _wanted(self, topic: str) -> bool:
-            if self._exclude is not None and self._exclude.fullmatch(topic):
-                return False
-            if not self._hidden and any(s.startswith("_") for s in topic.split("/")):
-                return False
-            if not self._topics and self._regex is None:
-                return True
-            return topic in self._topics or bool(self._regex and self._regex.fullmatch(topic))
+    def _subscribe_contract_topics(self) -> None:
+        from marl_ros import interface
+        from marl_ros.recording.qos import profile_to_dict
 
-        def _discover(self) -> None:
-            for topic, types in self.get_topic_names_and_types():
-                if topic in self._recorded or topic in self._skipped:
-                    continue
-                if not self._wanted(topic):
-                    continue
-                if len(types) != 1:
-                    self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
-                    continue
-                offers = self.get_publishers_info_by_topic(topic)
-                if not offers:
-                    continue  # wait for a publisher: its QoS decides what we can request
-                self._subscribe(topic, types[0], offers)
+        for topic in sorted(self._topics):
+            spec = interface.topic_spec(topic)
+            if spec is not None and self._wanted(topic):
+                self._subscribe(topic, spec.type_name, [profile_to_dict(spec.qos)], "")
 
-        def _skip(self, topic: str, why: str) -> None:
-            self._skipped.add(topic)
-            self.get_logger().warning(f"Not recording '{topic}': {why}")
+    def _discover(self) -> None:
+        from marl_ros.recording.qos import profile_to_dict
 
-        def _subscribe(self, topic: str, type_name: str, offers: list[Any]) -> None:
-            try:
-                msg_class = message_class(type_name)
-            except LookupError as err:
-                self._skip(topic, str(err))
-                return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped or not self._wanted(topic):
+                continue
+            if len(types) != 1:
+                self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
+                continue
+            offers = self.get_publishers_info_by_topic(topic)
+            if not offers:
+                continue  # wait for a publisher: its QoS decides what we can ask for
             profiles = [profile_to_dict(info.qos_profile) for info in offers]
-            type_hash = str(offers[0].topic_type_hash or "")
-            channel = self.writer.add_topic(topic, type_name, profiles, type_hash)
-            qos = request_for_offers(profiles, self._depth)
-            self._recorded[topic] = self.create_subscription(
-                msg_class, topic, self._callback(channel), qos, raw=True
-            )
-            self.get_logger().info(f"Subscribed to topic '{topic}' ({type_name})")
+            self._subscribe(topic, types[0], profiles, str(offers[0].topic_type_hash or ""))
 
-        def _callback(self, channel_id: int) -> Any:
-            write = self.writer.write
-            now = time.time_ns
+    def _skip(self, topic: str, why: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warning(f"Not recording '{topic}': {why}")
 
-            def on_message(data: bytes, info: dict[str, Any]) -> None:
-                self.received += 1
-                try:
-                    write(channel_id, info["received_timestamp"] or now(), data,
-                          info["source_timestamp"], info["publication_sequence_number"] or 0)
-                except OSError as err:
-                    self._fail(err)
+    def _subscribe(self, topic: str, type_name: str, offers: list[dict[str, Any]],
+                   type_hash: str) -> None:
+        from marl_ros.recording.msgdefs import message_class
+        from marl_ros.recording.qos import request_for_offers
 
-            return on_message
+        try:
+            msg_class = message_class(type_name)
+        except LookupError as err:
+            self._skip(topic, str(err))
+            return
+        channel = self.writer.add_topic(topic, type_name, offers, type_hash)
+        self._recorded[topic] = self.create_subscription(
+            msg_class, topic, self._callback(channel), request_for_offers(offers, self._depth),
+            raw=True,
+        )
+        self.get_logger().info(f"Subscribed to topic '{topic}' ({type_name})")
 
-        def _flush_if_due(self) -> None:
+    # ----- writing ----------------------------------------------------------------------------
+
+    def _callback(self, channel_id: int) -> Any:
+        write = self.writer.write
+        now = time.time_ns
+
+        # Receive time taken here (rosbag2 does the same); the rclpy EventsExecutor, several
+        # times faster than the SingleThreadedExecutor, does not deliver message info.
+        def on_message(data: bytes) -> None:
+            self.received += 1
+            if self.failure is not None:
+                return
             try:
-                self.writer.flush_if_due()
+                write(channel_id, now(), data)
             except OSError as err:
                 self._fail(err)
 
-        def _chunk_written(self, written: int) -> None:
-            self._chunks += 1
-            self.get_logger().debug(f"chunk {self._chunks} written: {written} messages on disk")
+        return on_message
 
-        def _fail(self, err: OSError) -> None:
-            self.failure = err
-            raise WriteFailed(str(err))
+    def _flush_if_due(self) -> None:
+        if self.failure is not None:
+            return
+        try:
+            self.writer.flush_if_due()
+        except OSError as err:
+            self._fail(err)
 
-        def finish(self) -> None:
-            """Close the file properly (what SIGINT/SIGTERM lead to)."""
+    def _chunk_written(self, written: int) -> None:
+        self._chunks += 1
+        self.get_logger().debug(f"chunk {self._chunks} written: {written} messages on disk")
+
+    def _fail(self, err: OSError) -> None:
+        self.failure = err
+        self.exit_code = 1
+        self.stop("write failed")
+
+    def finish(self) -> None:
+        """Close the file properly (after SIGINT/SIGTERM), or report a write failure."""
+        if self.failure is None:
             try:
                 self.writer.close()
             except OSError as err:
-                self.failure = self.failure or err
-                return
-            topics = len(self.writer.topics)
-            self.get_logger().info(
-                f"Recorded {self.writer.written} messages on {topics} topics to '{self.output}'")
+                self._fail(err)
+        if self.failure is not None:
+            err = self.failure
+            lost = self.received - self.writer.written
+            self.get_logger().error(
+                f"cannot write '{self.output}': {err.strerror or err}; stopped with "
+                f"{self.writer.written} messages in complete chunks on disk and {lost} received "
+                f"messages not written; `marl-ros inspect --repair {self.writer.path}` "
+                f"completes the file")
+            self.writer._abandon()
+            return
+        self.get_logger().info(
+            f"Recorded {self.writer.written} messages on {len(self.writer.topics)} topics to "
+            f"'{self.output}'")
 
-    return Recorder
+
+def _compile(name: str, pattern: str) -> re.Pattern[str] | None:
+    try:
+        return re.compile(pattern) if pattern else None
+    except re.error as err:
+        raise ParameterError(f"parameter '{name}' is not a valid regular expression: "
+                             f"{err}") from None
 
 
-def build_arg_parser(prog: str = NODE_NAME) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description="Record ROS 2 topics (raw CDR) to MCAP, like `ros2 bag record -s mcap`. "
-        "ROS arguments (--ros-args ...) are passed to the node.",
-    )
-    add_arguments(parser)
-    return parser
+# ----- command line --------------------------------------------------------------------------
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -247,78 +240,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queue-depth", type=int)
 
 
-def _overrides(args: argparse.Namespace) -> list[Any]:
+def parameter_overrides(args: argparse.Namespace, specs: tuple[NodeParam, ...]) -> list[Any]:
+    """ROS parameters for the options given on the command line (the others keep the
+    parameters' values from --ros-args or their defaults)."""
     from rclpy.parameter import Parameter
 
     out = []
-    for name, default, _, _ in _parameters():
-        value = getattr(args, name, None)
+    for spec in specs:
+        value = getattr(args, spec.name, None)
         if value is None:
             continue
-        if isinstance(default, list):
-            out.append(Parameter(name, Parameter.Type.STRING_ARRAY, list(value)))
+        if spec.kind is list:
+            out.append(Parameter(spec.name, Parameter.Type.STRING_ARRAY, list(value)))
         else:
-            out.append(Parameter(name, value=type(default)(value)))
+            out.append(Parameter(spec.name, value=spec.kind(value)))
     return out
 
 
 def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
-    """Create the node, record until SIGINT/SIGTERM or a write error; the exit status."""
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    # SIGINT/SIGTERM only raise a flag that the spin loop checks between callbacks, so a signal
-    # never lands in the middle of writing a record and the context is still up to log the end.
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    # A file-size limit must surface as an OSError (EFBIG) we report, not kill the process.
-    previous[signal.SIGXFSZ] = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    """Record until SIGINT/SIGTERM or a write error; the exit status."""
+    # A file-size limit must surface as an OSError (EFBIG) that we report, not kill us.
+    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
-        try:
-            node = _make_node_class()(parameter_overrides=_overrides(args))
-        except (ParameterException, ValueError) as err:
-            print(f"{NODE_NAME}: error: {err}", file=sys.stderr)
-            return 2
-        except FileExistsError as err:
-            print(f"{NODE_NAME}: error: '{err.filename or args.output}' already exists "
-                  f"(--overwrite replaces it)", file=sys.stderr)
-            return 1
-        except OSError as err:
-            target = err.filename or getattr(args, "output", "")
-            print(f"{NODE_NAME}: error: cannot write '{target}': {err.strerror or err}",
-                  file=sys.stderr)
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.1)
-        except WriteFailed:
-            pass
-        if node.failure is None:
-            node.finish()
-        if node.failure is not None:
-            err = node.failure
-            lost = node.received - node.writer.written
-            node.get_logger().error(
-                f"cannot write '{node.output}': {err.strerror or err}; stopped with "
-                f"{node.writer.written} messages in complete chunks on disk and {lost} received "
-                f"messages not written; `marl-ros inspect --repair {node.writer.path}` "
-                f"completes the file")
-            node.writer._abandon()
-            return 1
-        return 0
+        overrides = parameter_overrides(args, RECORDER_PARAMS)
+        return run_node(lambda: Recorder(parameter_overrides=overrides), ros_args, NODE_NAME)
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signal.signal(signal.SIGXFSZ, previous)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -326,7 +273,11 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
-    args = build_arg_parser().parse_args(remove_ros_args(full)[1:])
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME, description="Record ROS 2 topics (raw CDR) to MCAP, like `ros2 bag "
+        "record -s mcap`. ROS arguments (--ros-args ...) go to the node.")
+    add_arguments(parser)
+    args = parser.parse_args(remove_ros_args(full)[1:])
     return run(args, full)
 
 

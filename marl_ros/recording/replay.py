@@ -3,13 +3,14 @@
     replay run.mcap                              # recorded timing
     marl-ros replay run.mcap --rate 10 --topics /sim/observation
     marl-ros replay run --start-offset 5 --loop  # a bag folder, from 5 s in, over and over
-    marl-ros replay run.mcap --fast -w 1         # as fast as subscribers take them
+    marl-ros replay run.mcap --fast -w 1         # once subscribed, as fast as possible
 
 The recorded CDR bytes are published unchanged (raw publish) on their topics with the recorded
 QoS (`qos.offer_for_replay`), in log-time order, message k at `(t_k - t_first) / rate` after the
-start. `--fast` drops the timing but keeps order, and waits for reliable subscribers to
-acknowledge each batch so that nothing is overwritten. Every option is also a declared ROS
-parameter (same name with `_`).
+start. `--fast` drops the timing and publishes as fast as it can, in order (like any fast
+publisher it can overrun a subscriber whose queue is shallower than the burst). At the end it
+waits until reliable subscribers have acknowledged everything. Every option is also a declared
+ROS parameter (same name with `_`).
 """
 
 from __future__ import annotations
@@ -21,23 +22,27 @@ import threading
 import time
 from typing import Any
 
+from marl_ros.node_common import NodeParam, declare
+from marl_ros.recording.recorder import parameter_overrides
+
 NODE_NAME = "replay"
 
 
-def _parameters() -> list[tuple[str, Any, str, tuple[float, float] | None]]:
-    return [
-        ("file", "", "the recording: an .mcap file or a rosbag2 bag folder", None),
-        ("rate", 1.0, "playback speed factor (2.0 plays twice as fast)", (0.001, 1000.0)),
-        ("start_offset", 0.0, "seconds into the recording to start from", (0.0, 1e9)),
-        ("topics", [], "replay only these topics (default: all recorded topics)", None),
-        ("loop", False, "start again at the end, until interrupted", None),
-        ("fast", False, "ignore the recorded timing: publish as fast as subscribers take it",
-         None),
-        ("wait_matching_subscriptions", 0,
-         "before publishing, wait until every topic has this many subscriptions", (0, 10000)),
-        ("wait_timeout", 10.0, "seconds to wait for those subscriptions", (0.0, 3600.0)),
-        ("queue_depth", 1000, "publisher history depth per topic", (1, 1_000_000)),
-    ]
+REPLAY_PARAMS = (
+    NodeParam("file", str, "", "the recording: an .mcap file or a rosbag2 bag folder"),
+    NodeParam("rate", float, 1.0, "playback speed factor (2.0 plays twice as fast)", 0.001,
+              1000.0),
+    NodeParam("start_offset", float, 0.0, "seconds into the recording to start from", 0.0),
+    NodeParam("topics", list, [""], "replay only these topics ('' entries are ignored; none: "
+              "every recorded topic)"),
+    NodeParam("loop", bool, False, "start again at the end, until interrupted"),
+    NodeParam("fast", bool, False, "ignore the recorded timing: publish as fast as possible"),
+    NodeParam("wait_matching_subscriptions", int, 0, "before publishing, wait until every topic "
+              "has this many subscriptions", 0, 10000),
+    NodeParam("wait_timeout", float, 10.0, "seconds to wait for those subscriptions", 0.0,
+              3600.0),
+    NodeParam("queue_depth", int, 1000, "publisher history depth per topic", 1, 1_000_000),
+)
 
 
 def _make_node_class() -> type:
@@ -48,19 +53,18 @@ def _make_node_class() -> type:
     from marl_ros.recording.mcap_io import RecordingError, open_recording
     from marl_ros.recording.msgdefs import message_class
     from marl_ros.recording.qos import offer_for_replay
-    from marl_ros.recording.recorder import declare_parameters
 
     class Replay(Node):
         """Publishes a recording's raw messages on their topics with their recorded timing."""
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
-            self.p = declare_parameters(self, _parameters())
+            self.p = declare(self, REPLAY_PARAMS)
             if not self.p["file"]:
                 raise ValueError("parameter 'file' is required (the recording to replay)")
             self.recording = open_recording(self.p["file"])
             recorded = self.recording.topics
-            wanted = list(self.p["topics"]) or sorted(recorded)
+            wanted = [t for t in self.p["topics"] if t] or sorted(recorded)
             missing = [t for t in wanted if t not in recorded]
             if missing:
                 raise RecordingError(
@@ -69,6 +73,8 @@ def _make_node_class() -> type:
             self.publishers_by_topic: dict[str, Any] = {}
             for topic in wanted:
                 info = recorded[topic]
+                if info.count == 0:
+                    continue  # nothing to publish: no publisher to wait for either
                 try:
                     msg_class = message_class(info.type)
                 except LookupError as err:
@@ -91,7 +97,8 @@ def _make_node_class() -> type:
                 if time.monotonic() > deadline:
                     self.get_logger().warning(
                         f"Publishing anyway: after {self.p['wait_timeout']:.1f} s, "
-                        f"{', '.join(short)} have fewer than {needed} subscriptions")
+                        f"{', '.join(short)} {'has' if len(short) == 1 else 'have'} fewer "
+                        f"than {needed} subscriptions")
                     return
                 time.sleep(0.01)
 
@@ -103,7 +110,6 @@ def _make_node_class() -> type:
         def play(self, stop: threading.Event) -> None:
             rate, fast = self.p["rate"], self.p["fast"]
             start = self.recording.start_ns + int(self.p["start_offset"] * 1e9)
-            batch = max(1, self.p["queue_depth"] // 2)
             topics = list(self.publishers_by_topic)
             while not stop.is_set():
                 first = None
@@ -120,8 +126,6 @@ def _make_node_class() -> type:
                         return
                     self.publishers_by_topic[msg.topic].publish(msg.data)
                     self.published += 1
-                    if fast and self.published % batch == 0:
-                        self._acknowledged()
                 if not self.p["loop"] or first is None:
                     break
             self._acknowledged()
@@ -138,26 +142,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-l", "--loop", action="store_true", default=None,
                         help="play again from the start at the end")
     parser.add_argument("--fast", action="store_true", default=None,
-                        help="no recorded timing: as fast as reliable subscribers take it")
+                        help="no recorded timing: publish as fast as possible")
     parser.add_argument("-w", "--wait-matching-subscriptions", type=int, metavar="N",
                         help="first wait until every topic has N subscriptions")
     parser.add_argument("--wait-timeout", type=float, metavar="SECONDS")
     parser.add_argument("--queue-depth", type=int)
-
-
-def _overrides(args: argparse.Namespace) -> list[Any]:
-    from rclpy.parameter import Parameter
-
-    out = []
-    for name, default, _, _ in _parameters():
-        value = getattr(args, name, None)
-        if value is None:
-            continue
-        if isinstance(default, list):
-            out.append(Parameter(name, Parameter.Type.STRING_ARRAY, list(value)))
-        else:
-            out.append(Parameter(name, value=type(default)(value)))
-    return out
 
 
 def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
@@ -175,7 +164,8 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     node = None
     try:
         try:
-            node = _make_node_class()(parameter_overrides=_overrides(args))
+            overrides = parameter_overrides(args, REPLAY_PARAMS)
+            node = _make_node_class()(parameter_overrides=overrides)
         except (ParameterException, ValueError) as err:
             raise UserError(str(err)) from None
         node.wait_for_subscriptions(stop)

@@ -1,0 +1,251 @@
+"""The recorder and replay as users run them: separate processes on a private ROS graph, real
+DDS, real files read back with the `mcap` reader and mcap-ros2-support's decoder. Publishers are
+`marl_ros.recording.pattern` processes, whose message k has values computed from k."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+
+from marl_ros import procs
+from marl_ros.procs import DomainLease, python_cmd, spawn, stop, wait_for
+from marl_ros.recording.mcap_io import RecordingError, open_recording, repair
+from marl_ros.recording.pattern import pattern_values
+
+PATTERN = "marl_ros.recording.pattern"
+RECORDER = "marl_ros.recording.recorder"
+REPLAY = "marl_ros.recording.replay"
+OURS = {  # topic -> type of the pattern publishers below
+    "/counter": "std_msgs/msg/Int64",
+    "/pose": "geometry_msgs/msg/PoseStamped",
+    "/array": "std_msgs/msg/Float64MultiArray",
+    "/late/twist": "geometry_msgs/msg/Twist",
+}
+COUNT = 150
+
+
+class Processes:
+    """Children started by a test, each logging to a file; all stopped at the end."""
+
+    def __init__(self, env: dict[str, str], logs: Path) -> None:
+        self.env = dict(env, ROS_LOG_DIR=str(logs / "ros_log"))
+        self.logs = logs
+        self.started: list[tuple[subprocess.Popen[str], Path]] = []
+
+    def start(self, module: str, *args: str, name: str, shell_prefix: str = "") -> \
+            subprocess.Popen[str]:
+        log = self.logs / f"{name}.log"
+        handle = open(log, "w")  # noqa: SIM115 - closed when the child is reaped below
+        cmd = python_cmd(module, *args)
+        if shell_prefix:
+            cmd = ["bash", "-c", f"{shell_prefix}; exec {subprocess.list2cmdline(cmd)}"]
+        proc = spawn(cmd, env=self.env, stdout=handle.fileno(), stderr=subprocess.STDOUT)
+        handle.close()
+        self.started.append((proc, log))
+        return proc
+
+    def log(self, proc: subprocess.Popen[str]) -> str:
+        return next(log for p, log in self.started if p is proc).read_text()
+
+    def finish(self, proc: subprocess.Popen[str], timeout: float = 30.0) -> int:
+        """Wait (bounded) for a child that ends by itself."""
+        try:
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            stop(proc)
+            raise AssertionError(f"{proc.args} did not finish in {timeout} s:\n"
+                                 f"{self.log(proc)}") from None
+
+    def stop_all(self) -> None:
+        for proc, _ in self.started:
+            stop(proc, timeout=10.0)
+
+
+@pytest.fixture
+def children(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Processes]:
+    procs_ = Processes(ros_env, tmp_path)
+    try:
+        yield procs_
+    finally:
+        procs_.stop_all()
+
+
+def _pattern(children: Processes, name: str, topics: list[str], *extra: str) -> \
+        subprocess.Popen[str]:
+    args = [a for t in topics for a in ("--topic", f"{t}:{OURS[t]}")]
+    return children.start(PATTERN, *args, "--count", str(COUNT), "--rate", "300",
+                          "--wait-subscribers", "1", "--node-name", name, *extra, name=name)
+
+
+def _subscribed(children: Processes, recorder: subprocess.Popen[str], topics: list[str]) -> bool:
+    text = children.log(recorder)
+    return all(f"Subscribed to topic '{t}'" in text for t in topics)
+
+
+def _decoded(path: Path) -> dict[str, list[tuple[str, object, bytes]]]:
+    """Per topic: (type, decoded message, raw bytes) in log-time order, via mcap-ros2-support."""
+    out: dict[str, list[tuple[str, object, bytes]]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages(
+                log_time_order=True):
+            out.setdefault(channel.topic, []).append((schema.name, decoded, message.data))
+    return out
+
+
+def _plain(msg: object) -> object:
+    if hasattr(msg, "__slots__"):
+        return {name: _plain(getattr(msg, name)) for name in msg.__slots__}
+    if isinstance(msg, list | tuple):
+        return [_plain(v) for v in msg]
+    return msg
+
+
+@pytest.fixture(scope="module")
+def recorded_bag(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, str]]:
+    """A bag folder recorded from pattern publishers, one topic appearing only later; the
+    recorder stopped with SIGTERM. Yields (bag folder, recorder log)."""
+    tmp = tmp_path_factory.mktemp("bag")
+    with DomainLease() as lease:
+        children = Processes(lease.env, tmp)
+        try:
+            bag = tmp / "run"
+            recorder = children.start(RECORDER, "-o", str(bag), "--bag", name="recorder")
+            first = _pattern(children, "first", ["/counter", "/pose", "/array"])
+            assert children.finish(first) == 0, children.log(first)
+            # a topic that appears after the recording started, latched and reliable
+            late = _pattern(children, "late", ["/late/twist"], "--transient-local")
+            assert children.finish(late) == 0, children.log(late)
+            assert stop(recorder, signal.SIGTERM) == 0, children.log(recorder)
+            yield bag, children.log(recorder)
+        finally:
+            children.stop_all()
+
+
+def test_recording_reads_back_every_value_published(recorded_bag):
+    bag, log = recorded_bag
+    assert "Recorded" in log and "Traceback" not in log
+    files = sorted(p.name for p in bag.iterdir())
+    assert files == ["metadata.yaml", "run_0.mcap"]
+    decoded = _decoded(bag / "run_0.mcap")
+    ours = {t: v for t, v in decoded.items() if t in OURS}
+    assert set(ours) == set(OURS)  # /rosout and /parameter_events are recorded too, as -a does
+    for topic, messages in ours.items():
+        assert [type_name for type_name, _, _ in messages] == [OURS[topic]] * COUNT
+        assert [_plain(m) for _, m, _ in messages] == \
+            [pattern_values(OURS[topic], k) for k in range(COUNT)], topic
+    recording = open_recording(bag)
+    assert {t: recording.topics[t].count for t in OURS} == dict.fromkeys(OURS, COUNT)
+    late = recording.topics["/late/twist"].offered_qos
+    assert [(q["reliability"], q["durability"]) for q in late] == [("reliable",
+                                                                    "transient_local")]
+    assert recording.topics["/counter"].offered_qos[0]["durability"] == "volatile"
+    assert recording.topics["/counter"].type_hash.startswith("RIHS01_")
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == recording.message_count
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["topics_with_message_count"]}
+    assert all(counts[t] == COUNT for t in OURS)
+
+
+def test_record_replay_record_again_gives_identical_payloads(recorded_bag, children, tmp_path):
+    bag, _ = recorded_bag
+    again = tmp_path / "again.mcap"
+    topics = sorted(OURS)
+    recorder = children.start(RECORDER, "-o", str(again), "--topics", *topics, name="again")
+    replay = children.start(REPLAY, str(bag), "--topics", *topics, "-w", "1", "--rate", "4",
+                            name="replay")
+    assert children.finish(replay, timeout=60) == 0, children.log(replay)
+    assert stop(recorder) == 0, children.log(recorder)
+    first, second = _decoded(bag / "run_0.mcap"), _decoded(again)
+    assert set(second) == set(OURS)
+    for topic in OURS:
+        assert [raw for _, _, raw in second[topic]] == [raw for _, _, raw in first[topic]], topic
+    # the replay kept the recorded QoS: the latched topic was offered transient-local again
+    assert open_recording(again).topics["/late/twist"].offered_qos[0]["durability"] == \
+        "transient_local"
+
+
+def test_kill_9_keeps_every_complete_chunk_and_repair_completes_the_file(children, tmp_path):
+    path = tmp_path / "killed.mcap"
+    recorder = children.start(RECORDER, "-o", str(path), "--topics", "/counter",
+                              "--chunk-size", "2048", "--max-chunk-age", "0.2",
+                              "--ros-args", "--log-level", "recorder:=debug", name="recorder")
+    publisher = children.start(PATTERN, "--topic", "/counter:std_msgs/msg/Int64", "--count",
+                               "4000", "--rate", "500", "--wait-subscribers", "1",
+                               name="publisher")
+
+    def chunks_on_disk() -> list[int]:
+        return [int(n) for n in re.findall(r"written: (\d+) messages on disk",
+                                           children.log(recorder))]
+
+    wait_for(lambda: len(chunks_on_disk()) >= 4, timeout=30, what="four chunks on disk")
+    procs.kill(recorder)  # SIGKILL: no chance to finish anything
+    on_disk = chunks_on_disk()[-1]
+    stop(publisher)
+    # the mcap stream reader reads the file up to its last complete chunk
+    values = []
+    try:
+        for record in StreamReader(str(path), validate_crcs=True).records:
+            if type(record).__name__ == "Message":
+                values.append(int.from_bytes(record.data[4:12], "little", signed=True))
+    except Exception:  # noqa: BLE001 - where the cut-off tail begins
+        pass
+    assert len(values) >= on_disk > 0
+    assert values == list(range(len(values)))  # every message, in order, from the first
+    with pytest.raises(RecordingError, match="truncated"):
+        open_recording(path)
+    (report,) = repair(path)
+    assert report.messages == len(values)
+    repaired = open_recording(path)
+    assert repaired.topics["/counter"].count == len(values)
+    decoded = _decoded(path)["/counter"]
+    assert [_plain(m)["data"] for _, m, _ in decoded] == values
+
+
+def test_write_error_stops_at_once_with_what_reached_the_disk(children, tmp_path):
+    path = tmp_path / "limited.mcap"
+    # a 64 KiB file-size limit: the disk "fills up" during the recording
+    recorder = children.start(RECORDER, "-o", str(path), "--topics", "/counter",
+                              "--chunk-size", "4096", name="recorder",
+                              shell_prefix="ulimit -f 64")
+    publisher = children.start(PATTERN, "--topic", "/counter:std_msgs/msg/Int64", "--count",
+                               "20000", "--rate", "4000", "--wait-subscribers", "1",
+                               name="publisher")
+    assert children.finish(recorder, timeout=60) == 1
+    stop(publisher)
+    log = children.log(recorder)
+    match = re.search(r"cannot write '.*limited.mcap': File too large; stopped with (\d+) "
+                      r"messages in complete chunks on disk", log)
+    assert match, log
+    assert "--repair" in log and "Traceback" not in log
+    (report,) = repair(path)
+    assert report.messages == int(match.group(1)) > 0
+
+
+def test_recorder_refuses_bad_output_and_parameters_at_once(children, tmp_path):
+    existing = tmp_path / "existing.mcap"
+    existing.write_bytes(b"precious")
+    cases = [
+        (["-o", "/dev/full", "--overwrite"], "cannot write '/dev/full': No space left on device"),
+        (["-o", str(tmp_path / "no" / "dir" / "x.mcap")], "No such file or directory"),
+        (["-o", str(existing)], "already exists"),
+        (["-o", str(tmp_path / "ok.mcap"), "--chunk-size", "10"], "parameter 'chunk_size'"),
+        (["-o", str(tmp_path / "ok.mcap"), "--regex", "(("], "parameter 'regex'"),
+    ]
+    runs = [(children.start(RECORDER, *args, name=f"bad{i}"), want)
+            for i, (args, want) in enumerate(cases)]
+    for proc, want in runs:
+        assert children.finish(proc) == 2
+        assert want in children.log(proc) and "Traceback" not in children.log(proc)
+    assert existing.read_bytes() == b"precious"
+    assert not (tmp_path / "ok.mcap").exists()
