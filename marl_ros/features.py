@@ -17,8 +17,8 @@ Bases (`make_features(name, **params)`; every object has `n_features`, `__call__
   (N = 3: F = 58, d = 174).
 - "helicopter": Gaussian radial basis functions per state dimension plus a bias (see `RBF`);
   centers evenly spaced on [-scale_j, scale_j] for each of the 12 state entries. Defaults:
-  `centers=5`, scales 2 m (position), 2 m/s (velocity), 1 rad/s (rate), 0.1 (quaternion),
-  width = center spacing: F = 12 * 5 + 1 = 61.
+  `centers=9`, scales 20 m (position), 10 m/s (velocity), 4 rad/s (rate), 0.13 (quaternion
+  vector part), width = center spacing: F = 12 * 9 + 1 = 109, d = 436.
 - "discrete": `IndependentDiscretization` for any discrete state: `cardinalities` (number of
   values of each state entry) and `bias`.
 - "rbf": the same basis for any state dimension, for a simulator the learner has never seen:
@@ -36,7 +36,10 @@ import numpy as np
 FEATURE_NAMES = ("gridworld", "pst", "helicopter", "rbf", "discrete")
 
 # Helicopter state order: xerr yerr zerr u v w p q r qx qy qz (shared/specs/domains.md).
-HELICOPTER_SCALES = (2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
+# The termination limits (20 m, 10 m/s; rates 4 rad/s of the 4 pi limit, attitudes sin(15 deg)):
+# a policy must see the sign of a large drift to correct it, which RBFs concentrated near hover
+# cannot show (tried: scales 2 m / 2 m/s drifted off in ~300 steps).
+HELICOPTER_SCALES = (20.0, 20.0, 20.0, 10.0, 10.0, 10.0, 4.0, 4.0, 4.0, 0.13, 0.13, 0.13)
 
 
 class Features:
@@ -202,7 +205,7 @@ class HelicopterRBF(RBF):
     name = "helicopter"
 
     def __init__(
-        self, scales: Sequence[float] | None = None, centers: int = 5, width: float = 1.0
+        self, scales: Sequence[float] | None = None, centers: int = 9, width: float = 1.0
     ) -> None:
         scales = list(HELICOPTER_SCALES if scales is None else scales)
         super().__init__(12, scales=scales, centers=centers, width=width)

@@ -3,8 +3,9 @@ default_algo: gtd
 domain_params:
   noise_level: 1.0
 features:
-  name: helicopter      # Gaussian RBFs per state entry + bias: F = 12 * 5 + 1 = 61, d = 244
-  centers: 5
+  name: helicopter      # Gaussian RBFs per state entry + bias: F = 12 * 9 + 1 = 109, d = 436
+  centers: 9
+  scales: [20.0, 20.0, 20.0, 10.0, 10.0, 10.0, 4.0, 4.0, 4.0, 0.13, 0.13, 0.13]
 run:
   steps: 100000
   eval_every: 10000
@@ -14,7 +15,7 @@ run:
 learners:
   gtd:
     alpha: 0.01
-    epsilon: 0.1
+    epsilon: 0.05
     lambda1: 1.0e-4
     lambda2: 1.0e-4
   gq:

@@ -11,12 +11,12 @@ run:
   seeds: 20
 learners:
   gtd:
-    alpha: 0.1
+    alpha: 0.03
     epsilon: 0.1
     lambda1: 1.0e-4
     lambda2: 1.0e-4
   gq:
-    alpha: 0.1
+    alpha: 0.03
     beta: 0.01
     epsilon: 0.1
     lambda1: 1.0e-4
