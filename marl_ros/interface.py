@@ -228,6 +228,7 @@ class Record:
             pos += f.size
         self.total = pos
         self.signature = tuple((f.label, f.size, f.size) for f in self.fields)
+        self._prefix: bytes | None = None
         self._layout = MultiArrayLayout(
             dim=[MultiArrayDimension(label=f.label, size=f.size, stride=f.size)
                  for f in self.fields],
@@ -249,6 +250,23 @@ class Record:
         msg.data = data
         return msg
 
+    @property
+    def prefix(self) -> bytes:
+        """The serialized message up to the first data value: everything but the values is
+        fixed for a layout (CDR puts the float64 sequence last), so `prefix + values` is the
+        serialized message."""
+        if self._prefix is None:
+            from rclpy.serialization import serialize_message
+
+            raw = serialize_message(self.message(np.zeros(self.total)))
+            self._prefix = raw[:len(raw) - 8 * self.total]
+        return self._prefix
+
+    def serialized(self, values: np.ndarray) -> bytes:
+        """The serialized Float64MultiArray of this layout holding `values` (what
+        `Publisher.publish` sends as is; identical to serializing `message(values)`)."""
+        return self.prefix + np.ascontiguousarray(values, dtype=np.float64).tobytes()
+
     def split(self, data: np.ndarray) -> dict[str, np.ndarray]:
         return {f.name: data[self.offsets[f.name]:self.offsets[f.name] + f.size]
                 for f in self.fields}
@@ -261,10 +279,17 @@ def layout_signature(msg: Float64MultiArray) -> tuple[tuple[str, int, int], ...]
 _record_cache: dict[tuple[tuple[str, int, int], ...], Record] = {}
 
 
+# Serialized messages already seen to be valid records: length -> (prefix, record). A message
+# with the same length and prefix has the same layout, so only its values need checking.
+_serialized_cache: dict[int, tuple[bytes, Record]] = {}
+
+
 def read_record(msg: Any) -> tuple[Record, np.ndarray]:
     """The record layout a Float64MultiArray announces and its data as a float64 array
     (a view, do not modify); MalformedMessage if the layout is not a record layout or does not
-    match the data."""
+    match the data. `msg` is a message or its serialized bytes (a raw subscription's)."""
+    if isinstance(msg, bytes):
+        return _read_serialized(msg)
     if not isinstance(msg, Float64MultiArray):
         raise MalformedMessage("layout", f"expected std_msgs/Float64MultiArray, got "
                                          f"{type(msg).__name__}")
@@ -298,6 +323,24 @@ def read_record(msg: Any) -> tuple[Record, np.ndarray]:
     if data.shape[0] != record.total:
         raise MalformedMessage("length", f"the layout announces {record.total} values, the "
                                          f"data has {data.shape[0]}")
+    return record, data
+
+
+def _read_serialized(raw: bytes) -> tuple[Record, np.ndarray]:
+    cached = _serialized_cache.get(len(raw))
+    if cached is not None and raw.startswith(cached[0]):
+        prefix, record = cached
+        return record, np.frombuffer(raw, dtype=np.float64, offset=len(prefix))
+    from rclpy.serialization import deserialize_message
+
+    try:
+        msg = deserialize_message(raw, Float64MultiArray)
+    except Exception as err:  # noqa: BLE001 - whatever the deserializer dislikes
+        raise MalformedMessage("layout", f"not a serialized Float64MultiArray: {err}") from None
+    record, data = read_record(msg)
+    split = len(raw) - 8 * record.total
+    if split > 0 and raw[split:] == data.tobytes() and len(_serialized_cache) < 256:
+        _serialized_cache[len(raw)] = (raw[:split], record)
     return record, data
 
 
@@ -408,19 +451,24 @@ class ObservationEncoder:
         self._subst_at = self.record.offsets["substituted"]
         self._mask_at = self.record.offsets[MASK_PREFIX + spec.sub_action_names[0]]
 
-    def encode(
-        self,
-        session: int,
-        episode: int,
-        step: int,
-        terminal: bool,
-        truncated: bool,
-        state: np.ndarray,
-        rewards: np.ndarray | None,
-        masks: Sequence[np.ndarray],
-        substituted: Sequence[int] | None = None,
-    ) -> Float64MultiArray:
-        """`substituted`: positions of the sub-actions whose index the domain replaced."""
+    def encode(self, session: int, episode: int, step: int, terminal: bool, truncated: bool,
+               state: np.ndarray, rewards: np.ndarray | None, masks: Sequence[np.ndarray],
+               substituted: Sequence[int] | None = None) -> Float64MultiArray:
+        """The observation message. `rewards` None: zeros (the first step of an episode);
+        `substituted`: positions of the sub-actions whose index the domain replaced."""
+        return self.record.message(self._fill(session, episode, step, terminal, truncated,
+                                              state, rewards, masks, substituted))
+
+    def serialize(self, session: int, episode: int, step: int, terminal: bool, truncated: bool,
+                  state: np.ndarray, rewards: np.ndarray | None, masks: Sequence[np.ndarray],
+                  substituted: Sequence[int] | None = None) -> bytes:
+        """The same message, serialized (for `Publisher.publish`, without building it)."""
+        return self.record.serialized(self._fill(session, episode, step, terminal, truncated,
+                                                 state, rewards, masks, substituted))
+
+    def _fill(self, session: int, episode: int, step: int, terminal: bool, truncated: bool,
+              state: np.ndarray, rewards: np.ndarray | None, masks: Sequence[np.ndarray],
+              substituted: Sequence[int] | None) -> np.ndarray:
         spec = self.spec
         buf = self._buf
         buf[0:5] = (session, episode, step, float(terminal), float(truncated))
@@ -431,10 +479,10 @@ class ObservationEncoder:
         for i in substituted or ():
             buf[self._subst_at + i] = 1.0
         buf[self._mask_at:] = np.concatenate(masks) if n > 1 else masks[0]
-        return self.record.message(buf)
+        return buf
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # hashed by identity (cache keys)
 class _ObservationLayout:
     """What a valid observation layout says, worked out once per layout."""
 
@@ -448,6 +496,9 @@ class _ObservationLayout:
 
 
 _obs_layout_cache: dict[Record, _ObservationLayout] = {}
+# Decoded flags are shared read-only arrays, one set per distinct pattern (as a domain's
+# valid_mask() is), so a learner recognises a repeated mask pattern by identity.
+_flag_cache: dict[tuple[Any, bytes], tuple[np.ndarray, list[np.ndarray]]] = {}
 
 
 def _observation_layout(record: Record) -> _ObservationLayout:
@@ -530,21 +581,39 @@ def decode_observation(msg: Any, expected: ObservationSpec | None = None) -> Obs
             raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
     if terminal == 1.0 and truncated == 1.0:
         raise MalformedMessage("value", "observation is both terminal and truncated")
-    flags_end = layout.masks[-1].stop
-    flags = data[layout.reward.stop:flags_end]
+    # The flags (substituted, masks) take few distinct values: validate each pattern once.
+    flag_key = (layout, data[layout.reward.stop:layout.masks[-1].stop].tobytes())
+    flags = _flag_cache.get(flag_key)
+    if flags is None:
+        flags = _check_flags(layout, data)
+        if len(_flag_cache) < 4096:
+            _flag_cache[flag_key] = flags
+    substituted, masks = flags
+    return Observation(int(session), int(episode), int(step), terminal == 1.0,
+                       truncated == 1.0, data[layout.state].copy(), data[layout.reward].copy(),
+                       substituted, list(masks), spec)
+
+
+def _check_flags(layout: _ObservationLayout, data: np.ndarray) -> tuple[np.ndarray,
+                                                                         list[np.ndarray]]:
+    flags = data[layout.reward.stop:layout.masks[-1].stop]
     if not ((flags == 0.0) | (flags == 1.0)).all():
         raise MalformedMessage("value", "observation masks and substituted flags must be 0 or "
                                         "1")
-    masks = [data[sl] == 1.0 for sl in layout.masks]
-    for name, m in zip(layout.mask_names, masks, strict=True):
+    masks = []
+    for name, sl in zip(layout.mask_names, layout.masks, strict=True):
+        m = data[sl] == 1.0
         if not m.any():
             raise MalformedMessage("value", f"observation {name} allows no index (every "
                                             "sub-action needs a legal index)")
-    substituted = (data[layout.substituted] == 1.0 if layout.substituted is not None
-                   else np.zeros(spec.n_sub_actions, dtype=bool))
-    return Observation(int(session), int(episode), int(step), terminal == 1.0,
-                       truncated == 1.0, data[layout.state].copy(), data[layout.reward].copy(),
-                       substituted, masks, spec)
+        m.flags.writeable = False
+        masks.append(m)
+    if layout.substituted is not None:
+        substituted = data[layout.substituted] == 1.0
+    else:
+        substituted = np.zeros(layout.spec.n_sub_actions, dtype=bool)
+    substituted.flags.writeable = False
+    return substituted, masks
 
 
 # ----- command (learner -> sim) ------------------------------------------------------------------
@@ -575,10 +644,19 @@ class CommandEncoder:
 
     def encode(self, session: int, episode: int, step: int,
                actions: Sequence[int] | np.ndarray) -> Float64MultiArray:
+        return self.record.message(self._fill(session, episode, step, actions))
+
+    def serialize(self, session: int, episode: int, step: int,
+                  actions: Sequence[int] | np.ndarray) -> bytes:
+        """The same message, serialized (for `Publisher.publish`, without building it)."""
+        return self.record.serialized(self._fill(session, episode, step, actions))
+
+    def _fill(self, session: int, episode: int, step: int,
+              actions: Sequence[int] | np.ndarray) -> np.ndarray:
         buf = self._buf
         buf[0:3] = (session, episode, step)
         buf[3:] = actions
-        return self.record.message(buf)
+        return buf
 
 
 def decode_command(msg: Any, sub_action_names: Sequence[str],

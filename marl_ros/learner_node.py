@@ -90,7 +90,7 @@ class Session:
 
     agent: Agent
     key: tuple[int, int] | None = None  # (episode, step) last acted on
-    last_command: Any = None
+    last_command: bytes | None = None  # serialized, re-sent if the sim re-sends
 
 
 @dataclass
@@ -132,6 +132,8 @@ class LearnerNode(ManagedNode):
             maxlen=RECENT_RETURNS)
         self._td_sum = 0.0
         self._td_count = 0
+        self._early: tuple[Stream, Session, ifc.Observation] | None = None
+        self._sent_early = False
         self._stats_steps = 0
         self._stats_time = time.monotonic()
         self._started = time.monotonic()
@@ -165,7 +167,7 @@ class LearnerNode(ManagedNode):
                 ifc.Float64MultiArray, ifc.namespaced(ns, ifc.COMMAND), ifc.STEP_QOS))
             self.create_subscription(
                 ifc.Float64MultiArray, ifc.namespaced(ns, ifc.OBSERVATION),
-                lambda msg, s=stream: self._on_observation(s, msg), ifc.STEP_QOS)
+                lambda msg, s=stream: self._on_observation(s, msg), ifc.STEP_QOS, raw=True)
             self.create_subscription(
                 ifc.String, ifc.namespaced(ns, ifc.SIM_INFO),
                 lambda msg, s=stream: self._on_info(s, msg), ifc.LATCHED_QOS)
@@ -181,6 +183,7 @@ class LearnerNode(ManagedNode):
     # ----- building the learner -------------------------------------------------------------
 
     def _adopt(self, learner: Any, features: Features) -> None:
+        self._install_early_send(learner)
         self.learner = learner
         self.features = features
         self.agent_template = Agent(learner, features)
@@ -311,7 +314,7 @@ class LearnerNode(ManagedNode):
 
     def _send(self, stream: Stream, session: Session, obs: ifc.Observation,
               actions: np.ndarray) -> None:
-        msg = self.command_encoder.encode(obs.session, obs.episode, obs.step, actions)
+        msg = self.command_encoder.serialize(obs.session, obs.episode, obs.step, actions)
         session.last_command = msg
         stream.command_pub.publish(msg)
 
@@ -326,30 +329,55 @@ class LearnerNode(ManagedNode):
 
     def _step(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
         agent = session.agent
+        steps = self.total_steps + 1
+        last = bool(self.p["max_steps"]) and steps >= self.p["max_steps"]
+        if not (obs.terminal or obs.truncated or last):
+            self._early = (stream, session, obs)
+        self._sent_early = False
         try:
             actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
+        finally:
+            self._early = None
         session.key = (obs.episode, obs.step)
-        self.total_steps += 1
-        steps = self.total_steps
-        td = self.learner.last_td_error
-        self._td_sum += float(np.abs(td).mean())
+        self.total_steps = steps
+        td = self.learner.last_td_error.tolist()
+        self._td_sum += sum(map(abs, td)) / len(td)
         self._td_count += 1
         if actions is None:
             self._episode_ended(stream, obs, agent)
+        elif not self._sent_early and not last:
+            self._send(stream, session, obs, actions)
         if steps % self.p["publish_every"] == 0:
             self._publish_omega()
         every = self.p["checkpoint_every"]
         if every and steps % every == 0:
             self._save()
-        if self.p["max_steps"] and steps >= self.p["max_steps"]:
+        if last:
             self.stop("max_steps")
         elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
             self.stop("max_episodes")
-        elif actions is not None:
-            self._send(stream, session, obs, actions)
+
+    def _install_early_send(self, learner: Any) -> None:
+        """`Agent.step` chooses the next action with the current Theta and then learns from
+        the transition (see marl_ros.agent). Sending the command as soon as it is chosen lets
+        the sim step while this node learns; the update still finishes before the next
+        observation is handled (one executor thread), so results are unchanged."""
+        act = learner.act
+
+        def act_then_send(phi: np.ndarray, legal: np.ndarray | None = None,
+                          greedy: bool = False, rng: Any = None) -> np.ndarray:
+            actions = act(phi, legal, greedy, rng)
+            early = self._early
+            if early is not None:
+                self._early = None
+                self._send(*early, actions)
+                self._sent_early = True
+            return actions
+
+        learner.act = act_then_send
 
     def _episode_ended(self, stream: Stream, obs: ifc.Observation, agent: Agent) -> None:
         self.total_episodes += 1

@@ -90,8 +90,9 @@ class SimNode(ManagedNode):
                                                       ifc.STREAM_QOS)
             self.wrench_pub = self.create_publisher(ifc.WrenchStamped, ifc.CONTROLS_WRENCH,
                                                     ifc.STREAM_QOS)
+        # raw: commands arrive serialized and are decoded by the contract's fast path
         self.cmd_sub = self.create_subscription(ifc.Float64MultiArray, ifc.COMMAND,
-                                                self._on_command, ifc.STEP_QOS)
+                                                self._on_command, ifc.STEP_QOS, raw=True)
         self.info_pub.publish(ifc.encode_sim_info(self._info()))
 
         self.episode = 0
@@ -100,7 +101,7 @@ class SimNode(ManagedNode):
         self._last_applied: tuple[int, int] | None = None
         self._held: list[int] | None = None
         self._held_key: tuple[int, int] | None = None
-        self._current: ifc.Float64MultiArray | None = None
+        self._current: bytes | None = None  # the current observation, serialized
         self._published_at = 0.0
         self._subscribers = 0
         self._begin_episode(self.env.reset(seed=self.seed))
@@ -136,8 +137,9 @@ class SimNode(ManagedNode):
 
     def _publish(self, state: np.ndarray, rewards: np.ndarray | None, terminal: bool,
                  truncated: bool, substituted: list[int]) -> None:
-        msg = self.encoder.encode(self.session, self.episode, self.step, terminal, truncated,
-                                  state, rewards, self.env.valid_mask(), substituted)
+        msg = self.encoder.serialize(self.session, self.episode, self.step, terminal,
+                                     truncated, state, rewards, self.env.valid_mask(),
+                                     substituted)
         self._current = msg
         self._published_at = time.monotonic()
         self.obs_pub.publish(msg)
@@ -190,7 +192,7 @@ class SimNode(ManagedNode):
             log(f"rejected command ({kind}): {reason}; further '{kind}' rejections are only "
                 "counted")
 
-    def _on_command(self, msg: ifc.Float64MultiArray) -> None:
+    def _on_command(self, msg: bytes) -> None:
         try:
             cmd = ifc.decode_command(msg, self.names, self.sizes)
         except ifc.MalformedMessage as err:

@@ -1,0 +1,240 @@
+"""Lockstep speed of the ROS service against its ceiling, measured side by side in one run.
+
+    .venv/bin/python bench/ros_loop.py [--domain gridworld] [--steps 6000] [--rounds 3]
+
+- ceiling: a bare rclpy ping-pong between two processes of messages of exactly the sizes and
+  layouts of the domain's observation (ping) and command (pong), same QoS and executor, no work;
+- service: the sim node and the learner node (default gtd/mar) in lockstep, two processes; steps
+  per second from the learner's own statistics topic, after a warm-up.
+
+Rounds alternate between the two so that machine load affects both alike; the medians and their
+ratio are printed (target: ratio >= 0.7). A ping-pong with rclpy's SingleThreadedExecutor is also
+measured once, to show what the EventsExecutor the nodes use buys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from marl_ros import procs  # noqa: E402
+
+PING, PONG = "bench_ping", "bench_pong"
+
+
+# ----- the bare ping-pong (child processes) -----------------------------------------------------
+
+
+def _messages(domain: str) -> tuple[bytes, bytes, int, int]:
+    """The domain's first observation and a command, serialized exactly as the nodes send
+    them, and the byte offsets of their step id (where the ping-pong keeps its sequence)."""
+    import numpy as np
+
+    from marl_ros import interface as ifc
+    from sim_nodes import make_domain
+
+    env = make_domain(domain)
+    spec = ifc.ObservationSpec(tuple(env.state_labels), tuple(env.sub_action_names),
+                               tuple(env.sub_action_sizes),
+                               tuple(tuple(c) for c in env.sub_action_choices))
+    obs_enc = ifc.ObservationEncoder(spec)
+    cmd_enc = ifc.CommandEncoder(spec.sub_action_names)
+    obs = obs_enc.serialize(1, 0, 0, False, False, env.reset(seed=0),
+                            np.zeros(spec.n_sub_actions), env.valid_mask())
+    cmd = cmd_enc.serialize(1, 0, 0, [0] * spec.n_sub_actions)
+    step_at = 2 * 8  # header[session, episode, step]: the third value
+    return (obs, cmd, len(obs_enc.record.prefix) + step_at,
+            len(cmd_enc.record.prefix) + step_at)
+
+
+def _run_role(role: str, domain: str, trips: int, warmup: int, variant: str) -> int:
+    """One side of the ping-pong. `variant`: raw (serialized bytes, as the nodes move them),
+    typed (rclpy message objects), single (typed, SingleThreadedExecutor)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+
+    from marl_ros import interface as ifc
+    from marl_ros.node_common import make_executor, spin_until
+
+    rclpy.init()
+    node = Node(role)
+    obs_raw, cmd_raw, obs_at, cmd_at = _messages(domain)
+    raw = variant == "raw"
+    obs_msg = deserialize_message(obs_raw, ifc.Float64MultiArray)
+    cmd_msg = deserialize_message(cmd_raw, ifc.Float64MultiArray)
+    done = {"flag": False}
+    if role == "pong":
+        pub = node.create_publisher(ifc.Float64MultiArray, PONG, ifc.STEP_QOS)
+
+        def answer(msg: ifc.Float64MultiArray | bytes) -> None:
+            if raw:  # echo the sequence number in the command's step slot
+                pub.publish(cmd_raw[:cmd_at] + msg[obs_at:obs_at + 8] + cmd_raw[cmd_at + 8:])
+            else:
+                cmd_msg.data[2] = msg.data[2]
+                pub.publish(cmd_msg)
+
+        node.create_subscription(ifc.Float64MultiArray, PING, answer, ifc.STEP_QOS, raw=raw)
+    else:
+        import struct
+
+        pub = node.create_publisher(ifc.Float64MultiArray, PING, ifc.STEP_QOS)
+        state = {"seq": 0, "sent": 0.0, "t0": 0.0}
+
+        def send() -> None:
+            state["sent"] = time.monotonic()
+            if raw:
+                pub.publish(obs_raw[:obs_at] + struct.pack("d", state["seq"])
+                            + obs_raw[obs_at + 8:])
+            else:
+                obs_msg.data[2] = float(state["seq"])
+                pub.publish(obs_msg)
+
+        def reply(msg: ifc.Float64MultiArray | bytes) -> None:
+            seq = struct.unpack_from("d", msg, cmd_at)[0] if raw else msg.data[2]
+            if seq != state["seq"] or done["flag"]:
+                return  # a duplicate from a kick: keep exactly one message in flight
+            state["seq"] += 1
+            if state["seq"] == warmup:
+                state["t0"] = time.perf_counter()
+            elif state["seq"] == warmup + trips:
+                rate = trips / (time.perf_counter() - state["t0"])
+                print(f"RATE {rate:.1f}", flush=True)
+                done["flag"] = True
+                return
+            send()
+
+        node.create_subscription(ifc.Float64MultiArray, PONG, reply, ifc.STEP_QOS, raw=raw)
+
+        def kick() -> None:  # start, and restart if the first message was lost in discovery
+            if state["seq"] == 0 and time.monotonic() - state["sent"] > 0.2 and \
+                    pub.get_subscription_count() > 0:
+                send()
+
+        node.create_timer(0.05, kick)
+    if variant == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+    else:
+        executor = make_executor()
+    executor.add_node(node)
+    spin_until(executor, lambda: done["flag"], timeout=120.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def ping_pong(env: dict[str, str], domain: str, trips: int, variant: str = "raw") -> float:
+    me = [sys.executable, __file__, "--domain", domain, "--steps", str(trips),
+          "--variant", variant, "--role"]
+    pong = procs.spawn(me + ["pong"], env=env)
+    ping = procs.spawn(me + ["ping"], env=env)
+    try:
+        out, _ = ping.communicate(timeout=180)
+    finally:
+        procs.stop(ping)
+        procs.stop(pong)
+    for line in out.splitlines():
+        if line.startswith("RATE "):
+            return float(line.split()[1])
+    raise RuntimeError(f"ping-pong gave no rate:\n{out}")
+
+
+# ----- the service --------------------------------------------------------------------------------
+
+
+def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
+    """Lockstep steps per second of sim node + learner node, from the arrival times of the
+    learner's statistics (published at 20 Hz here) between `warmup` and `warmup + steps`.
+    This process must already have the ROS environment of `env`."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from marl_ros import interface as ifc
+
+    total = warmup + steps
+    samples: list[tuple[float, float]] = []
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node("bench_monitor", context=context)  # before the nodes start: no discovery race
+
+    def on_stats(msg: ifc.Float64MultiArray) -> None:
+        steps_now = ifc.decode_stats(msg)["steps"]
+        if warmup <= steps_now < total:
+            samples.append((time.perf_counter(), steps_now))
+
+    node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, on_stats,
+                             ifc.STREAM_QOS)
+    monitor = SingleThreadedExecutor(context=context)
+    monitor.add_node(node)
+    sim = procs.spawn([sys.executable, "-m", "sim_nodes.node", domain, "--ros-args",
+                       "-p", "seed:=0"], env=env)
+    learner = procs.spawn([sys.executable, "-m", "marl_ros.learner_node", "--ros-args",
+                           "-p", f"max_steps:={total}", "-p", "stats_rate_hz:=20.0",
+                           "-p", "seed:=0"], env=env)
+    try:
+        deadline = time.monotonic() + 300
+        while learner.poll() is None and time.monotonic() < deadline:
+            monitor.spin_once(timeout_sec=0.1)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        procs.stop(learner)
+        procs.stop(sim)
+    if len(samples) < 2:
+        raise RuntimeError("the learner published too few statistics to measure a rate:\n"
+                           + (learner.stdout.read() if learner.stdout else ""))
+    (t0, s0), (t1, s1) = samples[0], samples[-1]
+    return (s1 - s0) / (t1 - t0)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    parser.add_argument("--domain", default="gridworld", choices=("gridworld", "pst",
+                                                                   "helicopter"))
+    parser.add_argument("--steps", type=int, default=6000, help="measured steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    parser.add_argument("--variant", default="raw", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.role:
+        return _run_role(args.role, args.domain, args.steps, 500, args.variant)
+    with procs.DomainLease() as lease:
+        for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+            os.environ[key] = lease.env[key]
+        ceilings, rates, typed = [], [], []
+        for r in range(args.rounds):
+            ceilings.append(ping_pong(lease.env, args.domain, args.steps, "raw"))
+            rates.append(service(lease.env, args.domain, args.steps, warmup=2000))
+            typed.append(ping_pong(lease.env, args.domain, args.steps, "typed"))
+            print(f"round {r + 1}: ping-pong {ceilings[-1]:6.0f}/s (typed messages "
+                  f"{typed[-1]:6.0f}/s)   sim+learner {rates[-1]:6.0f} steps/s   ratio "
+                  f"{rates[-1] / ceilings[-1]:.2f}", flush=True)
+        single = ping_pong(lease.env, args.domain, args.steps, "single")
+    c, s, t = (statistics.median(x) for x in (ceilings, rates, typed))
+    print(f"\n{args.domain}, lockstep, 2 processes, {args.steps} steps per round, "
+          f"{args.rounds} rounds, medians:")
+    print(f"  bare rclpy ping-pong of the same serialized messages (ceiling): {c:7.0f} "
+          "round trips/s")
+    print(f"  sim node + learner node (gtd/mar, learning every step):       {s:7.0f} steps/s")
+    print(f"  ratio: {s / c:.2f}  (target >= 0.70)")
+    print("  for reference, bare ping-pong of rclpy message objects: "
+          f"{t:7.0f}/s with the EventsExecutor, {single:7.0f}/s with the SingleThreadedExecutor")
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except subprocess.TimeoutExpired as err:
+        print(f"timed out: {err}", file=sys.stderr)
+        sys.exit(1)
