@@ -210,6 +210,10 @@ def legal_array(
         return pad
     if isinstance(masks, np.ndarray) and masks.shape == pad.shape:
         legal = masks.astype(bool) & pad
+    elif pad.all() and len(masks) == pad.shape[0] and all(
+        np.shape(m) == (pad.shape[1],) for m in masks
+    ):  # equal sizes: one conversion
+        legal = np.array(masks, dtype=bool)
     else:
         masks = list(masks)
         if len(masks) != pad.shape[0]:
