@@ -14,6 +14,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.recording.recorder",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",
+    "marl_ros.recording.offline",
 )
 
 
