@@ -94,8 +94,15 @@ class Recorder(ManagedNode):
         self.get_logger().info(f"Recording to '{self.output}'")
         self._subscribe_contract_topics()
         self._discover()
-        self.create_timer(p["discovery_period"], self._discover)
-        self.create_timer(min(0.1, p["max_chunk_age"] / 4), self._flush_if_due)
+        # Housekeeping (graph look-ups, closing old chunks) runs from a timer when idle and
+        # from the message callback under load: rclpy's EventsExecutor lets a flood of
+        # messages starve its timers.
+        self._period_ns = int(p["discovery_period"] * 1e9)
+        self._housekeeping_ns = int(min(0.1, p["discovery_period"], p["max_chunk_age"] / 4)
+                                    * 1e9)
+        self._next_discovery = time.time_ns() + self._period_ns
+        self._next_housekeeping = time.time_ns() + self._housekeeping_ns
+        self.create_timer(self._housekeeping_ns / 1e9, self._housekeeping)
 
     # ----- which topics ---------------------------------------------------------------------
 
@@ -158,6 +165,8 @@ class Recorder(ManagedNode):
     def _callback(self, channel_id: int) -> Any:
         write = self.writer.write
         now = time.time_ns
+        first = [True]
+        topic = self.writer.topics[channel_id].name
 
         # Receive time taken here (rosbag2 does the same); the rclpy EventsExecutor, several
         # times faster than the SingleThreadedExecutor, does not deliver message info.
@@ -165,16 +174,28 @@ class Recorder(ManagedNode):
             self.received += 1
             if self.failure is not None:
                 return
+            t = now()
             try:
-                write(channel_id, now(), data)
+                write(channel_id, t, data)
             except OSError as err:
                 self._fail(err)
+                return
+            if first[0]:
+                first[0] = False
+                self.get_logger().info(f"First message on '{topic}'")
+            if t >= self._next_housekeeping:
+                self._housekeeping()
 
         return on_message
 
-    def _flush_if_due(self) -> None:
+    def _housekeeping(self) -> None:
+        t = time.time_ns()
+        self._next_housekeeping = t + self._housekeeping_ns
         if self.failure is not None:
             return
+        if t >= self._next_discovery:
+            self._next_discovery = t + self._period_ns
+            self._discover()
         try:
             self.writer.flush_if_due()
         except OSError as err:
