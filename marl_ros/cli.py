@@ -11,10 +11,13 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.demo",
     "marl_ros.experiment",
+    "marl_ros.reproduce",
     "marl_ros.recording.recorder",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",
     "marl_ros.recording.offline",
+    "marl_ros.launch",
+    "marl_ros.topic_tool",
 )
 
 

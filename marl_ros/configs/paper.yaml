@@ -103,7 +103,7 @@ sweep:
     helicopter:
       figure: fig1c
       step_param: alpha
-      step_values: [0.003, 0.01, 0.03]
+      step_values: [0.001, 0.01, 0.1]
       lambda2: [1.0e-5, 1.0e-4, 1.0e-3, 1.0e-2, 1.0e-1]
       run: {steps: 20000, eval_every: 5000, eval_episodes: 3, eval_max_steps: null}
 
@@ -122,4 +122,4 @@ quick:
       gridworld: {step_values: [200, 300], lambda2: [1.0e-8, 1.0e-6, 1.0e-4, 1.0e-2, 1.0],
                   run: {steps: 400, eval_every: 200, eval_episodes: 1, eval_max_steps: 100}}
       pst: {step_values: [0.03, 0.1], run: {steps: 600, eval_every: 300, eval_episodes: 1, eval_max_steps: 100}}
-      helicopter: {step_values: [0.01, 0.03], run: {steps: 400, eval_every: 200, eval_episodes: 1, eval_max_steps: 100}}
+      helicopter: {step_values: [0.01, 0.1], run: {steps: 400, eval_every: 200, eval_episodes: 1, eval_max_steps: 100}}

@@ -1,0 +1,155 @@
+"""`marl-ros reproduce --quick`: every output file, results.md recomputed from the CSVs,
+determinism of one figure across reruns (and across --jobs), bad input, the statistics."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from marl_ros import stats
+from marl_ros.reproduce import FIGURE_FILES, fmt, fmt_p, load_paper
+
+PNGS = ("fig1.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png", "fig1c_helicopter_gtd.png",
+        "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png", "sweep.png")
+CSVS = ("fig1a_gridworld_lspi.csv", "fig1b_pst_gtd.csv", "fig1c_helicopter_gtd.csv",
+        "fig2_helicopter_positions.csv", "fig3_omega_abs_sum.csv", "sweep.csv", "sweep_cells.csv")
+
+
+def reproduce(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "marl_ros.cli", "reproduce", "--quiet", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def rows_of(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def t_ci(x: np.ndarray) -> float:
+    return float(sps.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def table_row(text: str, *cells: str) -> str:
+    """The results.md table line that starts with these cells."""
+    start = "| " + " | ".join(cells) + " |"
+    lines = [line for line in text.splitlines() if line.startswith(start)]
+    assert len(lines) == 1, f"expected one row starting {start!r}, found {lines}"
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def quick_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("quick")
+    result = reproduce("--out", str(out), "--quick", "--jobs", "2")
+    assert result.returncode == 0, result.stdout + result.stderr
+    return out
+
+
+def test_quick_writes_every_output(quick_out: Path) -> None:
+    import matplotlib.image
+
+    for name in (*PNGS, *CSVS, "results.md", "run.json", "parameters.json", "paper.yaml"):
+        assert (quick_out / name).stat().st_size > 0, name
+    for name in PNGS:
+        image = matplotlib.image.imread(quick_out / name)  # a real, decodable PNG
+        assert image.shape[0] > 100 and image.shape[1] > 100
+    paper = load_paper(quick=True)
+    for fig, stem in FIGURE_FILES.items():
+        rows = rows_of(quick_out / f"{stem}.csv")
+        steps = int(paper["figures"][fig]["run"]["steps"])
+        assert {r["method"] for r in rows} == set(paper["methods"])
+        assert {int(r["seed"]) for r in rows} == set(range(paper["seeds"]))
+        assert max(int(r["step"]) for r in rows) == steps
+    positions = rows_of(quick_out / "fig2_helicopter_positions.csv")
+    assert {r["method"] for r in positions} == {"mar", "independent"}
+    assert all(abs(float(r[k])) <= 20.0 for r in positions for k in ("xerr", "yerr", "zerr"))
+    text = (quick_out / "results.md").read_text()
+    assert "Command: `marl-ros reproduce --out" in text and "--quick" in text
+    assert "Wall time:" in text and "numpy" in text
+
+
+def test_results_md_numbers_come_from_the_csvs(quick_out: Path) -> None:
+    text = (quick_out / "results.md").read_text()
+    for stem in FIGURE_FILES.values():
+        rows = rows_of(quick_out / f"{stem}.csv")
+        last = max(int(r["step"]) for r in rows)
+        final = {m: np.array([float(r["eval_return"]) for r in sorted(
+            (r for r in rows if r["method"] == m and int(r["step"]) == last),
+            key=lambda r: int(r["seed"]))]) for m in ("mar", "independent", "plain")}
+        section = text.split(f"CSV: `{stem}.csv`")[1].split("\n## ")[0]
+        for m, x in final.items():
+            table_row(section, m, f"{fmt(float(x.mean()))} +- {fmt(t_ci(x))}")
+        d = final["mar"] - final["independent"]
+        p = 1.0 if np.all(d == 0) else float(sps.ttest_rel(final["mar"],
+                                                           final["independent"]).pvalue)
+        table_row(section, "mar vs independent", "final return",
+                  f"{fmt(float(d.mean()))} +- {fmt(t_ci(d))}", fmt_p(p))
+    sweep = rows_of(quick_out / "sweep.csv")
+    cell = [r for r in sweep if r["domain"] == "pst" and r["step_value"] == "0.1"
+            and r["lambda2"] == "0.001"]
+    by = {m: np.array([float(r["curve_mean"]) for r in sorted(
+        (r for r in cell if r["method"] == m), key=lambda r: int(r["seed"]))])
+        for m in ("mar", "independent")}
+    d = by["mar"] - by["independent"]
+    pst = text.split("### pst")[1].split("###")[0]
+    assert "| 0.1 | " in pst
+    row = table_row(pst, "0.1")
+    lam_index = [c.strip() for c in table_row(pst, "alpha \\ lambda2").split("|")].index("0.001")
+    assert [c.strip() for c in row.split("|")][lam_index].startswith(
+        f"{fmt(float(d.mean()))} +- {fmt(t_ci(d))} (")
+    omega = rows_of(quick_out / "fig3_omega_abs_sum.csv")
+    last = max(int(r["step"]) for r in omega if r["figure"] == "fig1b")
+    x = np.array([float(r["omega_abs_sum"]) for r in omega if r["figure"] == "fig1b"
+                  and r["method"] == "mar" and int(r["step"]) == last])
+    table_row(text, "fig1b", "pst", "mar", f"{fmt(float(x.mean()))} +- {fmt(t_ci(x))}")
+
+
+def test_rerunning_one_figure_gives_the_same_csv(quick_out: Path, tmp_path: Path) -> None:
+    result = reproduce("--out", str(tmp_path), "--quick", "--only", "fig1b", "--jobs", "1")
+    assert result.returncode == 0, result.stdout + result.stderr
+    name = "fig1b_pst_gtd.csv"
+    assert (tmp_path / name).read_bytes() == (quick_out / name).read_bytes()
+    assert not (tmp_path / "sweep.csv").exists()
+
+
+def test_bad_input_is_one_clear_error(tmp_path: Path) -> None:
+    result = reproduce("--out", str(tmp_path), "--quick", "--seeds", "0")
+    assert result.returncode == 2 and "--seeds must be >= 1" in result.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("figures: [1, 2]\n")
+    result = reproduce("--out", str(tmp_path), "--config", str(bad))
+    assert result.returncode == 2 and "'figures' mapping" in result.stderr
+    result = reproduce("--out", str(tmp_path), "--only", "fig9")
+    assert result.returncode == 2 and "invalid choice" in result.stderr
+
+
+def test_steps_to_fraction_reads_the_same_for_negative_returns() -> None:
+    steps = [0, 10, 20, 30, 40]
+    assert stats.steps_to_fraction(steps, [0.0, 5.0, 9.5, 10.0, 10.0], 0.9) == 20
+    # -100 -> -10: 90 % of the way is -19
+    assert stats.steps_to_fraction(steps, [-100.0, -50.0, -20.0, -15.0, -10.0], 0.9) == 30
+    assert stats.steps_to_fraction(steps, [-10.0, -20.0, -30.0, -40.0, -50.0], 0.9) is None
+    with pytest.raises(ValueError, match="fraction"):
+        stats.steps_to_fraction(steps, [0.0] * 5, 1.5)
+
+
+def test_speedup_and_paired_tests() -> None:
+    steps = [0, 10, 20, 30, 40]
+    slow = np.array([[0.0, 2.0, 5.0, 9.5, 10.0]] * 4)
+    fast = np.array([[0.0, 9.5, 10.0, 10.0, 10.0]] * 4)
+    sp = stats.speedup_bootstrap(steps, {"mar": fast, "independent": slow}, "mar",
+                                 "independent", 0.9, 50, 0)
+    assert (sp["steps_fast"], sp["steps_slow"], sp["ratio"]) == (10, 30, 3.0)
+    assert sp["ratio_lo"] == sp["ratio_hi"] == 3.0
+    same = stats.paired_tests([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
+    assert same["mean_diff"] == 0.0 and same["p_ttest"] == 1.0 and same["p_wilcoxon"] == 1.0
+    a, b = np.arange(10.0), np.arange(10.0) - np.linspace(0.5, 1.5, 10)
+    t = stats.paired_tests(a, b)
+    assert t["p_ttest"] == pytest.approx(sps.ttest_rel(a, b).pvalue)
+    assert t["mean_diff"] == pytest.approx(1.0)
