@@ -118,7 +118,7 @@ class Agent:
         if self._actions is None:
             raise RuntimeError("Agent.step called outside an episode; call begin_episode first")
         r = np.asarray(rewards, dtype=float)
-        if r.shape != (self.n_sub_actions,) or not np.all(np.isfinite(r)):
+        if r.shape != (self.n_sub_actions,) or not np.isfinite(r).all():
             raise ValueError(
                 f"rewards must be {self.n_sub_actions} finite numbers, got {np.asarray(rewards)!r}"
             )
@@ -147,7 +147,7 @@ class Agent:
 
     def _phi_of(self, state: Any) -> np.ndarray:
         s = np.asarray(state, dtype=float)
-        if s.shape != (self.features.state_dim,) or not np.all(np.isfinite(s)):
+        if s.shape != (self.features.state_dim,) or not np.isfinite(s).all():
             raise ValueError(
                 f"state must be {self.features.state_dim} finite numbers, got {s!r}"
             )

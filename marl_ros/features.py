@@ -113,6 +113,7 @@ class IndependentDiscretization(Features):
             raise ValueError(f"cardinalities must be positive integers, got {cardinalities!r}")
         super().__init__(cardinalities=cards, bias=bool(bias))
         self.cardinalities = np.asarray(cards)
+        self._cards_unsigned = self.cardinalities.astype(np.uintp)
         self.offsets = np.concatenate([[0], np.cumsum(cards)[:-1]]).astype(np.intp)
         self.bias = bool(bias)
         self.state_dim = len(cards)
@@ -120,9 +121,10 @@ class IndependentDiscretization(Features):
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         values = np.asarray(state).astype(np.intp)
-        if values.shape != (self.state_dim,) or np.any(values < 0) or np.any(
-            values >= self.cardinalities
-        ):
+        # as unsigned, negative values wrap to huge ones: one comparison checks both bounds
+        if values.shape != (self.state_dim,) or (
+            values.view(np.uintp) >= self._cards_unsigned
+        ).any():
             raise ValueError(
                 f"{self.name} features: state {np.asarray(state)!r} outside the value ranges "
                 f"0..card-1 with card = {self.cardinalities.tolist()}"

@@ -186,11 +186,13 @@ def epsilon_greedy(
     exactly N * (A + 1) uniforms."""
     n, a = q.shape
     u = rng.random(n * (a + 1))
-    keys = u[n:].reshape(n, a)
     masked = np.where(legal, q, -np.inf)
-    greedy = masked == masked.max(axis=1, keepdims=True)
-    candidates = np.where((u[:n] < epsilon)[:, None], legal, greedy)
-    return np.argmax(np.where(candidates, keys, -1.0), axis=1)
+    candidates = masked == masked.max(axis=1, keepdims=True)
+    if epsilon > 0.0:
+        explore = u[:n] < epsilon
+        if explore.any():
+            candidates = np.where(explore[:, None], legal, candidates)
+    return np.argmax(np.where(candidates, u[n:].reshape(n, a), -1.0), axis=1)
 
 
 def padding_mask(sub_action_sizes: tuple[int, ...] | list[int]) -> np.ndarray:
@@ -208,12 +210,13 @@ def legal_array(
     pad = padding_mask(sub_action_sizes) if padding is None else padding
     if masks is None:
         return pad
-    if isinstance(masks, np.ndarray) and masks.shape == pad.shape:
-        legal = masks.astype(bool) & pad
-    elif pad.all() and len(masks) == pad.shape[0] and all(
-        np.shape(m) == (pad.shape[1],) for m in masks
-    ):  # equal sizes: one conversion
+    try:  # equal sizes (or an (N, A) array): one conversion
         legal = np.array(masks, dtype=bool)
+    except ValueError:  # ragged: sub-actions of different sizes
+        legal = None
+    if legal is not None and legal.shape == pad.shape:
+        if not pad.all():
+            legal &= pad
     else:
         masks = list(masks)
         if len(masks) != pad.shape[0]:
@@ -227,8 +230,8 @@ def legal_array(
                     f"got shape {m.shape}"
                 )
             legal[i, : m.shape[0]] = m
-    empty = ~legal.any(axis=1)
-    if empty.any():
+    if not legal.any(axis=1).all():
+        empty = ~legal.any(axis=1)
         legal[empty] = pad[empty]
     return legal
 
