@@ -16,7 +16,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@touch $(STAMP)
 
 run: venv
-	$(BIN)/marl-ros demo
+	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out runs/make-run
 
 test: venv
 	$(BIN)/python -m pytest -q
