@@ -52,10 +52,13 @@ figures:
     domain: helicopter
     algo: gtd
     domain_params: {noise_level: 1.0}
-    features: {name: helicopter, centers: 5}   # Gaussian RBFs per state entry + bias: F = 61, d = 244
+    features:                        # Gaussian RBFs per state entry + bias: F = 12 * 9 + 1 = 109, d = 436
+      name: helicopter
+      centers: 9
+      scales: [20.0, 20.0, 20.0, 10.0, 10.0, 10.0, 4.0, 4.0, 4.0, 0.13, 0.13, 0.13]  # the termination limits
     hyper:
       alpha: 0.01
-      epsilon: 0.1
+      epsilon: 0.05
       lambda1: 1.0e-4
       lambda2: 1.0e-4
       omega_eps: 1.0e-8
