@@ -293,12 +293,12 @@ def read_record(msg: Any) -> tuple[Record, np.ndarray]:
     if not isinstance(msg, Float64MultiArray):
         raise MalformedMessage("layout", f"expected std_msgs/Float64MultiArray, got "
                                          f"{type(msg).__name__}")
+    if msg.layout.data_offset != 0:
+        raise MalformedMessage("layout", f"data_offset must be 0, got "
+                                         f"{msg.layout.data_offset}")
     sig = layout_signature(msg)
     record = _record_cache.get(sig)
     if record is None:
-        if msg.layout.data_offset != 0:
-            raise MalformedMessage("layout", f"data_offset must be 0, got "
-                                             f"{msg.layout.data_offset}")
         if not sig:
             raise MalformedMessage("layout", "the layout has no dimensions (a record layout "
                                              "names its fields in layout.dim)")
