@@ -128,6 +128,7 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
         learner[key] = _ros_value(value, kinds.get(key, type(value)))
     namespaces = [""] if args.sims == 1 else [f"/sim{k}" for k in range(args.sims)]
     learner["sims"] = namespaces
+    learner["wait_for_all_sims"] = len(namespaces) > 1
     params: dict[str, Any] = {"/learner": {"ros__parameters": learner}}
     domain_kinds = {p.name: p.kind for p in DOMAIN_CLASSES[args.domain].PARAMETERS}
     for k, ns in enumerate(namespaces):

@@ -79,6 +79,8 @@ LEARNER_PARAMS = (
     NodeParam("max_steps", int, 0, "stop after this many learning steps in total (0: never)",
               0),
     NodeParam("max_episodes", int, 0, "stop after this many finished episodes (0: never)", 0),
+    NodeParam("wait_for_all_sims", bool, False, "act only once every namespace in sims has "
+              "sent an observation (so that they start together)"),
     NodeParam("info_timeout", float, 2.0, "seconds to wait for sim_info when features or gamma "
               "are auto", 0.0, 60.0),
 )
@@ -100,6 +102,8 @@ class Stream:
     command_pub: Any
     info: dict[str, Any] | None = None
     first_seen: float | None = None
+    steps: int = 0  # learning steps from this stream
+    waiting: bytes | None = None  # first observation, held while wait_for_all_sims waits
     sessions: collections.OrderedDict[int, Session] = field(
         default_factory=collections.OrderedDict)
 
@@ -121,6 +125,7 @@ class LearnerNode(ManagedNode):
                 "parameter 'features_params' must be a JSON object, got "
                 f"{p['features_params']!r}") from None
         self.mode = p["mode"]
+        self._waiting_for_sims = p["wait_for_all_sims"]
         self.rejections = ifc.Rejections()
         self.agent_template: Agent | None = None  # learner + features, once known
         self.spec: ifc.ObservationSpec | None = None
@@ -260,6 +265,16 @@ class LearnerNode(ManagedNode):
     def _on_observation(self, stream: Stream, msg: Any) -> None:
         if self.stop_reason is not None:
             return
+        if self._waiting_for_sims:
+            stream.waiting = msg
+            if any(s.waiting is None for s in self.streams):
+                return
+            self._waiting_for_sims = False
+            self.get_logger().info("every sim has been heard from: starting")
+            for s in self.streams:
+                held, s.waiting = s.waiting, None
+                self._on_observation(s, held)
+            return
         try:
             obs = ifc.decode_observation(msg, self.spec)
         except ifc.MalformedMessage as err:
@@ -343,6 +358,7 @@ class LearnerNode(ManagedNode):
             self._early = None
         session.key = (obs.episode, obs.step)
         self.total_steps = steps
+        stream.steps += 1
         td = self.learner.last_td_error.tolist()
         self._td_sum += sum(map(abs, td)) / len(td)
         self._td_count += 1
@@ -436,9 +452,12 @@ class LearnerNode(ManagedNode):
             self._publish_stats()
         path = self._save()
         theta_ok = self.agent_template is None or bool(np.all(np.isfinite(self.learner.theta)))
+        per_stream = ", ".join(f"{s.namespace or 'own namespace'!r} {s.steps}"
+                               for s in self.streams)
         self.get_logger().info(
-            f"stopped ({self.stop_reason}) after {self.total_steps} steps, "
-            f"{self.total_episodes} episodes; last return {self.last_return:.6g}; rejected "
+            f"stopped ({self.stop_reason}) after {self.total_steps} steps (this run, per "
+            f"stream: {per_stream}), {self.total_episodes} episodes; last return "
+            f"{self.last_return:.6g}; rejected "
             f"observations: {self.rejections.summary()}; "
             f"{'checkpoint ' + path if path else 'no checkpoint written'}"
             f"{'' if theta_ok else '; THETA NOT FINITE'}")

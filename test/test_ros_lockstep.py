@@ -1,0 +1,61 @@
+"""Lockstep over real DDS (sim and learner as separate processes, started by `marl-ros launch`
+as users start them) gives the in-process runner's numbers bit for bit, and one learner serves
+two sims in two namespaces."""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import pytest
+from ros_helpers import in_process_run, marl_ros_cli, same_arrays, stopped_steps
+
+from marl_ros.agent import Agent
+
+STEPS = 3000
+
+
+def _episodes(path: Path) -> list[dict[str, str]]:
+    with path.open() as handle:
+        return list(csv.DictReader(handle))
+
+
+@pytest.mark.parametrize("domain, seed", [("gridworld", 4), ("pst", 7)])
+def test_lockstep_run_is_bit_identical_to_the_in_process_runner(domain, seed, ros_env,
+                                                                tmp_path):
+    out = tmp_path / "run"
+    run = marl_ros_cli("launch", "--domain", domain, "--steps", str(STEPS), "--seed", str(seed),
+                       "--out", str(out), "--quiet", env=ros_env, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert f"outputs in {out}" in run.stdout and str(out / "checkpoint.npz") in run.stdout
+
+    agent, returns = in_process_run(domain, seed, STEPS)
+    ros = Agent.load(out / "checkpoint.npz")
+    assert ros.total_steps == STEPS
+    assert same_arrays(ros.theta, agent.theta)
+    assert same_arrays(ros.omega, agent.omega)
+    assert ros.episodes == len(returns) == agent.episodes
+    logged = [float(row["return"]) for row in _episodes(out / "episodes.csv")]
+    assert logged == returns  # every episode's return, exactly
+    assert ros.theta.any() and abs(ros.omega.trace() - 1.0) < 1e-12
+
+
+def test_one_learner_serves_two_sims_in_two_namespaces(ros_env, tmp_path):
+    out = tmp_path / "run"
+    run = marl_ros_cli("launch", "--domain", "gridworld", "--sims", "2", "--steps", str(STEPS),
+                       "--out", str(out), "--quiet", env=ros_env, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    learner_log = (out / "logs" / "learner.log").read_text()
+    per_stream = dict(re.findall(r"'(/sim\d)' (\d+)", learner_log.splitlines()[-1]))
+    assert set(per_stream) == {"/sim0", "/sim1"}
+    counts = {ns: int(n) for ns, n in per_stream.items()}
+    assert all(n > 0.2 * STEPS for n in counts.values()), counts  # both progress, together
+    assert sum(counts.values()) == stopped_steps(learner_log) == STEPS
+    for k in (0, 1):
+        sim_steps = stopped_steps((out / "logs" / f"sim{k}.log").read_text())
+        # a sim may have taken the one step whose observation arrived after the end
+        assert counts[f"/sim{k}"] <= sim_steps <= counts[f"/sim{k}"] + 1
+    streams = {row["stream"] for row in _episodes(out / "episodes.csv")}
+    assert streams == {"0", "1"}
+    assert Agent.load(out / "checkpoint.npz").total_steps == STEPS
