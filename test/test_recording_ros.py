@@ -15,15 +15,13 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
+from recording_helpers import PATTERN, RECORDER, REPLAY, Processes
 
 from marl_ros import procs
-from marl_ros.procs import DomainLease, python_cmd, spawn, stop, wait_for
+from marl_ros.procs import DomainLease, stop, wait_for
 from marl_ros.recording.mcap_io import RecordingError, open_recording, repair
 from marl_ros.recording.pattern import pattern_values
 
-PATTERN = "marl_ros.recording.pattern"
-RECORDER = "marl_ros.recording.recorder"
-REPLAY = "marl_ros.recording.replay"
 OURS = {  # topic -> type of the pattern publishers below
     "/counter": "std_msgs/msg/Int64",
     "/pose": "geometry_msgs/msg/PoseStamped",
@@ -31,43 +29,6 @@ OURS = {  # topic -> type of the pattern publishers below
     "/late/twist": "geometry_msgs/msg/Twist",
 }
 COUNT = 150
-
-
-class Processes:
-    """Children started by a test, each logging to a file; all stopped at the end."""
-
-    def __init__(self, env: dict[str, str], logs: Path) -> None:
-        self.env = dict(env, ROS_LOG_DIR=str(logs / "ros_log"))
-        self.logs = logs
-        self.started: list[tuple[subprocess.Popen[str], Path]] = []
-
-    def start(self, module: str, *args: str, name: str, shell_prefix: str = "") -> \
-            subprocess.Popen[str]:
-        log = self.logs / f"{name}.log"
-        handle = open(log, "w")  # noqa: SIM115 - closed when the child is reaped below
-        cmd = python_cmd(module, *args)
-        if shell_prefix:
-            cmd = ["bash", "-c", f"{shell_prefix}; exec {subprocess.list2cmdline(cmd)}"]
-        proc = spawn(cmd, env=self.env, stdout=handle.fileno(), stderr=subprocess.STDOUT)
-        handle.close()
-        self.started.append((proc, log))
-        return proc
-
-    def log(self, proc: subprocess.Popen[str]) -> str:
-        return next(log for p, log in self.started if p is proc).read_text()
-
-    def finish(self, proc: subprocess.Popen[str], timeout: float = 30.0) -> int:
-        """Wait (bounded) for a child that ends by itself."""
-        try:
-            return proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            stop(proc)
-            raise AssertionError(f"{proc.args} did not finish in {timeout} s:\n"
-                                 f"{self.log(proc)}") from None
-
-    def stop_all(self) -> None:
-        for proc, _ in self.started:
-            stop(proc, timeout=10.0)
 
 
 @pytest.fixture

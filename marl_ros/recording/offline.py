@@ -7,11 +7,12 @@ Transitions are rebuilt from the recorded `observation` and `command` topics of 
 namespace in the recording (decoded with `marl_ros.interface`): the command answering
 observation (session, episode, step) = k, followed by observation k+1 of the same session and
 episode, is one transition (s_k, a_k, r_{k+1}, s_{k+1}, terminal_{k+1}, masks_{k+1}); the action
-of step k+1 is kept for gtd's SARSA target (when a truncated episode's end lacks it, gtd uses the
-greedy target for the whole log). Episode boundaries and step ids are respected: re-sent
-observations and commands count once, nothing is paired across episodes or sessions, a step
-whose command or successor was not recorded gives no transition, and an episode that ended
-(terminal or truncated) starts no transition. Malformed messages are counted and skipped.
+of step k+1 is kept for gtd's SARSA target (steps without it, where the run stopped or a
+truncated episode ended, are left out of a SARSA fit). Episode boundaries and step ids are
+respected: re-sent observations and commands count once, nothing is paired across episodes or
+sessions, a step whose command or successor was not recorded gives no transition, and an
+episode that ended (terminal or truncated) starts no transition. Malformed messages are counted
+and skipped.
 
 The domain (and its parameters, hence the features and the discount) come from the recorded
 `sim_info`; `--domain` names it when the recording has none. Hyper-parameters are the domain's
@@ -54,7 +55,8 @@ class LoggedTransitions:
     next_states: np.ndarray  # (T, D)
     terminals: np.ndarray  # (T,)
     next_masks: np.ndarray  # (T, N, A)
-    next_actions: np.ndarray | None  # (T, N) or None when some were not recorded
+    next_actions: np.ndarray  # (T, N): the action taken in the next state; -1 where none is
+    # needed (terminal) or none was recorded (the run stopped, a truncated episode ended)
     sizes: tuple[int, ...]
     info: dict[str, Any] | None  # the recorded sim_info (first stream that has one)
     streams: list[str]
@@ -167,11 +169,8 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
     for t, row in enumerate(rows):
         for i, m in enumerate(row[5]):
             masks[t, i, :len(m)] = m
-    # gtd's SARSA target needs the action taken next; a terminal step has none (and needs
-    # none). Without it anywhere else (a truncated episode's end) the greedy target is used.
-    next_actions = None
-    if all(r[6] is not None or r[4] for r in rows):
-        next_actions = np.array([r[1] if r[6] is None else r[6] for r in rows], np.intp)
+    next_actions = np.array([[-1] * len(sizes) if r[6] is None else r[6] for r in rows],
+                            np.intp)
     counts["rejected"] = rejections.total
     counts["transitions"] = len(rows)
     return LoggedTransitions(
@@ -232,13 +231,23 @@ def learn_offline(
             f"{path} does not match domain {domain}: the recording has sub-action sizes "
             f"{logged.sizes} and states of {logged.states.shape[1]}, the domain "
             f"{tuple(env.sub_action_sizes)} and {agent.features.state_dim}")
-    batch = agent.transitions(logged.states, logged.actions, logged.rewards, logged.next_states,
-                              logged.terminals, logged.next_masks, logged.next_actions)
+    keep = np.ones(len(logged), bool)
+    next_actions = None
+    if algo == "gtd" and agent.learner.config().get("target", "sarsa") == "sarsa":
+        # the SARSA target needs the action taken next: steps whose next action is unknown
+        # (where the run stopped) are left out; a terminal step needs none
+        keep = logged.terminals | (logged.next_actions[:, 0] >= 0)
+        next_actions = np.where(logged.terminals[:, None], logged.actions, logged.next_actions)
+        next_actions = next_actions[keep]
+    logged.counts["used"] = int(keep.sum())
+    batch = agent.transitions(logged.states[keep], logged.actions[keep], logged.rewards[keep],
+                              logged.next_states[keep], logged.terminals[keep],
+                              logged.next_masks[keep], next_actions)
     if algo == "gtd":
         agent.learner.fit(batch, epochs=epochs)
     else:
         agent.fit(batch)
-    agent.total_steps = len(logged)
+    agent.total_steps = int(keep.sum())
     meta = {"domain": domain, "domain_params": cfg["domain_params"], "source": str(path),
             "algo": algo, "method": method, "seed": seed, "counts": logged.counts,
             "streams": logged.streams, "episodes": logged.episodes}
@@ -309,7 +318,7 @@ def _learn(args: argparse.Namespace) -> int:
         args.file, args.algo, args.method, args.out, args.domain, args.seed,
         _parse_sets(args.set or []), args.epochs)
     c = logged.counts
-    print(f"{len(logged)} transitions from {logged.episodes} episodes on "
+    print(f"{c['used']} of {len(logged)} transitions used, from {logged.episodes} episodes on "
           f"{', '.join(logged.streams)} ({c['observations']} observations, {c['commands']} "
           f"commands; skipped: {c['unanswered']} unanswered, {c['no_successor']} without a "
           f"next step, {c['rejected']} malformed)")
