@@ -30,7 +30,6 @@ import json
 import multiprocessing
 import platform
 import queue as queue_mod
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -429,7 +428,9 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def summarize(result: ExperimentResult, argv: Sequence[str] | None = None) -> dict[str, Any]:
+def summarize(
+    result: ExperimentResult, arguments: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """summary.json content: every parameter, versions, wall time, and per method the final
     greedy return (mean and 95 % CI over seeds), the mean over the curve, sum|Omega|."""
     per_method: dict[str, Any] = {}
@@ -471,7 +472,7 @@ def summarize(result: ExperimentResult, argv: Sequence[str] | None = None) -> di
                 "paired_over_seeds": len(result.seeds),
             }
     return {
-        "command": list(argv) if argv is not None else None,
+        "arguments": dict(arguments) if arguments is not None else None,
         "parameters": {**result.config, "methods": result.methods, "seeds": result.seeds},
         "versions": package_versions(),
         "wall_time_s": result.wall_time_s,
@@ -485,7 +486,7 @@ def summarize(result: ExperimentResult, argv: Sequence[str] | None = None) -> di
 
 
 def write_outputs(
-    result: ExperimentResult, out: str | Path, argv: Sequence[str] | None = None
+    result: ExperimentResult, out: str | Path, arguments: Mapping[str, Any] | None = None
 ) -> dict[str, Path]:
     """curves.csv, omega.npz, summary.json, curve.png, omega.png in `out`."""
     out = Path(out)
@@ -499,7 +500,7 @@ def write_outputs(
         arrays[f"{method}_seed{seed}"] = run.omegas
         arrays[f"{method}_seed{seed}_steps"] = run.steps
     np.savez(paths["omega.npz"], **arrays)
-    paths["summary.json"].write_text(json.dumps(summarize(result, argv), indent=2) + "\n")
+    paths["summary.json"].write_text(json.dumps(summarize(result, arguments), indent=2) + "\n")
     curve_figure(records, paths["curve.png"])
     omega_figure(records, paths["omega.png"])
     return paths
@@ -565,7 +566,8 @@ def run_command(args: argparse.Namespace) -> int:
                                 show_progress=not args.quiet)
     except ValueError as err:
         raise UserError(str(err)) from None
-    paths = write_outputs(result, args.out, argv=["marl-ros", *sys.argv[1:]])
+    arguments = {k: v for k, v in vars(args).items() if k != "func"}
+    paths = write_outputs(result, args.out, arguments=arguments)
     summary = json.loads(paths["summary.json"].read_text())
     for method, s in summary["methods"].items():
         print(f"{method:12s} final greedy return {s['final_return_mean']:.6g} "

@@ -94,7 +94,8 @@ class Hyper:
         kind = "an integer" if self.kind is int else "a number"
         low = "-inf" if self.low is None else f"{self.low:g}"
         high = "inf" if self.high is None else f"{self.high:g}"
-        return f"{kind} in {'(' if self.low_open or self.low is None else '['}{low}, {high}]"
+        left = "(" if self.low_open or self.low is None else "["
+        return f"{kind} in {left}{low}, {high}{')' if self.high is None else ']'}"
 
     def validate(self, value: Any) -> Any:
         problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
