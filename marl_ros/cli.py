@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",
     "marl_ros.recording.offline",
+    "marl_ros.recording.plot",
     "marl_ros.launch",
     "marl_ros.topic_tool",
 )

@@ -21,6 +21,7 @@ from marl_ros.procs import DomainLease, stop, wait_for
 from marl_ros.recording.mcap_io import RecordingWriter, open_recording
 from marl_ros.recording.offline import evaluate_model, learn_offline, model_meta, read_transitions
 from marl_ros.recording.pattern import pattern_message
+from marl_ros.recording.plot import plot_recording, read_series
 
 LEARNER = "marl_ros.learner_node"
 SIM = "sim_nodes.node"
@@ -169,3 +170,44 @@ def test_bad_recordings_and_models_get_clear_errors(gridworld_log, tmp_path):
     with pytest.raises(UserError, match="no such model"):
         evaluate_model(tmp_path / "missing.npz", "gridworld")
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_plot_draws_the_learning_curve_and_omega_of_a_recorded_run(gridworld_log, tmp_path):
+    series = read_series(open_recording(gridworld_log))
+    assert len(series.episodes) >= 5 and series.rejected == 0
+    assert series.omega.shape == (2, 2) and series.omega_names == ("vertical", "horizontal")
+    assert series.stats[-1]["steps"] == STEPS
+    written = plot_recording(gridworld_log, tmp_path / "fig")
+    assert sorted(p.name for p in written) == ["learning_curve.png", "omega.png",
+                                               "omega_abs_sum.png"]
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in written)
+
+
+def test_plot_draws_the_helicopter_positions_visited(tmp_path):
+    from builtin_interfaces.msg import Time
+
+    from sim_nodes import make_domain
+
+    env = make_domain("helicopter", noise_level=0.0)
+    env.reset(seed=0)
+    path = tmp_path / "heli.mcap"
+    writer = RecordingWriter(path)
+    channel = writer.add_topic("/sim0/pose", "geometry_msgs/msg/PoseStamped")
+    visited = []
+    for k in range(60):
+        visited.append(np.array(env.world_position, float))
+        pose = ifc.encode_pose(env.world_position, env.quaternion, Time(sec=k))
+        writer.write(channel, 1_000_000 * (k + 1), serialize_message(pose))
+        if env.step([3, 0, 1]).terminal:
+            break
+    writer.close()
+    series = read_series(open_recording(path))
+    assert np.allclose(series.positions["/sim0"][:, 1:], np.array(visited))
+    (figure,) = plot_recording(path, tmp_path / "fig")
+    assert figure.name == "positions.png" and figure.read_bytes().startswith(b"\x89PNG")
+    with pytest.raises(UserError, match="nothing to plot"):
+        other = tmp_path / "other.mcap"
+        writer = RecordingWriter(other)
+        writer.add_topic("/chatter", "std_msgs/msg/String")
+        writer.close()
+        plot_recording(other, tmp_path / "none")

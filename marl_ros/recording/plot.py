@@ -1,0 +1,186 @@
+"""`marl-ros plot FILE --out DIR`: figures of a recorded run.
+
+- `learning_curve.png`: the return of every finished episode against the learner's step count,
+  from the learner's `episodes` topic (training returns, exploration included);
+- `omega.png`: the last recorded Omega (`omega` topic) as a heatmap, sub-actions labelled;
+- `omega_abs_sum.png`: the sum of |Omega| entries over learning (paper Fig. 3), from the
+  learner's `learner_stats`;
+- `positions.png` (helicopter runs): the positions visited, from the `pose` topic of every sim
+  (paper Fig. 2): the horizontal plane, and the altitude over time.
+
+Curves reuse `marl_ros.plots` (the experiment's figures); only the heatmap and the positions are
+drawn here. A recording without any of these topics is refused with the list of its topics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
+
+
+@dataclass
+class RunSeries:
+    """What the figures need, decoded from a recording."""
+
+    episodes: list[dict[str, float]] = field(default_factory=list)
+    stats: list[dict[str, float]] = field(default_factory=list)
+    omega: np.ndarray | None = None
+    omega_names: tuple[str, ...] = ()
+    positions: dict[str, np.ndarray] = field(default_factory=dict)  # namespace -> (T, 4): t,x,y,z
+    domain: str = ""
+    rejected: int = 0
+
+
+def read_series(recording: Recording) -> RunSeries:
+    """Decode the learner's outputs and the poses of a recording (malformed messages are
+    counted in `rejected` and skipped)."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message
+
+    from marl_ros import interface as ifc
+
+    by_kind: dict[str, list[str]] = {}
+    for topic in recording.topics:
+        by_kind.setdefault(topic.rpartition("/")[2], []).append(topic)
+    wanted = [t for k in (ifc.EPISODES, ifc.LEARNER_STATS, ifc.OMEGA, ifc.POSE, ifc.SIM_INFO)
+              for t in by_kind.get(k, [])]
+    series = RunSeries()
+    if not [t for t in wanted if not t.endswith("/" + ifc.SIM_INFO)]:
+        raise RecordingError(
+            f"{recording.path} has nothing to plot: no {ifc.EPISODES}, {ifc.LEARNER_STATS}, "
+            f"{ifc.OMEGA} or {ifc.POSE} topic (its topics: "
+            f"{', '.join(sorted(recording.topics)) or 'none'})")
+    poses: dict[str, list[tuple[float, float, float, float]]] = {}
+    for msg in recording.messages(topics=wanted):
+        kind = msg.topic.rpartition("/")[2]
+        try:
+            if kind == ifc.POSE:
+                pose = deserialize_message(msg.data, PoseStamped).pose.position
+                poses.setdefault(msg.topic.rpartition("/")[0] or "/", []).append(
+                    (msg.log_time / 1e9, pose.x, pose.y, pose.z))
+            elif kind == ifc.SIM_INFO:
+                info = ifc.decode_sim_info(deserialize_message(msg.data, ifc.String))
+                series.domain = series.domain or str(info["domain"])
+            else:
+                decoded = deserialize_message(msg.data, ifc.Float64MultiArray)
+                if kind == ifc.EPISODES:
+                    series.episodes.append(ifc.decode_episode(decoded))
+                elif kind == ifc.LEARNER_STATS:
+                    series.stats.append(ifc.decode_stats(decoded))
+                else:
+                    series.omega, series.omega_names = ifc.decode_omega(decoded)
+        except (ifc.MalformedMessage, ValueError, TypeError):
+            series.rejected += 1
+    series.positions = {ns: np.array(p) for ns, p in poses.items()}
+    return series
+
+
+def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Curve rows in the `marl_ros.plots` format (one 'seed': the recorded run)."""
+    base = {"domain": series.domain, "algo": "", "method": "recorded run", "seed": 0}
+    curve = [dict(base, step=int(e["steps"]), eval_return=e["return"], eval_length=e["length"],
+                  omega_abs_sum=float("nan")) for e in series.episodes]
+    omega = [dict(base, step=int(s["steps"]), eval_return=float("nan"), eval_length=0.0,
+                  omega_abs_sum=s["omega_abs_sum"]) for s in series.stats
+             if np.isfinite(s["omega_abs_sum"])]
+    return curve, omega
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    n = omega.shape[0]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.1 * n, 1.2 + 1.0 * n))
+    image = ax.imshow(omega, cmap="viridis")
+    ax.set_xticks(range(n), names, rotation=30, ha="right")
+    ax.set_yticks(range(n), names)
+    for i in range(n):
+        for j in range(n):
+            dark = omega[i, j] < (omega.min() + omega.max()) / 2  # viridis is dark at the bottom
+            ax.text(j, i, f"{omega[i, j]:.3f}", ha="center", va="center",
+                    color="white" if dark else "black", fontsize="small")
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    ax.set_title(f"Omega (sum |Omega| = {np.abs(omega).sum():.3f})", fontsize="medium")
+    return _save(fig, path)
+
+
+def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
+    """Positions visited (paper Fig. 2): the horizontal plane, and altitude step by step. The
+    pose is in the world NED frame, so altitude is -z."""
+    import matplotlib.pyplot as plt
+
+    fig, (plane, height) = plt.subplots(1, 2, figsize=(10.0, 4.2))
+    for ns, p in sorted(positions.items()):
+        k = np.arange(len(p))  # one pose per sim step: the step count, not wall time (lockstep)
+        plane.scatter(p[:, 2], p[:, 1], c=k, s=3, cmap="viridis", label=ns)
+        height.plot(k, -p[:, 3], linewidth=0.8, label=ns)
+    plane.set_xlabel("east y (m)")
+    plane.set_ylabel("north x (m)")
+    plane.set_aspect("equal", adjustable="datalim")
+    plane.set_title("positions visited (colour: step)", fontsize="medium")
+    height.set_xlabel("sim step (pose messages)")
+    height.set_ylabel("altitude -z (m)")
+    height.set_title("altitude", fontsize="medium")
+    for ax in (plane, height):
+        ax.grid(True, alpha=0.3)
+    if len(positions) > 1:
+        height.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_recording(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> list[Path]:
+    """Write the figures a recording allows into `out`; the files written."""
+    from marl_ros.plots import curve_figure, omega_figure
+
+    series = read_series(open_recording(path))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    curve, omega_rows = _rows(series)
+    written = []
+    if curve:
+        written.append(curve_figure(curve, out / "learning_curve.png", ylabel="return of each "
+                                    "training episode", title=f"{Path(path).name}: episode "
+                                    "returns"))
+    if series.omega is not None:
+        written.append(omega_heatmap(series.omega, series.omega_names, out / "omega.png"))
+    if omega_rows:
+        written.append(omega_figure(omega_rows, out / "omega_abs_sum.png",
+                                    title=f"{Path(path).name}: relationship"))
+    if series.positions:
+        written.append(positions_figure(series.positions, out / "positions.png"))
+    if not written:
+        raise RecordingError(f"{path} has the learner's topics but no message on them to plot")
+    return written
+
+
+def _run(args: argparse.Namespace) -> int:
+    for path in plot_recording(args.file, args.out):
+        print(path)
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "plot", help="figures of a recorded run (learning curve, Omega, positions)",
+        description="Draw from a recording the learning curve, Omega as a heatmap, the sum of "
+        "|Omega| over learning and, for the helicopter, the positions visited (paper Fig. 2).",
+    )
+    parser.add_argument("file", help="an .mcap file or a rosbag2 bag folder")
+    parser.add_argument("--out", required=True, help="directory for the figures (.png)")
+    parser.set_defaults(func=_run)
