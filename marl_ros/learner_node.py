@@ -104,6 +104,7 @@ class Stream:
     first_seen: float | None = None
     steps: int = 0  # learning steps from this stream
     waiting: bytes | None = None  # first observation, held while wait_for_all_sims waits
+    info_checked: Any = None  # the observation spec last found to fit `info`
     sessions: collections.OrderedDict[int, Session] = field(
         default_factory=collections.OrderedDict)
 
@@ -259,11 +260,19 @@ class LearnerNode(ManagedNode):
     def _on_info(self, stream: Stream, msg: Any) -> None:
         try:
             stream.info = ifc.decode_sim_info(msg)
+            stream.info_checked = None
         except ifc.MalformedMessage as err:
             self._reject("sim_info-" + err.kind, err.reason, stream)
 
     def _on_observation(self, stream: Stream, msg: Any) -> None:
         if self.stop_reason is not None:
+            return
+        try:
+            obs = ifc.decode_observation(msg)
+        except ifc.MalformedMessage as err:
+            self._reject(err.kind, err.reason, stream)
+            return
+        if not self._fits_info(stream, obs.spec):
             return
         if self._waiting_for_sims:
             stream.waiting = msg
@@ -275,16 +284,8 @@ class LearnerNode(ManagedNode):
                 held, s.waiting = s.waiting, None
                 self._on_observation(s, held)
             return
-        try:
-            obs = ifc.decode_observation(msg, self.spec)
-        except ifc.MalformedMessage as err:
-            self._reject(err.kind, err.reason, stream)
+        if obs.spec is not self.spec and not self._shape_ok(stream, obs):
             return
-        if self.spec is None:
-            if self.agent_template is None and not self._create_learner(stream, obs):
-                return
-            if not self._accept_spec(obs.spec, stream):
-                return
         session = stream.sessions.get(obs.session)
         if session is None:
             session = Session(Agent(self.learner, self.features))
@@ -314,6 +315,42 @@ class LearnerNode(ManagedNode):
             kind = "stale" if key < last else "unknown-step"
             self._reject(kind, f"observation for episode {obs.episode} step {obs.step}, last "
                                f"acted on episode {last[0]} step {last[1]}", stream)
+
+    def _fits_info(self, stream: Stream, spec: ifc.ObservationSpec) -> bool:
+        """An observation must have the shape its sim announced in sim_info (if it did)."""
+        info = stream.info
+        if info is None or stream.info_checked is spec:
+            return True
+        sizes = tuple(info["sub_action_sizes"])
+        if spec.sub_action_sizes != sizes or spec.state_dim != len(info["state_labels"]):
+            self._reject("layout", f"observation shape {spec.describe()} is not the one the "
+                                   f"sim announced in sim_info (sub-action sizes {sizes}, "
+                                   f"state of {len(info['state_labels'])})", stream)
+            return False
+        stream.info_checked = spec
+        return True
+
+    def _shape_ok(self, stream: Stream, obs: ifc.Observation) -> bool:
+        """Learn the shape from the first observation; a later one of another shape is refused,
+        unless nothing has been learned yet (then the learner is rebuilt for it: a malformed
+        first message cannot lock out the real sim)."""
+        if self.spec is not None and self.spec.same_shape(obs.spec):
+            self.spec = obs.spec
+            return True
+        if self.agent_template is not None and self.spec is not None:
+            if self.total_steps > 0 or self.p["resume_from"]:
+                self._reject("layout", f"observation shape changed: {obs.spec.describe()}, "
+                                       f"expected {self.spec.describe()}", stream)
+                return False
+            self.get_logger().warning(
+                f"observation shape changed before anything was learned: rebuilding the "
+                f"learner for {obs.spec.describe()}")
+            self.agent_template = None
+            for s in self.streams:
+                s.sessions.clear()
+        if self.agent_template is None and not self._create_learner(stream, obs):
+            return False
+        return self._accept_spec(obs.spec, stream)
 
     def _accept_spec(self, spec: ifc.ObservationSpec, stream: Stream) -> bool:
         learner = self.learner
@@ -455,8 +492,8 @@ class LearnerNode(ManagedNode):
         per_stream = ", ".join(f"{s.namespace or 'own namespace'!r} {s.steps}"
                                for s in self.streams)
         self.get_logger().info(
-            f"stopped ({self.stop_reason}) after {self.total_steps} steps (this run, per "
-            f"stream: {per_stream}), {self.total_episodes} episodes; last return "
+            f"stopped ({self.stop_reason}) after {self.total_steps} steps in total (by this "
+            f"process, per stream: {per_stream}), {self.total_episodes} episodes; last return "
             f"{self.last_return:.6g}; rejected "
             f"observations: {self.rejections.summary()}; "
             f"{'checkpoint ' + path if path else 'no checkpoint written'}"

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from recording_helpers import Processes
 
 from marl_ros.procs import wait_for
@@ -21,9 +20,9 @@ SIM = "sim_nodes.node"
 LEARNER = "marl_ros.learner_node"
 
 
-@pytest.fixture
-def nodes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Processes]:
-    """Start children with `nodes.start(module, *args, name=...)`; all stopped at the end."""
+def node_processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Processes]:
+    """Body of a `nodes` fixture: start children with `nodes.start(module, *args,
+    name=...)`; all are stopped at the end."""
     children = Processes(ros_env, tmp_path)
     try:
         yield children
@@ -91,8 +90,8 @@ class Probe:
         self.rclpy.try_shutdown(context=self.context)
 
 
-@pytest.fixture
-def probe(ros_env: dict[str, str]) -> Iterator[Probe]:
+def probe_node(ros_env: dict[str, str]) -> Iterator[Probe]:
+    """Body of a `probe` fixture."""
     p = Probe(ros_env)
     try:
         yield p

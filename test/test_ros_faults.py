@@ -1,0 +1,196 @@
+"""Faults over real DDS: garbage on every subscribed topic while a lockstep run goes on (counted,
+logged once per kind, never applied: the run stays bit-identical and never deadlocks), and
+kill -9 of the learner and of a sim mid-run (the run carries on)."""
+
+from __future__ import annotations
+
+import math
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_helpers import (
+    checkpoint_steps,
+    in_process_run,
+    node_processes,
+    probe_node,
+    rejection_counts,
+    same_arrays,
+    start_learner,
+    start_sim,
+    stopped_steps,
+    wait_until,
+)
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
+
+from marl_ros import interface as ifc
+from marl_ros.agent import Agent
+from marl_ros.procs import kill, stop
+
+NAMES = ("vertical", "horizontal")
+GRID = ifc.ObservationSpec(("row", "col"), NAMES, (3, 3))
+FAR = 10**6  # a step id no episode reaches
+
+
+@pytest.fixture
+def nodes(ros_env, tmp_path):
+    yield from node_processes(ros_env, tmp_path)
+
+
+@pytest.fixture
+def probe(ros_env):
+    yield from probe_node(ros_env)
+
+
+def _record(labels: list[tuple[str, int]], data: list[float]) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    msg.layout = MultiArrayLayout(dim=[MultiArrayDimension(label=lb, size=n, stride=n)
+                                       for lb, n in labels])
+    msg.data = [float(x) for x in data]
+    return msg
+
+
+def _command(*values: float) -> Float64MultiArray:
+    return _record([("header[session,episode,step]", 3), ("action[vertical,horizontal]", 2)],
+                   list(values))
+
+
+def bad_commands(obs: ifc.Observation | None) -> list[Float64MultiArray]:
+    """One command of every malformed kind (those needing ids use the latest observation)."""
+    out = [
+        _record([("foo", 3), ("bar", 2)], [0, 0, 0, 0, 0]),  # layout
+        ifc.CommandEncoder(("a", "b", "c")).encode(1, 0, 0, [0, 0, 0]),  # length
+        _command(1, 0, 0, math.nan, 0),  # non-finite
+        _command(1, 0, 0, 0, math.inf),
+    ]
+    if obs is not None:
+        s, e, k = obs.key
+        out += [
+            _command(s, e, k, 3, 0),  # index out of range
+            _command(s, e, k, 0.5, 1),  # index not an integer
+            _command(s + 1, e, k, 0, 0),  # another session
+            _command(s, e, k + FAR, 1, 1),  # unknown step
+        ]
+        if k >= 3:
+            out.append(_command(s, e, k - 3, 1, 1))  # stale
+    return out
+
+
+def bad_observations(real: Float64MultiArray | None) -> list[Float64MultiArray]:
+    """One observation of every malformed kind, from the latest real one."""
+    if real is None:
+        return []
+    good = list(real.data)
+    labels = [(d.label, d.size) for d in real.layout.dim]
+
+    def edited(index: int, value: float) -> Float64MultiArray:
+        data = list(good)
+        data[index] = value
+        return _record(labels, data)
+
+    three = ifc.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
+    out = [
+        _record([("state", 2), ("header", 5)], good[:7]),  # layout
+        _record(labels, good[:-1]),  # length
+        edited(5, math.nan),  # non-finite state
+        edited(7, -math.inf),  # non-finite reward
+        edited(3, 0.5),  # terminal flag not 0/1
+        ifc.ObservationEncoder(three).encode(int(good[0]), int(good[1]), int(good[2]) + 1,
+                                             False, False, good[5:7], None,
+                                             [[True] * 3] * 3),  # another shape
+    ]
+    empty = list(good)
+    empty[11:14] = [0.0, 0.0, 0.0]  # mask.vertical allows nothing
+    out.append(_record(labels, empty))
+    out.append(edited(2, good[2] + FAR))  # unknown step of the running episode
+    if good[2] >= 3:
+        out.append(edited(2, good[2] - 3))  # stale step
+    return out
+
+
+def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes, probe,
+                                                                          tmp_path: Path):
+    steps, seed = 3000, 2
+    checkpoint = tmp_path / "learner.npz"
+    latest: dict[str, Float64MultiArray] = {}
+
+    def keep_real(msg: Float64MultiArray) -> None:  # not our own forgeries
+        try:
+            if ifc.decode_observation(msg, GRID).step < FAR:
+                latest["obs"] = msg
+        except ifc.MalformedMessage:
+            pass
+
+    probe.node.create_subscription(Float64MultiArray, "/observation", keep_real, ifc.STEP_QOS)
+    cmd_pub = probe.node.create_publisher(Float64MultiArray, "/command", ifc.STEP_QOS)
+    obs_pub = probe.node.create_publisher(Float64MultiArray, "/observation", ifc.STEP_QOS)
+    info_pub = probe.node.create_publisher(String, "/sim_info", ifc.LATCHED_QOS)
+    sim = start_sim(nodes, "gridworld", f"seed:={seed}")
+    learner = start_learner(nodes, f"max_steps:={steps}", f"seed:={seed}",
+                            f"checkpoint:={checkpoint}")
+    info_pub.publish(String(data="not json"))
+    rounds = 0
+    while learner.poll() is None:  # garbage all along the run
+        real = latest.get("obs")
+        obs = ifc.decode_observation(real) if real is not None else None
+        for msg in bad_commands(obs):
+            cmd_pub.publish(msg)
+        for msg in bad_observations(real):
+            obs_pub.publish(msg)
+        info_pub.publish(String(data='{"domain": "gridworld"}'))
+        rounds += 1
+        probe.spin(0.002)
+        assert rounds < 100_000, "the run did not finish"  # bounded: never a deadlock
+    assert nodes.finish(learner, 10) == 0
+    assert stop(sim) == 0
+    sim_log, learner_log = nodes.log(sim), nodes.log(learner)
+
+    sim_counts = rejection_counts(sim_log, "commands")
+    assert {"layout", "length", "non-finite", "index", "session", "stale",
+            "unknown-step"} <= set(sim_counts), sim_counts
+    learner_counts = rejection_counts(learner_log, "observations")
+    assert {"layout", "length", "non-finite", "value", "stale", "unknown-step",
+            "sim_info-layout"} <= set(learner_counts), learner_counts
+    assert sim_counts["layout"] > 10 and learner_counts["layout"] > 10  # garbage kept coming
+    for kind in sim_counts:  # logged once per kind, then only counted
+        assert sim_log.count(f"rejected command ({kind})") <= 1
+    for kind in learner_counts:
+        assert learner_log.count(f"({kind}):") <= 1
+
+    # Never applied: the run is exactly the in-process run with the learner's defaults.
+    agent, returns = in_process_run("gridworld", seed, steps, from_config=False)
+    ros = Agent.load(checkpoint)
+    assert ros.total_steps == steps == stopped_steps(learner_log)
+    assert same_arrays(ros.theta, agent.theta) and same_arrays(ros.omega, agent.omega)
+    assert ros.episodes == len(returns) and ros.last_episode_return == returns[-1]
+
+
+def test_kill_9_of_a_sim_and_of_the_learner_mid_run_the_run_carries_on(nodes, tmp_path: Path):
+    total = 8000
+    checkpoint = tmp_path / "learner.npz"
+    sim_a = start_sim(nodes, "gridworld", "seed:=1", name="sim_a")
+    learner_1 = start_learner(nodes, f"max_steps:={total}", "checkpoint_every:=250",
+                              f"checkpoint:={checkpoint}", name="learner_1")
+    wait_until(lambda: checkpoint_steps(checkpoint) >= 500, 60, "500 learning steps")
+    kill(sim_a)
+    at_sim_kill = checkpoint_steps(checkpoint)
+    sim_b = start_sim(nodes, "gridworld", "seed:=11", name="sim_b")
+    wait_until(lambda: checkpoint_steps(checkpoint) >= at_sim_kill + 1000, 60,
+               "the learner to carry on with the restarted sim")
+    kill(learner_1)
+    at_learner_kill = checkpoint_steps(checkpoint)
+    assert at_learner_kill < total
+    log_1 = nodes.log(learner_1)
+    assert "new sim session" in log_1 and "joining at episode 0 step 0" in log_1
+
+    learner_2 = start_learner(nodes, f"max_steps:={total}", f"resume_from:={checkpoint}",
+                              f"checkpoint:={checkpoint}", name="learner_2")
+    assert nodes.finish(learner_2, 60) == 0
+    log_2 = nodes.log(learner_2)
+    assert f"{at_learner_kill} steps" in log_2 and "resumed from" in log_2
+    final = Agent.load(checkpoint)
+    assert final.total_steps == total == stopped_steps(log_2)
+    assert np.isfinite(final.theta).all() and np.abs(final.theta).sum() > 0
+    assert stop(sim_b, signal.SIGTERM) == 0
+    assert stopped_steps(nodes.log(sim_b)) >= total - at_sim_kill - 250
