@@ -101,9 +101,10 @@ def probe_node(ros_env: dict[str, str]) -> Iterator[Probe]:
 
 def marl_ros_cli(*args: str, env: dict[str, str], timeout: float = 60.0) -> \
         subprocess.CompletedProcess[str]:
-    """`marl-ros ARGS` as a user runs it (this interpreter), bounded."""
-    return subprocess.run([sys.executable, "-m", "marl_ros.cli", *args], env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    """`marl-ros ARGS` as a user runs it (the console script of this environment), bounded."""
+    script = Path(sys.executable).parent / "marl-ros"
+    return subprocess.run([str(script), *args], env=env, capture_output=True, text=True,
+                          timeout=timeout)
 
 
 def in_process_run(domain: str, seed: int, steps: int, hyper: dict[str, Any] | None = None,
