@@ -54,7 +54,8 @@ class NodeParam:
         kind = "an integer" if self.kind is int else "a number"
         low = "-inf" if self.low is None else f"{self.low:g}"
         high = "inf" if self.high is None else f"{self.high:g}"
-        return f"{kind} in {'(' if self.low_open or self.low is None else '['}{low}, {high}]"
+        left = "(" if self.low_open or self.low is None else "["
+        return f"{kind} in {left}{low}, {high}{')' if self.high is None else ']'}"
 
     def validate(self, value: Any) -> Any:
         problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
@@ -132,9 +133,11 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "") -> dict[str, Any
         try:
             node.declare_parameter(name, default, descriptor(spec))
         except rclpy.exceptions.InvalidParameterTypeException:
+            allowed = spec.range_text()
+            detail = "" if allowed in ("a string", "a list of strings") else f": {allowed}"
             raise ParameterError(
-                f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}: {spec.range_text()}"
-                f"{given_text}") from None
+                f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}{detail}{given_text}"
+            ) from None
         except rclpy.exceptions.InvalidParameterValueException:
             raise ParameterError(
                 f"parameter '{name}' must be {spec.range_text()}{given_text}") from None
