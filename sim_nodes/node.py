@@ -12,12 +12,13 @@ Stepping:
   observation; nothing depends on which node starts first.
 - `realtime`: a timer steps the domain at `rate_hz` with the newest command it has received
   (held until a newer one comes); until the first command arrives it only re-publishes the
-  first observation.
+  first observation. Every tick publishes exactly one observation: the tick after an episode
+  ended resets the domain (no step) and publishes the new episode's first observation.
 
 Seeding as the in-process runner (`marl_ros.agent`): the first episode calls
 `reset(seed=seed)`, later ones `reset()`. When an episode ends (terminal, or truncated at the
 domain's cap) the sim publishes the final observation, resets and publishes the new episode's
-first observation.
+first observation (in lockstep at once, in realtime at the next tick).
 
 Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
 or unknown step ids) are counted, logged once per kind and never applied. An index that is in
@@ -101,6 +102,7 @@ class SimNode(ManagedNode):
         self._last_applied: tuple[int, int] | None = None
         self._held: list[int] | None = None
         self._held_key: tuple[int, int] | None = None
+        self._reset_due = False
         self._current: bytes | None = None  # the current observation, serialized
         self._published_at = 0.0
         self._subscribers = 0
@@ -182,7 +184,10 @@ class SimNode(ManagedNode):
             self._publish_pose()
         if result.terminal or result.truncated:
             self.episode += 1
-            self._begin_episode(self.env.reset())
+            if self.mode == "lockstep":
+                self._begin_episode(self.env.reset())
+            else:  # realtime: the next tick resets, so every tick publishes one observation
+                self._reset_due = True
 
     # ----- commands -----------------------------------------------------------------------
 
@@ -243,6 +248,10 @@ class SimNode(ManagedNode):
             self.obs_pub.publish(self._current)
 
     def _tick(self) -> None:
+        if self._reset_due:
+            self._reset_due = False
+            self._begin_episode(self.env.reset())
+            return
         if self._held is None:  # nobody has commanded yet: show the first observation
             if self._current is not None:
                 self.obs_pub.publish(self._current)
