@@ -597,18 +597,22 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
     out = Path(out)
     run_info = json.loads((out / "run.json").read_text())
     if paper is None:
-        paper = yaml.safe_load((out / "paper.yaml").read_text())
-        if run_info.get("quick"):
-            paper = merge(paper, paper.get("quick") or {})
+        paper = load_paper(out / "paper.yaml", quick=bool(run_info.get("quick")))
+        paper["seeds"] = int(run_info["seeds"])
     st = paper.get("statistics") or {}
     f = float(st.get("fraction", 0.9))
     parts = run_info["parts"]
+    analyses = {fig: _analyse_figure(read_curves(out / f"{FIGURE_FILES[fig]}.csv"), st)
+                for fig in FIGURES if fig in parts}
+    train_s = sum((run_info.get("train_time_s") or {}).values())
     lines = ["# Results: the paper's experiments with many seeds", ""]
     lines += [
         f"Command: `{run_info['command']}`", "",
         f"Wall time: {run_info['wall_time_s'] / 60:.1f} min ({run_info['wall_time_s']:.0f} s) "
         f"for {run_info['runs']} training runs on {run_info['backend']}; host: "
-        f"{run_info['host']}.", "",
+        f"{run_info['host']}"
+        + (f"; the figures' runs alone took {train_s / 60:.1f} CPU-min of training"
+           if train_s else "") + ".", "",
         "Configuration: `marl_ros/configs/paper.yaml` (inside the package, so an installed "
         "`marl-ros` finds it; copied here as `paper.yaml`"
         + (", with its `quick` section applied" if run_info.get("quick") else "")
@@ -632,12 +636,37 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
         "- Paired tests over the same seeds: mean difference mar - other with its 95 % CI, "
         "paired t-test and Wilcoxon signed-rank p-values (two-sided).", "",
     ]
+    if analyses:
+        lines += ["## Summary: mar (learned Omega) vs independent (Omega = I/N)", "",
+                  "| figure | mar final | independent final | mar - independent, final | "
+                  "p (t / Wilcoxon) | mar - independent, curve mean | p (t / Wilcoxon) | "
+                  f"speed-up to {f:.0%}, own (95% CI) | speed-up, common (95% CI) |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for fig, a in analyses.items():
+            if "independent" not in a["comparisons"] or "mar" not in a["methods"]:
+                continue
+            c = a["comparisons"]["independent"]
+            mf, inf = a["methods"]["mar"]["final"], a["methods"]["independent"]["final"]
+            speed = []
+            for q in ("own", "common"):
+                sp = c[q]
+                speed.append(fmt(sp["ratio"]) + (f" [{fmt(sp['ratio_lo'])}, "
+                                                 f"{fmt(sp['ratio_hi'])}]"
+                                                 if sp["ratio_lo"] is not None else ""))
+            lines.append(
+                f"| {fig} {paper['figures'][fig]['domain']}/{paper['figures'][fig]['algo']} | "
+                f"{fmt(mf[0])} +- {fmt(mf[1])} | {fmt(inf[0])} +- {fmt(inf[1])} | "
+                f"{fmt(c['final']['mean_diff'])} +- {fmt(c['final']['ci95'])} | "
+                f"{fmt_p(c['final']['p_ttest'])} / {fmt_p(c['final']['p_wilcoxon'])} | "
+                f"{fmt(c['curve']['mean_diff'])} +- {fmt(c['curve']['ci95'])} | "
+                f"{fmt_p(c['curve']['p_ttest'])} / {fmt_p(c['curve']['p_wilcoxon'])} | "
+                f"{speed[0]} | {speed[1]} |")
+        lines.append("")
     for fig in FIGURES:
         if fig not in parts:
             continue
         spec = paper["figures"][fig]
-        rows = read_curves(out / f"{FIGURE_FILES[fig]}.csv")
-        a = _analyse_figure(rows, st)
+        a = analyses[fig]
         lines += [f"## {spec.get('title', fig)}", "",
                   f"![{fig}]({FIGURE_FILES[fig]}.png)", "",
                   f"{len(a['seeds'])} seeds, {a['steps'][-1]} {_xlabel(spec['algo'])}; CSV: "
@@ -744,9 +773,21 @@ def reproduce(
     config: str | Path | None = None,
     command: str | None = None,
     show_progress: bool = True,
+    report_only: bool = False,
 ) -> Path:
     """Run the selected parts of the reproduction and write every output; returns results.md.
-    ValueError for a bad configuration."""
+    ValueError for a bad configuration. `report_only`: no training, only results.md,
+    sweep_cells.csv and the PNGs again from the CSVs (and run.json, paper.yaml) in `out`."""
+    if report_only:
+        out = Path(out)
+        if not (out / "run.json").is_file() or not (out / "paper.yaml").is_file():
+            raise ValueError(f"{out} is not a results directory (no run.json / paper.yaml)")
+        run_info = json.loads((out / "run.json").read_text())
+        paper = load_paper(out / "paper.yaml", quick=bool(run_info.get("quick")))
+        paper["seeds"] = int(run_info["seeds"])
+        path = write_results(out, paper)
+        plot_figures(paper, run_info["parts"], out)
+        return path
     paper = load_paper(config, quick=quick)
     if seeds is not None:
         if seeds < 1:
@@ -825,6 +866,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--ray-address", help="run on a Ray cluster ('auto', 'ray://host:port', or "
                    "'local' for a fresh local instance)")
     p.add_argument("--config", help="a paper config other than the shipped paper.yaml")
+    p.add_argument("--report-only", action="store_true", help="no training: write results.md "
+                   "and the PNGs again from the CSVs already in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_command)
 
@@ -841,12 +884,16 @@ def run_command(args: argparse.Namespace) -> int:
     command = "marl-ros reproduce " + _argv_text(args)
     try:
         path = reproduce(args.out, args.seeds, args.quick, args.jobs, args.only,
-                         args.ray_address, args.config, command, show_progress=not args.quiet)
+                         args.ray_address, args.config, command, show_progress=not args.quiet,
+                         report_only=args.report_only)
     except (ValueError, yaml.YAMLError) as err:
         raise UserError(str(err)) from None
     info = json.loads((path.parent / "run.json").read_text())
-    print(f"wrote {path.parent} ({info['runs']} runs in {info['wall_time_s']:.1f} s); "
-          f"see {path}")
+    if args.report_only:
+        print(f"wrote {path} from the CSVs in {path.parent}")
+    else:
+        print(f"wrote {path.parent} ({info['runs']} runs in {info['wall_time_s']:.1f} s); "
+              f"see {path}")
     return 0
 
 

@@ -4,6 +4,7 @@ determinism of one figure across reruns (and across --jobs), bad input, the stat
 from __future__ import annotations
 
 import csv
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +14,8 @@ import pytest
 from scipy import stats as sps
 
 from marl_ros import stats
-from marl_ros.reproduce import FIGURE_FILES, fmt, fmt_p, load_paper
+from marl_ros.experiment import run_seed
+from marl_ros.reproduce import FIGURE_FILES, figure_config, fmt, fmt_p, load_paper
 
 PNGS = ("fig1.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png", "fig1c_helicopter_gtd.png",
         "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png", "sweep.png")
@@ -21,8 +23,11 @@ CSVS = ("fig1a_gridworld_lspi.csv", "fig1b_pst_gtd.csv", "fig1c_helicopter_gtd.c
         "fig2_helicopter_positions.csv", "fig3_omega_abs_sum.csv", "sweep.csv", "sweep_cells.csv")
 
 
+MARL_ROS = str(Path(sys.executable).parent / "marl-ros")  # the installed command users run
+
+
 def reproduce(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "marl_ros.cli", "reproduce", "--quiet", *args],
+    return subprocess.run([MARL_ROS, "reproduce", "--quiet", *args],
                           capture_output=True, text=True, timeout=300)
 
 
@@ -68,7 +73,17 @@ def test_quick_writes_every_output(quick_out: Path) -> None:
         assert max(int(r["step"]) for r in rows) == steps
     positions = rows_of(quick_out / "fig2_helicopter_positions.csv")
     assert {r["method"] for r in positions} == {"mar", "independent"}
-    assert all(abs(float(r[k])) <= 20.0 for r in positions for k in ("xerr", "yerr", "zerr"))
+    # the positions are those of the training run itself (seed 1 of mar, re-run here)
+    every = int(paper["fig2"]["record_every"])
+    visited: list[tuple[int, float, float, float]] = []
+
+    def record(step: int, result: object) -> None:
+        if step % every == 0:
+            visited.append((step, *(float(v) for v in result.state[:3])))
+
+    run_seed(figure_config(paper, "fig1c"), "mar", 1, on_step=record)
+    assert visited == [(int(r["step"]), float(r["xerr"]), float(r["yerr"]), float(r["zerr"]))
+                       for r in positions if r["method"] == "mar" and r["seed"] == "1"]
     text = (quick_out / "results.md").read_text()
     assert "Command: `marl-ros reproduce --out" in text and "--quick" in text
     assert "Wall time:" in text and "numpy" in text
@@ -108,6 +123,21 @@ def test_results_md_numbers_come_from_the_csvs(quick_out: Path) -> None:
     x = np.array([float(r["omega_abs_sum"]) for r in omega if r["figure"] == "fig1b"
                   and r["method"] == "mar" and int(r["step"]) == last])
     table_row(text, "fig1b", "pst", "mar", f"{fmt(float(x.mean()))} +- {fmt(t_ci(x))}")
+
+
+def test_report_only_rewrites_results_and_pngs_from_the_csvs(quick_out: Path,
+                                                             tmp_path: Path) -> None:
+    copy = tmp_path / "copy"
+    shutil.copytree(quick_out, copy)
+    derived = ["results.md", "sweep_cells.csv", *PNGS]
+    for name in derived:
+        (copy / name).unlink()
+    result = reproduce("--out", str(copy), "--report-only")
+    assert result.returncode == 0, result.stdout + result.stderr
+    for name in derived:
+        assert (copy / name).read_bytes() == (quick_out / name).read_bytes(), name
+    result = reproduce("--out", str(tmp_path / "empty"), "--report-only")
+    assert result.returncode == 2 and "not a results directory" in result.stderr
 
 
 def test_rerunning_one_figure_gives_the_same_csv(quick_out: Path, tmp_path: Path) -> None:
