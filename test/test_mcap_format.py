@@ -262,3 +262,21 @@ def test_inspect_prints_what_ros2_bag_info_prints(tmp_path):
                   "Topic information: Topic: /t0 | Type: std_msgs/msg/Int64 | Count: 11 | "
                   "Serialization Format: cdr | Frequency: 100.00 Hz"):
         assert field in out, out
+
+
+def test_interrupted_bag_folder_is_repaired_with_its_metadata(tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    bag = tmp_path / "killed"
+    writer = _write(bag, 30, chunk_size=2048, bag=True)
+    on_disk = writer.written
+    writer._stream.flush()  # what the OS has when the process dies: no summary, no metadata.yaml
+    assert not (bag / "metadata.yaml").exists()
+    with pytest.raises(RecordingError, match="truncated"):
+        open_recording(bag)
+    (report,) = repair(bag)
+    assert report.messages >= on_disk
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == report.messages
+    with Reader(bag) as reader:
+        assert reader.message_count == report.messages

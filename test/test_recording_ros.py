@@ -19,7 +19,7 @@ from recording_helpers import PATTERN, RECORDER, REPLAY, Processes
 
 from marl_ros import procs
 from marl_ros.procs import DomainLease, stop, wait_for
-from marl_ros.recording.mcap_io import RecordingError, open_recording, repair
+from marl_ros.recording.mcap_io import RecordingError, RecordingWriter, open_recording, repair
 from marl_ros.recording.pattern import pattern_values
 
 OURS = {  # topic -> type of the pattern publishers below
@@ -185,12 +185,14 @@ def test_write_error_stops_at_once_with_what_reached_the_disk(children, tmp_path
     assert children.finish(recorder, timeout=60) == 1
     stop(publisher)
     log = children.log(recorder)
-    match = re.search(r"cannot write '.*limited.mcap': File too large; stopped with (\d+) "
-                      r"messages in complete chunks on disk", log)
+    match = re.search(r"cannot write '.*limited.mcap': File too large; stopped with at least "
+                      r"(\d+) messages in complete chunks on disk; the last (\d+) received may "
+                      r"be lost", log)
     assert match, log
     assert "--repair" in log and "Traceback" not in log
+    on_disk, at_risk = int(match.group(1)), int(match.group(2))
     (report,) = repair(path)
-    assert report.messages == int(match.group(1)) > 0
+    assert 0 < on_disk <= report.messages <= on_disk + at_risk
 
 
 def test_recorder_refuses_bad_output_and_parameters_at_once(children, tmp_path):
@@ -205,8 +207,53 @@ def test_recorder_refuses_bad_output_and_parameters_at_once(children, tmp_path):
     ]
     runs = [(children.start(RECORDER, *args, name=f"bad{i}"), want)
             for i, (args, want) in enumerate(cases)]
+    # and replay refuses bad recordings and unknown topics the same way
+    good = tmp_path / "good.mcap"
+    writer = RecordingWriter(good)
+    writer.write(writer.add_topic("/counter", "std_msgs/msg/Int64"), 1, b"\x00\x01\x00\x00" +
+                 bytes(8))
+    writer.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good.read_bytes()[:-40])
+    for i, (args, want) in enumerate([([str(cut)], "is truncated"),
+                                      ([str(good), "--topics", "/nope"], "has no topic /nope"),
+                                      ([str(tmp_path / "none.mcap")], "no such file")]):
+        runs.append((children.start(REPLAY, *args, name=f"bad_replay{i}"), want))
     for proc, want in runs:
         assert children.finish(proc) == 2
         assert want in children.log(proc) and "Traceback" not in children.log(proc)
     assert existing.read_bytes() == b"precious"
     assert not (tmp_path / "ok.mcap").exists()
+
+
+def test_replay_start_offset_loop_and_fast(recorded_bag, children, tmp_path):
+    bag, _ = recorded_bag
+    source = open_recording(bag)
+    times = [m.log_time for m in source.messages(["/counter"])]
+    offset = (times[100] - source.start_ns) / 1e9  # message 100 of /counter and later
+    skipped = tmp_path / "offset.mcap"
+    recorder = children.start(RECORDER, "-o", str(skipped), "--topics", "/counter",
+                              name="offset_recorder")
+    replay = children.start(REPLAY, str(bag), "--topics", "/counter", "--start-offset",
+                            f"{offset:.9f}", "--fast", "-w", "1", name="offset_replay")
+    assert children.finish(replay, timeout=60) == 0, children.log(replay)
+    assert stop(recorder) == 0
+    values = [_plain(m)["data"] for _, m, _ in _decoded(skipped)["/counter"]]
+    assert values == list(range(100, COUNT))
+
+    looped = tmp_path / "loop.mcap"
+    recorder = children.start(RECORDER, "-o", str(looped), "--topics", "/counter",
+                              "--max-chunk-age", "0.05", "--ros-args", "--log-level",
+                              "recorder:=debug", name="loop_recorder")
+    replay = children.start(REPLAY, str(bag), "--topics", "/counter", "--loop", "--rate", "20",
+                            "-w", "1", name="loop_replay")
+
+    def on_disk() -> int:
+        found = re.findall(r"written: (\d+) messages on disk", children.log(recorder))
+        return int(found[-1]) if found else 0
+
+    wait_for(lambda: on_disk() > 2 * COUNT, timeout=60, what="two loops of the recording")
+    assert stop(replay) == 0 and stop(recorder) == 0
+    values = [_plain(m)["data"] for _, m, _ in _decoded(looped)["/counter"]]
+    assert len(values) > 2 * COUNT
+    assert values == [k % COUNT for k in range(len(values))]  # the recording, again and again

@@ -49,7 +49,6 @@ METADATA_FILE = "metadata.yaml"
 BAG_METADATA_VERSION = 9  # rosbag2 Jazzy
 DEFAULT_CHUNK_SIZE = 256 * 1024
 DEFAULT_MAX_CHUNK_AGE = 1.0
-_MESSAGE_OVERHEAD = 31  # opcode, length, channel id, sequence, log and publish time
 _FOOTER_AND_MAGIC = 1 + 8 + 8 + 8 + 4 + len(MAGIC)
 
 
@@ -147,6 +146,43 @@ def write_metadata_yaml(bag_dir: Path, metadata: dict[str, Any]) -> None:
 # Writing
 
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
+_OP_MESSAGE = 0x05
+
+
+def _fast_chunk_builder() -> Any:
+    """The mcap Writer's ChunkBuilder with a direct path for messages.
+
+    `Writer.add_message` builds a record object and several small writes per message, about
+    ten times the cost of packing the record straight into the chunk buffer, which is what
+    `add_raw` does (same bytes, same message index). Chunks, indexes, statistics and summary
+    are still the Writer's; `RecordingWriter.flush` adds each chunk's counts to its statistics.
+    """
+    from mcap._chunk_builder import ChunkBuilder
+    from mcap.records import MessageIndex
+
+    class FastChunkBuilder(ChunkBuilder):
+        def add_raw(self, channel_id: int, log_time: int, publish_time: int, sequence: int,
+                    data: bytes) -> None:
+            buffer = self.record_writer._buffer
+            if self.num_messages == 0:
+                self.message_start_time = self.message_end_time = log_time
+            elif log_time < self.message_start_time:
+                self.message_start_time = log_time
+            elif log_time > self.message_end_time:
+                self.message_end_time = log_time
+            index = self.message_indices.get(channel_id)
+            if index is None:
+                index = self.message_indices[channel_id] = MessageIndex(channel_id, [])
+            index.records.append((log_time, buffer.tell()))
+            buffer.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, sequence,
+                                            log_time, publish_time))
+            buffer.write(data)
+            self.num_messages += 1
+
+    return FastChunkBuilder()
+
+
 class RecordingWriter:
     """Chunked, zstd-compressed, indexed MCAP in the ros2 profile, written as messages arrive.
 
@@ -192,12 +228,13 @@ class RecordingWriter:
             compression=CompressionType.ZSTD,
             index_types=IndexType.ALL,
         )
+        self._builder = _fast_chunk_builder()
+        self._writer._Writer__chunk_builder = self._builder  # see _fast_chunk_builder
+        self._stats = self._writer._Writer__statistics
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.topics: dict[int, TopicInfo] = {}
         self.written = 0
-        self.pending = 0
-        self._pending_bytes = 0
         self._chunk_opened = 0.0
         self._start: int | None = None
         self._end = 0
@@ -241,6 +278,11 @@ class RecordingWriter:
                                             type_hash)
         return channel_id
 
+    @property
+    def pending(self) -> int:
+        """Messages in the open chunk (not on disk yet)."""
+        return self._builder.num_messages
+
     def write(
         self,
         channel_id: int,
@@ -250,33 +292,32 @@ class RecordingWriter:
         sequence: int = 0,
     ) -> None:
         """Append one message (CDR bytes as received) to the open chunk."""
-        self._writer.add_message(
-            channel_id=channel_id,
-            log_time=log_time,
-            data=data,
-            publish_time=log_time if publish_time is None else publish_time,
-            sequence=sequence & 0xFFFFFFFF,
-        )
-        self.topics[channel_id].count += 1
-        if self._start is None or log_time < self._start:
-            self._start = log_time
-        if log_time > self._end:
-            self._end = log_time
-        if self.pending == 0:
+        builder = self._builder
+        if builder.num_messages == 0:
             self._chunk_opened = time.monotonic()
-        self.pending += 1
-        self._pending_bytes += len(data) + _MESSAGE_OVERHEAD
-        if self._pending_bytes >= self.chunk_size:
+        builder.add_raw(channel_id, log_time, log_time if publish_time is None else publish_time,
+                        sequence & 0xFFFFFFFF, data)
+        if builder.record_writer._buffer.tell() >= self.chunk_size:  # a new buffer per chunk
             self.flush()
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS (survives the process being killed)."""
-        if self.pending == 0:
+        builder = self._builder
+        n = builder.num_messages
+        if n == 0:
             return
+        stats = self._stats
+        for channel_id, index in builder.message_indices.items():
+            stats.channel_message_counts[channel_id] += len(index.records)
+            self.topics[channel_id].count += len(index.records)
+        if stats.message_count == 0 or builder.message_start_time < stats.message_start_time:
+            stats.message_start_time = builder.message_start_time
+        stats.message_end_time = max(stats.message_end_time, builder.message_end_time)
+        stats.message_count += n
+        self._start = stats.message_start_time
+        self._end = stats.message_end_time
         self._writer.flush()
-        self.written += self.pending
-        self.pending = 0
-        self._pending_bytes = 0
+        self.written += n
         if self._on_chunk is not None:
             self._on_chunk(self.written)
 

@@ -219,12 +219,13 @@ class Recorder(ManagedNode):
                 self._fail(err)
         if self.failure is not None:
             err = self.failure
-            lost = self.received - self.writer.written
+            # The chunk being written when the disk refused may or may not have made it whole.
+            at_risk = self.received - self.writer.written
             self.get_logger().error(
-                f"cannot write '{self.output}': {err.strerror or err}; stopped with "
-                f"{self.writer.written} messages in complete chunks on disk and {lost} received "
-                f"messages not written; `marl-ros inspect --repair {self.writer.path}` "
-                f"completes the file")
+                f"cannot write '{self.output}': {err.strerror or err}; stopped with at least "
+                f"{self.writer.written} messages in complete chunks on disk; the last "
+                f"{at_risk} received may be lost; `marl-ros inspect --repair "
+                f"{self.writer.path}` completes the file")
             self.writer._abandon()
             return
         self.get_logger().info(
