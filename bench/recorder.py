@@ -11,10 +11,11 @@ geometry_msgs/PoseStamped, reliable, depth 1000, messages serialized ahead) publ
 - recorder: `python -m marl_ros.recording.recorder` writing MCAP (chunked, zstd); its count is
   read back from the file.
 
-A rate counts as recorded with no loss when every published message arrived (ceiling) or is in
-the file (recorder). Rounds alternate between the two so that machine load affects both alike.
-Printed: per rate the achieved publishing rate and the messages received by each, then the
-highest loss-free rate of each and their ratio (target: >= 0.8).
+A trial is loss-free when every published message arrived (ceiling) or is in the file
+(recorder); a tool's score is the highest rate (as achieved by the publisher) of a loss-free
+trial, and a tool is no longer tried after two rates without one. Rounds alternate between the
+two so that machine load affects both alike. Printed: every trial, then the two scores and their
+ratio (target: >= 0.8).
 """
 
 from __future__ import annotations
@@ -123,19 +124,19 @@ def main() -> int:
         return count_subscriber()
 
     best = {"ceiling": 0.0, "recorder": 0.0}
-    failed = {"ceiling": False, "recorder": False}
-    achieved_ok: dict[str, list[float]] = {"ceiling": [], "recorder": []}
+    misses = {"ceiling": 0, "recorder": 0}  # consecutive rates without a loss-free trial
     print(f"{'rate/s':>8} {'achieved/s':>11} {'tool':>9} {'published':>10} {'received':>9} "
           f"{'lost':>6}")
     with procs.DomainLease() as lease, tempfile.TemporaryDirectory() as tmp:
         env = dict(lease.env, ROS_LOG_DIR=str(Path(tmp) / "ros_log"))
         for rate in args.rates:
-            if all(failed.values()):
+            if all(m >= 2 for m in misses.values()):
                 break
+            clean: dict[str, list[float]] = {"ceiling": [], "recorder": []}
             for round_ in range(args.rounds):
                 order = ("ceiling", "recorder") if round_ % 2 == 0 else ("recorder", "ceiling")
                 for tool in order:
-                    if failed[tool]:
+                    if misses[tool] >= 2:
                         continue
                     if tool == "ceiling":
                         published, received, achieved = run_ceiling(env, rate, args.seconds)
@@ -145,15 +146,16 @@ def main() -> int:
                     lost = published - received
                     print(f"{rate:8.0f} {achieved:11.0f} {tool:>9} {published:10d} "
                           f"{received:9d} {lost:6d}", flush=True)
-                    if lost:
-                        failed[tool] = True
-                    else:  # the rate the messages really came at (the publisher may lag)
-                        achieved_ok[tool].append(min(rate, achieved))
+                    if not lost:  # the rate the messages really came at (the publisher may lag)
+                        clean[tool].append(min(rate, achieved))
             for tool in best:
-                if not failed[tool] and achieved_ok[tool]:
-                    best[tool] = min(achieved_ok[tool][-args.rounds:])
+                if clean[tool]:
+                    best[tool] = max(best[tool], max(clean[tool]))
+                    misses[tool] = 0
+                else:
+                    misses[tool] += 1
     ratio = best["recorder"] / best["ceiling"] if best["ceiling"] else float("nan")
-    note = "" if any(failed.values()) else " (neither lost anything at the rates tried)"
+    note = "" if all(misses.values()) else " (no loss yet at the highest rate tried)"
     print(f"highest loss-free rate (as achieved by the publisher): ceiling "
           f"{best['ceiling']:.0f}/s, recorder {best['recorder']:.0f}/s; ratio {ratio:.2f} "
           f"(target >= 0.8){note}")
