@@ -345,7 +345,11 @@ class RecordingWriter:
             self._writer.add_metadata("rosbag2", {"serialized_metadata": emit(metadata)})
             self._writer.finish()
             self._stream.flush()
-            os.fsync(self._stream.fileno())
+            try:
+                os.fsync(self._stream.fileno())
+            except OSError as err:  # devices and pipes cannot be synced; that is no loss
+                if err.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EROFS):
+                    raise
         except OSError:
             self._abandon()
             raise
@@ -389,7 +393,7 @@ def _file_problem(path: Path) -> str | None:
         head = f.read(len(MAGIC))
         if head != MAGIC:
             return f"{path} is not an MCAP file (it does not begin with the MCAP magic bytes)"
-        if size < 2 * len(MAGIC) + _FOOTER_AND_MAGIC - len(MAGIC):
+        if size < len(MAGIC) + _FOOTER_AND_MAGIC:
             return _truncated(path, size)
         f.seek(-len(MAGIC), io.SEEK_END)
         if f.read(len(MAGIC)) != MAGIC:
