@@ -3,7 +3,8 @@ side by side with a textbook implementation measured in the same run on the same
 explicit phi_i(s, a_i) = phi(s) (x) e_{a_i} vectors, the full Eq. 10 gradient, and Omega by
 `scipy.linalg.sqrtm` and `numpy.linalg.inv` at every step (LSPI: the Kronecker system of Eq. 8
 built explicitly and solved with `numpy.linalg.inv`). Both start from the same Theta and Omega;
-the largest difference of their Theta after the timed updates is printed too.
+the largest difference of their Theta after 1000 updates (relative to the largest entry) is
+printed too: the two compute the same thing.
 
     .venv/bin/python bench/learners.py [--updates 20000] [--domains pst helicopter]
 
@@ -209,7 +210,7 @@ def main() -> None:
     threadpool_limits(1, user_api="blas")  # single process, single thread: both sides alike
 
     print(f"{'domain':10s} {'learner':7s} {'d x N':>8s} {'ours/s':>10s} {'textbook/s':>11s} "
-          f"{'ratio':>7s} {'max|dTheta|':>11s}")
+          f"{'ratio':>7s} {'rel. dTheta':>11s}")
     for domain in args.domains:
         cfg, env, batch = collect(domain, 3000)
         for algo in ("gtd", "gq", "lspi"):
@@ -231,7 +232,8 @@ def main() -> None:
             check_ref = TextbookLSPI(check) if algo == "lspi" else TextbookTD(check)
             rate(check, batch, n_ref)
             rate(check_ref, batch, n_ref)
-            diff = float(np.abs(check.theta - check_ref.theta).max())
+            diff = float(np.abs(check.theta - check_ref.theta).max()) / max(
+                float(np.abs(check_ref.theta).max()), 1e-300)
             shape = f"{ours.theta.shape[0]}x{ours.theta.shape[1]}"
             print(f"{domain:10s} {algo:7s} {shape:>8s} {ours_rate:10.0f} {ref_rate:11.1f} "
                   f"{ours_rate / ref_rate:6.0f}x {diff:11.2e}")
