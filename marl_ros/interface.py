@@ -63,7 +63,12 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-#: statistics, episodes, pose and controls: a stream for people and plots.
+#: finished episodes: a late subscriber gets the recent ones (up to 1000) when it joins.
+HISTORY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: statistics, pose and controls: a stream for people and plots.
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
@@ -121,7 +126,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(LEARNER_STATS, _F64MA, Float64MultiArray, STREAM_QOS, "learner",
               "marl-ros launch, anyone", "stats_rate_hz (default 2 Hz) and at the end",
               "steps, episodes, steps per second, TD error, returns, rejected messages"),
-    TopicSpec(EPISODES, _F64MA, Float64MultiArray, STREAM_QOS, "learner",
+    TopicSpec(EPISODES, _F64MA, Float64MultiArray, HISTORY_QOS, "learner",
               "marl-ros launch, anyone", "one per finished episode",
               "the return and length of each finished episode, per sim stream"),
 )

@@ -8,8 +8,10 @@ progress.
 Each sim runs `python -m sim_nodes.node DOMAIN --ros-args ...` (namespace `/sim<k>` when there
 are several, seed `seed + k`), the learner `python -m marl_ros.learner_node --ros-args ...`
 serving them all, and with `--record` the MCAP recorder `python -m marl_ros.recording.recorder`
-on every topic of the run. Start order: the recorder (until it subscribes), the learner (until
-its statistics arrive here), then the sims, so that nothing is missed. Their parameters go through
+on every topic of the run. The recorder starts first (until it subscribes), then the learner
+and the sims together: the sims hold their first observation until the learner and the recorder
+listen, and the learner does not act until this process and the recorder listen to its topics
+(`wait_for_subscribers`), so that nothing is missed. Their parameters go through
 a generated ROS parameter file (`OUT/params.yaml`: the domain's defaults from
 `marl_ros/configs/<domain>.yaml`, then `--set`); `--params-file` is passed after it, so its
 values win. Progress (steps/s, the mean of the last 10 returns, sum |Omega|) comes from the
@@ -39,7 +41,6 @@ from marl_ros import procs
 DOMAINS = ("gridworld", "pst", "helicopter")
 STOP_TIMEOUT = 15.0
 RECORDER_READY_TIMEOUT = 15.0
-LEARNER_READY_TIMEOUT = 20.0
 
 
 def add_parser(subparsers: Any) -> None:
@@ -129,10 +130,14 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
     namespaces = [""] if args.sims == 1 else [f"/sim{k}" for k in range(args.sims)]
     learner["sims"] = namespaces
     learner["wait_for_all_sims"] = len(namespaces) > 1
+    # this process's monitor (and the recorder) must hear every episode
+    learner["wait_for_subscribers"] = 2 if args.record else 1
     params: dict[str, Any] = {"/learner": {"ros__parameters": learner}}
     domain_kinds = {p.name: p.kind for p in DOMAIN_CLASSES[args.domain].PARAMETERS}
     for k, ns in enumerate(namespaces):
-        sim = {"seed": args.seed + k, "mode": args.mode, "rate_hz": float(args.rate_hz)}
+        sim = {"seed": args.seed + k, "mode": args.mode, "rate_hz": float(args.rate_hz),
+               # the learner (and the recorder) must hear the first observation
+               "wait_for_subscribers": 2 if args.record else 1}
         for key, value in (cfg.get("domain_params") or {}).items():
             sim[key] = _ros_value(value, domain_kinds.get(key, type(value)))
         params[f"{ns}/{args.domain}_sim"] = {"ros__parameters": sim}
@@ -181,7 +186,7 @@ class _Monitor:
         self.node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, self._on_stats,
                                       ifc.STREAM_QOS)
         self.node.create_subscription(ifc.Float64MultiArray, ifc.EPISODES, self._on_episode,
-                                      ifc.STREAM_QOS)
+                                      ifc.HISTORY_QOS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -268,16 +273,10 @@ def launch_command(args: argparse.Namespace) -> int:
                                RECORDER_READY_TIMEOUT, f"the recorder to subscribe to {first}")
             except TimeoutError as err:
                 raise UserError(f"{err}; see {logs / 'recorder.log'}") from None
-        # The learner first: once its statistics reach this process, no episode can be
-        # missed (it cannot step before a sim is up).
+        # The sims hold their first observation until the learner (and the recorder) listen,
+        # the learner holds until this process (and the recorder) listen to its episodes.
         learner = start("learner", procs.python_cmd("marl_ros.learner_node", "--ros-args",
                                                     *param_args))
-        try:
-            procs.wait_for(lambda: _spin_check(monitor, lambda: monitor.stats
-                                               or learner.poll() is not None),
-                           LEARNER_READY_TIMEOUT, "the learner's first statistics")
-        except TimeoutError as err:
-            raise UserError(f"{err}; see {logs / 'learner.log'}") from None
         for k, ns in enumerate(namespaces):
             remap = ["-r", f"__ns:={ns}"] if ns else []
             start(f"sim{k}" if ns else "sim", procs.python_cmd(

@@ -24,6 +24,8 @@ this learner restarted from a checkpoint: it joins the running episode without l
 gap). The same observation again (the sim re-sent it) gets the same command again. Anything else
 (stale or unknown step ids, malformed messages, a different shape) is counted, logged once per
 kind and never applied. In realtime mode any newer step of the current episode is acted on.
+Lockstep never deadlocks: if a refused observation keeps coming (the sim re-sending it) while
+nothing else is acted on for STUCK_AFTER seconds, the learner joins the sim's episode there.
 
 Checkpoints (`Agent.save` format, loadable with `Agent.load`): every `checkpoint_every` steps and
 at the end (max_steps / max_episodes reached, SIGINT or SIGTERM). `resume_from` continues from a
@@ -50,6 +52,7 @@ from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare
 
 FALLBACK_GAMMA = 0.9
 MAX_SESSIONS_PER_STREAM = 4
+STUCK_AFTER = 0.25  # s without progress after which a repeated refused observation is joined
 RECENT_RETURNS = 10
 
 LEARNER_PARAMS = (
@@ -81,7 +84,9 @@ LEARNER_PARAMS = (
     NodeParam("max_episodes", int, 0, "stop after this many finished episodes (0: never)", 0),
     NodeParam("wait_for_all_sims", bool, False, "act only once every namespace in sims has "
               "sent an observation (so that they start together)"),
-    NodeParam("info_timeout", float, 2.0, "seconds to wait for sim_info when features or gamma "
+    NodeParam("wait_for_subscribers", int, 0, "act only once the episodes topic has this many "
+              "subscribers (marl-ros launch: its monitor, and the recorder)", 0, 1000),
+    NodeParam("info_timeout", float, 5.0, "seconds to wait for sim_info when features or gamma "
               "are auto", 0.0, 60.0),
 )
 
@@ -93,6 +98,9 @@ class Session:
     agent: Agent
     key: tuple[int, int] | None = None  # (episode, step) last acted on
     last_command: bytes | None = None  # serialized, re-sent if the sim re-sends
+    acted_at: float = 0.0  # monotonic time of the last observation acted on
+    rejected_key: tuple[int, int] | None = None  # last (episode, step) refused, and when
+    rejected_at: float = 0.0
 
 
 @dataclass
@@ -103,7 +111,7 @@ class Stream:
     info: dict[str, Any] | None = None
     first_seen: float | None = None
     steps: int = 0  # learning steps from this stream
-    waiting: bytes | None = None  # first observation, held while wait_for_all_sims waits
+    waiting: bytes | None = None  # latest observation, held while the learner waits to start
     info_checked: Any = None  # the observation spec last found to fit `info`
     sessions: collections.OrderedDict[int, Session] = field(
         default_factory=collections.OrderedDict)
@@ -126,7 +134,7 @@ class LearnerNode(ManagedNode):
                 "parameter 'features_params' must be a JSON object, got "
                 f"{p['features_params']!r}") from None
         self.mode = p["mode"]
-        self._waiting_for_sims = p["wait_for_all_sims"]
+        self._holding = p["wait_for_all_sims"] or p["wait_for_subscribers"] > 0
         self.rejections = ifc.Rejections()
         self.agent_template: Agent | None = None  # learner + features, once known
         self.spec: ifc.ObservationSpec | None = None
@@ -163,7 +171,7 @@ class LearnerNode(ManagedNode):
         self.stats_pub = self.create_publisher(ifc.Float64MultiArray, ifc.LEARNER_STATS,
                                                ifc.STREAM_QOS)
         self.episodes_pub = self.create_publisher(ifc.Float64MultiArray, ifc.EPISODES,
-                                                  ifc.STREAM_QOS)
+                                                  ifc.HISTORY_QOS)
         namespaces = p["sims"] or [""]
         if len(set(namespaces)) != len(namespaces):
             raise ParameterError(f"parameter 'sims' lists a namespace twice: {namespaces}")
@@ -179,6 +187,8 @@ class LearnerNode(ManagedNode):
                 lambda msg, s=stream: self._on_info(s, msg), ifc.LATCHED_QOS)
             self.streams.append(stream)
         self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
+        if self._holding:
+            self._start_timer = self.create_timer(0.05, self._check_start)
         if self.agent_template is not None:
             self._publish_omega()
         self.get_logger().info(
@@ -274,15 +284,9 @@ class LearnerNode(ManagedNode):
             return
         if not self._fits_info(stream, obs.spec):
             return
-        if self._waiting_for_sims:
+        if self._holding:
             stream.waiting = msg
-            if any(s.waiting is None for s in self.streams):
-                return
-            self._waiting_for_sims = False
-            self.get_logger().info("every sim has been heard from: starting")
-            for s in self.streams:
-                held, s.waiting = s.waiting, None
-                self._on_observation(s, held)
+            self._try_start()
             return
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
             return
@@ -312,9 +316,38 @@ class LearnerNode(ManagedNode):
         elif obs.episode > last[0] and (obs.step == 0 or self.mode == "realtime"):
             self._begin(stream, session, obs)
         else:
+            now = time.monotonic()
+            if (key == session.rejected_key and now - session.acted_at >= STUCK_AFTER
+                    and now - session.rejected_at >= STUCK_AFTER):
+                # The sim keeps re-sending this observation and nothing else comes: our place
+                # in its stream is wrong (e.g. we joined at a forged message). Join here.
+                if self.rejections.add("rejoin"):
+                    self.get_logger().warning(
+                        f"re-joining {stream.namespace or 'own namespace'!r} at episode "
+                        f"{obs.episode} step {obs.step}: the sim keeps re-sending it")
+                self._begin(stream, session, obs)
+                return
+            if key != session.rejected_key:
+                session.rejected_key, session.rejected_at = key, now
             kind = "stale" if key < last else "unknown-step"
             self._reject(kind, f"observation for episode {obs.episode} step {obs.step}, last "
                                f"acted on episode {last[0]} step {last[1]}", stream)
+
+    def _try_start(self) -> None:
+        """End the hold of wait_for_all_sims / wait_for_subscribers when both are met, and act
+        on the observations held meanwhile."""
+        if not self._holding:
+            return
+        if self.p["wait_for_all_sims"] and any(s.waiting is None for s in self.streams):
+            return
+        if self.episodes_pub.get_subscription_count() < self.p["wait_for_subscribers"]:
+            return
+        self._holding = False
+        self.get_logger().info("starting: every sim heard from and every subscriber there")
+        for s in self.streams:
+            held, s.waiting = s.waiting, None
+            if held is not None:
+                self._on_observation(s, held)
 
     def _fits_info(self, stream: Stream, spec: ifc.ObservationSpec) -> bool:
         """An observation must have the shape its sim announced in sim_info (if it did)."""
@@ -377,6 +410,7 @@ class LearnerNode(ManagedNode):
             self._reject("value", str(err), stream)
             return
         session.key = (obs.episode, obs.step)
+        session.acted_at = time.monotonic()
         self._send(stream, session, obs, actions)
 
     def _step(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
@@ -394,6 +428,7 @@ class LearnerNode(ManagedNode):
         finally:
             self._early = None
         session.key = (obs.episode, obs.step)
+        session.acted_at = time.monotonic()
         self.total_steps = steps
         stream.steps += 1
         td = self.learner.last_td_error.tolist()
@@ -468,6 +503,11 @@ class LearnerNode(ManagedNode):
             "omega_abs_sum": omega_sum, "rejected": self.rejections.total,
             "streams": sum(1 for s in self.streams if s.sessions),
         }
+
+    def _check_start(self) -> None:
+        self._try_start()
+        if not self._holding:
+            self._start_timer.cancel()
 
     def _publish_stats(self) -> None:
         self.stats_pub.publish(ifc.encode_stats(self.stats()))

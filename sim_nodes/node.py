@@ -10,6 +10,8 @@ Stepping:
   step) arrives, so a run is exactly the in-process loop. Without an answer for
   `resend_timeout` seconds (or when a new subscriber appears) it re-sends its current
   observation; nothing depends on which node starts first.
+- `wait_for_subscribers` (default 0) holds the first observation until that many subscribers
+  are matched (a learner and a recorder: the recording then starts with the run).
 - `realtime`: a timer steps the domain at `rate_hz` with the newest command it has received
   (held until a newer one comes); until the first command arrives it only re-publishes the
   first observation. Every tick publishes exactly one observation: the tick after an episode
@@ -49,6 +51,9 @@ SIM_PARAMS = (
               low_open=True),
     NodeParam("resend_timeout", float, 0.5, "seconds without an answer before the current "
               "observation is sent again (lockstep)", 0.0, 60.0, low_open=True),
+    NodeParam("wait_for_subscribers", int, 0, "hold the first observation until the "
+              "observation topic has this many subscribers (e.g. 2: learner and recorder)", 0,
+              1000),
 )
 
 
@@ -70,6 +75,8 @@ class SimNode(ManagedNode):
         self.mode: str = p["mode"]
         self.rate_hz: float = p["rate_hz"]
         self.resend_timeout: float = p["resend_timeout"]
+        self.wait_for_subscribers: int = p["wait_for_subscribers"]
+        self._holding = self.wait_for_subscribers > 0
         env = self.env
         self.names = tuple(env.sub_action_names)
         self.sizes = tuple(env.sub_action_sizes)
@@ -144,7 +151,8 @@ class SimNode(ManagedNode):
                                      substituted)
         self._current = msg
         self._published_at = time.monotonic()
-        self.obs_pub.publish(msg)
+        if not self._holding:
+            self.obs_pub.publish(msg)
 
     def _begin_episode(self, state: np.ndarray) -> None:
         self.step = 0
@@ -237,7 +245,16 @@ class SimNode(ManagedNode):
 
     # ----- timers -------------------------------------------------------------------------
 
+    def _release(self) -> bool:
+        """False while the first observation is held for `wait_for_subscribers`."""
+        if self._holding and self.obs_pub.get_subscription_count() >= self.wait_for_subscribers:
+            self._holding = False
+            self.get_logger().info(f"{self.wait_for_subscribers} subscribers: starting")
+        return not self._holding
+
     def _check_resend(self) -> None:
+        if not self._release():
+            return
         subscribers = self.obs_pub.get_subscription_count()
         new_subscriber = subscribers > self._subscribers
         self._subscribers = subscribers
@@ -248,6 +265,8 @@ class SimNode(ManagedNode):
             self.obs_pub.publish(self._current)
 
     def _tick(self) -> None:
+        if not self._release():
+            return
         if self._reset_due:
             self._reset_due = False
             self._begin_episode(self.env.reset())

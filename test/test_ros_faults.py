@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -109,39 +110,61 @@ def bad_observations(real: Float64MultiArray | None) -> list[Float64MultiArray]:
     return out
 
 
+class Garbage:
+    """Publishes malformed messages on every topic the nodes subscribe to, derived from the
+    latest real observation (so that stale and unknown step ids are close to real ones)."""
+
+    def __init__(self, probe) -> None:  # noqa: ANN001 - the Probe of ros_helpers
+        self.probe = probe
+        self.latest: Float64MultiArray | None = None
+        node = probe.node
+        node.create_subscription(Float64MultiArray, "/observation", self._keep_real,
+                                 ifc.STEP_QOS)
+        self.cmd_pub = node.create_publisher(Float64MultiArray, "/command", ifc.STEP_QOS)
+        self.obs_pub = node.create_publisher(Float64MultiArray, "/observation", ifc.STEP_QOS)
+        self.info_pub = node.create_publisher(String, "/sim_info", ifc.LATCHED_QOS)
+
+    def _keep_real(self, msg: Float64MultiArray) -> None:  # not our own forgeries
+        try:
+            if ifc.decode_observation(msg, GRID).step < FAR:
+                self.latest = msg
+        except ifc.MalformedMessage:
+            pass
+
+    def learning(self) -> bool:
+        """A real observation of step 3 or later: the learner has learned from two steps."""
+        return self.latest is not None and self.latest.data[2] >= 3
+
+    def flood(self, learner, pause: float, timeout: float) -> int:  # noqa: ANN001
+        """Until `learner` exits (bounded by `timeout`: lockstep must never deadlock)."""
+        deadline = time.monotonic() + timeout
+        rounds = 0
+        while learner.poll() is None:
+            real = self.latest
+            for msg in bad_commands(ifc.decode_observation(real) if real is not None else None):
+                self.cmd_pub.publish(msg)
+            for msg in bad_observations(real):
+                self.obs_pub.publish(msg)
+            self.info_pub.publish(String(data='{"domain": "gridworld"}'))
+            rounds += 1
+            self.probe.spin(pause)
+            assert time.monotonic() < deadline, "the lockstep run did not finish"
+        return rounds
+
+
 def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes, probe,
                                                                           tmp_path: Path):
     steps, seed = 3000, 2
     checkpoint = tmp_path / "learner.npz"
-    latest: dict[str, Float64MultiArray] = {}
-
-    def keep_real(msg: Float64MultiArray) -> None:  # not our own forgeries
-        try:
-            if ifc.decode_observation(msg, GRID).step < FAR:
-                latest["obs"] = msg
-        except ifc.MalformedMessage:
-            pass
-
-    probe.node.create_subscription(Float64MultiArray, "/observation", keep_real, ifc.STEP_QOS)
-    cmd_pub = probe.node.create_publisher(Float64MultiArray, "/command", ifc.STEP_QOS)
-    obs_pub = probe.node.create_publisher(Float64MultiArray, "/observation", ifc.STEP_QOS)
-    info_pub = probe.node.create_publisher(String, "/sim_info", ifc.LATCHED_QOS)
+    garbage = Garbage(probe)
+    garbage.info_pub.publish(String(data="not json"))
     sim = start_sim(nodes, "gridworld", f"seed:={seed}")
     learner = start_learner(nodes, f"max_steps:={steps}", f"seed:={seed}",
                             f"checkpoint:={checkpoint}")
-    info_pub.publish(String(data="not json"))
-    rounds = 0
-    while learner.poll() is None:  # garbage all along the run
-        real = latest.get("obs")
-        obs = ifc.decode_observation(real) if real is not None else None
-        for msg in bad_commands(obs):
-            cmd_pub.publish(msg)
-        for msg in bad_observations(real):
-            obs_pub.publish(msg)
-        info_pub.publish(String(data='{"domain": "gridworld"}'))
-        rounds += 1
-        probe.spin(0.002)
-        assert rounds < 100_000, "the run did not finish"  # bounded: never a deadlock
+    # Once the learner is in the sim's stream, garbage all along the run. (Before that, a
+    # well-formed forgery of the sim's next observation cannot be told from the real one.)
+    probe.wait_for(garbage.learning, 60, "the learner to learn from the sim")
+    assert garbage.flood(learner, pause=0.002, timeout=120) > 10
     assert nodes.finish(learner, 10) == 0
     assert stop(sim) == 0
     sim_log, learner_log = nodes.log(sim), nodes.log(learner)
@@ -164,6 +187,19 @@ def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes,
     assert ros.total_steps == steps == stopped_steps(learner_log)
     assert same_arrays(ros.theta, agent.theta) and same_arrays(ros.omega, agent.omega)
     assert ros.episodes == len(returns) and ros.last_episode_return == returns[-1]
+
+
+def test_garbage_from_before_the_start_never_deadlocks_lockstep(nodes, probe, tmp_path: Path):
+    garbage = Garbage(probe)
+    checkpoint = tmp_path / "learner.npz"
+    sim = start_sim(nodes, "gridworld", "seed:=5")
+    learner = start_learner(nodes, "max_steps:=1000", f"checkpoint:={checkpoint}")
+    garbage.flood(learner, pause=0.01, timeout=120)  # from before the learner is up
+    assert nodes.finish(learner, 10) == 0
+    assert stop(sim) == 0
+    log = nodes.log(learner)
+    assert stopped_steps(log) == 1000 and sum(rejection_counts(log, "observations").values())
+    assert np.isfinite(Agent.load(checkpoint).theta).all()
 
 
 def test_kill_9_of_a_sim_and_of_the_learner_mid_run_the_run_carries_on(nodes, tmp_path: Path):

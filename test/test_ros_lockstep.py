@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 from ros_helpers import in_process_run, marl_ros_cli, same_arrays, stopped_steps
 
+from marl_ros import interface as ifc
 from marl_ros.agent import Agent
+from marl_ros.recording.mcap_io import open_recording
 
 STEPS = 3000
 
@@ -21,12 +23,14 @@ def _episodes(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
-@pytest.mark.parametrize("domain, seed", [("gridworld", 4), ("pst", 7)])
-def test_lockstep_run_is_bit_identical_to_the_in_process_runner(domain, seed, ros_env,
+@pytest.mark.parametrize("domain, seed, record", [("gridworld", 4, True), ("pst", 7, False)])
+def test_lockstep_run_is_bit_identical_to_the_in_process_runner(domain, seed, record, ros_env,
                                                                 tmp_path):
     out = tmp_path / "run"
+    mcap = tmp_path / "run.mcap"
+    extra = ["--record", str(mcap)] if record else []
     run = marl_ros_cli("launch", "--domain", domain, "--steps", str(STEPS), "--seed", str(seed),
-                       "--out", str(out), "--quiet", env=ros_env, timeout=120)
+                       "--out", str(out), "--quiet", *extra, env=ros_env, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     assert f"outputs in {out}" in run.stdout and str(out / "checkpoint.npz") in run.stdout
 
@@ -39,6 +43,28 @@ def test_lockstep_run_is_bit_identical_to_the_in_process_runner(domain, seed, ro
     logged = [float(row["return"]) for row in _episodes(out / "episodes.csv")]
     assert logged == returns  # every episode's return, exactly
     assert ros.theta.any() and abs(ros.omega.trace() - 1.0) < 1e-12
+    if record:
+        _check_recording(mcap, returns)
+
+
+def _check_recording(path: Path, returns: list[float]) -> None:
+    """The recording holds the run from its first step: every step's observation and command,
+    the sim_info, Omega and the episodes."""
+    recording = open_recording(path)
+    keys, commands, episodes, topics = set(), set(), [], set()
+    for msg in recording.messages():
+        topics.add(msg.topic)
+        if msg.topic == "/observation":
+            keys.add(ifc.decode_observation(msg.data).key[1:])
+        elif msg.topic == "/command":
+            commands.add(ifc.decode_command(msg.data, ("vertical", "horizontal"), (3, 3)).key)
+        elif msg.topic == "/episodes":
+            episodes.append(ifc.decode_episode(msg.data)["return"])
+    assert {"/observation", "/command", "/sim_info", "/omega", "/omega_abs_sum",
+            "/learner_stats", "/episodes"} <= topics
+    assert (0, 0) in keys and len(commands) == STEPS
+    assert len(keys) == STEPS + len(returns) + 1  # every step, and every episode's start
+    assert episodes == returns
 
 
 def test_one_learner_serves_two_sims_in_two_namespaces(ros_env, tmp_path):
