@@ -192,13 +192,19 @@ def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes,
 def test_garbage_from_before_the_start_never_deadlocks_lockstep(nodes, probe, tmp_path: Path):
     garbage = Garbage(probe)
     checkpoint = tmp_path / "learner.npz"
-    sim = start_sim(nodes, "gridworld", "seed:=5")
-    learner = start_learner(nodes, "max_steps:=1000", f"checkpoint:={checkpoint}")
-    garbage.flood(learner, pause=0.01, timeout=120)  # from before the learner is up
+    # Both nodes hold until the probe is connected (it listens to /observation and /episodes),
+    # so the garbage surely comes from before the first step.
+    probe.node.create_subscription(Float64MultiArray, "/episodes", lambda _m: None,
+                                   ifc.HISTORY_QOS)
+    sim = start_sim(nodes, "gridworld", "seed:=5", "wait_for_subscribers:=2")
+    learner = start_learner(nodes, "max_steps:=1000", f"checkpoint:={checkpoint}",
+                            "wait_for_subscribers:=1")
+    garbage.flood(learner, pause=0.01, timeout=120)
     assert nodes.finish(learner, 10) == 0
     assert stop(sim) == 0
     log = nodes.log(learner)
     assert stopped_steps(log) == 1000 and sum(rejection_counts(log, "observations").values())
+    assert sum(rejection_counts(nodes.log(sim), "commands").values())
     assert np.isfinite(Agent.load(checkpoint).theta).all()
 
 
