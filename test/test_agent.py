@@ -195,11 +195,16 @@ def _random_policy_return(episodes: int, seed: int) -> float:
 
 def test_pst_gtd_beats_a_random_policy_by_a_clear_margin() -> None:
     """Greedy gtd after 30,000 steps vs the random legal policy on the same evaluation episodes:
-    better by more than 30 per episode (the random policy loses ~55, mostly by crashing)."""
+    better by more than 30 per episode (the random policy loses ~55, mostly by crashing), and
+    without a diverging update on the way (a sign-flipped TD error diverges, has its updates
+    rejected, and can stumble on a harmless frozen policy)."""
     cfg = resolve_config("pst", "gtd",
                          run={"steps": 30000, "eval_every": 30000, "eval_episodes": 10})
     for seed in range(2):
-        learned = run_seed(cfg, "mar", seed).records[-1]["eval_return"]
+        run = run_seed(cfg, "mar", seed)
+        learned = run.records[-1]["eval_return"]
         random_return = _random_policy_return(10, seed)
         assert random_return < -30
         assert learned > random_return + 30
+        assert run.stats["rejected_updates"] == 0
+        assert np.abs(run.theta).max() < 1e3  # values of a bounded return, not a blow-up
