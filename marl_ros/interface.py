@@ -28,6 +28,7 @@ import array
 import json
 import math
 import re
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -684,17 +685,49 @@ def decode_command(msg: Any, sub_action_names: Sequence[str],
         raise MalformedMessage("length", f"command has {action.size} sub-action indices, this "
                                          f"sim has {n} ({', '.join(sub_action_names)})")
     _check_elements(action, sub_action_names, "command")
-    if not np.isfinite(data).all():
+    return _command_from_values(data.tolist(), sub_action_names, sub_action_sizes)
+
+
+def _command_from_values(values: list[float], names: Sequence[str],
+                         sizes: Sequence[int]) -> Command:
+    if not all(map(math.isfinite, values)):
         raise MalformedMessage("non-finite", "command has NaN or infinite values")
-    session, episode, step = _ids(data[0:3], CMD_HEADER, "command")
+    ids = values[:3]
+    for name, v in zip(CMD_HEADER, ids, strict=True):
+        if not (0.0 <= v < _MAX_EXACT_INT) or v != math.floor(v):
+            raise MalformedMessage("value", f"command {name} must be a non-negative integer, "
+                                            f"got {v!r}")
     actions = []
-    for i, v in enumerate(data[3:].tolist()):
-        if v != math.floor(v) or not (0 <= v < sub_action_sizes[i]):
-            raise MalformedMessage("index", f"command index of sub-action {i} "
-                                            f"'{sub_action_names[i]}' must be an integer in "
-                                            f"0..{sub_action_sizes[i] - 1}, got {v!r}")
+    for i, v in enumerate(values[3:]):
+        if v != math.floor(v) or not (0 <= v < sizes[i]):
+            raise MalformedMessage("index", f"command index of sub-action {i} '{names[i]}' "
+                                            f"must be an integer in 0..{sizes[i] - 1}, got "
+                                            f"{v!r}")
         actions.append(int(v))
-    return Command(session, episode, step, actions)
+    return Command(int(ids[0]), int(ids[1]), int(ids[2]), actions)
+
+
+class CommandDecoder:
+    """`decode_command` for one sim, with a fast path for serialized commands whose layout it
+    has already validated (the same bytes before the values): only the values are checked."""
+
+    def __init__(self, sub_action_names: Sequence[str], sub_action_sizes: Sequence[int]) -> None:
+        self.names = tuple(sub_action_names)
+        self.sizes = tuple(sub_action_sizes)
+        self._n = 3 + len(self.sizes)
+        self._format = f"={self._n}d"
+        self._prefixes: dict[int, bytes] = {}  # message length -> validated prefix
+
+    def decode(self, msg: Any) -> Command:
+        if isinstance(msg, bytes):
+            prefix = self._prefixes.get(len(msg))
+            if prefix is not None and msg.startswith(prefix):
+                values = list(struct.unpack_from(self._format, msg, len(prefix)))
+                return _command_from_values(values, self.names, self.sizes)
+        cmd = decode_command(msg, self.names, self.sizes)
+        if isinstance(msg, bytes) and len(self._prefixes) < 16:
+            self._prefixes[len(msg)] = msg[:len(msg) - 8 * self._n]
+        return cmd
 
 
 # ----- sim_info (sim -> learner, latched) --------------------------------------------------------

@@ -83,6 +83,7 @@ class SimNode(ManagedNode):
         self.spec = ifc.ObservationSpec(tuple(env.state_labels), self.names, self.sizes,
                                         tuple(tuple(c) for c in env.sub_action_choices))
         self.encoder = ifc.ObservationEncoder(self.spec)
+        self.decoder = ifc.CommandDecoder(self.names, self.sizes)
         # Differs on every start, so a learner tells a restarted sim from a stale message.
         self.session = secrets.randbits(48)
         self.rejections = ifc.Rejections()
@@ -207,7 +208,7 @@ class SimNode(ManagedNode):
 
     def _on_command(self, msg: bytes) -> None:
         try:
-            cmd = ifc.decode_command(msg, self.names, self.sizes)
+            cmd = self.decoder.decode(msg)
         except ifc.MalformedMessage as err:
             self._reject(err.kind, err.reason)
             return

@@ -342,3 +342,22 @@ def test_rejections_count_per_kind_and_say_when_a_kind_is_new():
 def test_describe_shows_layouts_that_break_the_convention():
     text = ifc.describe_multiarray(raw_msg([("a", 2, 3)], [1, 2]))
     assert "not a record layout" in text and "data: [1, 2]" in text
+
+
+def test_command_decoder_fast_path_checks_the_values_like_decode_command():
+    enc = ifc.CommandEncoder(NAMES)
+    decoder = ifc.CommandDecoder(NAMES, SIZES)
+    first = decoder.decode(enc.serialize(9, 3, 4, [0, 2]))  # learns the layout
+    again = decoder.decode(enc.serialize(9, 3, 5, [1, 1]))  # fast path
+    assert (first.key, first.actions, again.key, again.actions) == \
+        ((9, 3, 4), [0, 2], (9, 3, 5), [1, 1])
+    for values, kind in (([0, 3], "index"), ([0.5, 0], "index"), ([math.nan, 0], "non-finite")):
+        with pytest.raises(ifc.MalformedMessage) as info:
+            decoder.decode(enc.serialize(9, 3, 6, values))
+        assert info.value.kind == kind
+    with pytest.raises(ifc.MalformedMessage) as info:  # another layout: the full checks
+        decoder.decode(serialize_message(raw_msg([("header", 3, 3), ("action", 3, 3)],
+                                                 [1, 0, 0, 0, 0, 0])))
+    assert info.value.kind == "length"
+    with pytest.raises(ifc.MalformedMessage):
+        decoder.decode(enc.serialize(-1, 3, 6, [0, 0]))
