@@ -7,9 +7,12 @@
 - service: the sim node and the learner node (default gtd/mar) in lockstep, two processes; steps
   per second from the learner's own statistics topic, after a warm-up.
 
-Rounds alternate between the two so that machine load affects both alike; the medians and their
-ratio are printed (target: ratio >= 0.7). A ping-pong with rclpy's SingleThreadedExecutor is also
-measured once, to show what the EventsExecutor the nodes use buys.
+Both move serialized messages (raw publish / raw subscription), as the nodes do; the ping-pong
+echoes a sequence number so that exactly one message is in flight. Rounds alternate between the
+two so that machine load affects both alike; the medians and their ratio are printed (target:
+ratio >= 0.7). For reference, a ping-pong of rclpy message objects (what a plain rclpy loop
+does) with the EventsExecutor the nodes use, and once with the SingleThreadedExecutor.
+`--pin` places ping and sim on CPU 0, pong and learner on CPU 1.
 """
 
 from __future__ import annotations
@@ -132,11 +135,14 @@ def _run_role(role: str, domain: str, trips: int, warmup: int, variant: str) -> 
     return 0
 
 
+PIN: list[list[str]] = [[], []]  # command prefixes placing the two processes (--pin)
+
+
 def ping_pong(env: dict[str, str], domain: str, trips: int, variant: str = "raw") -> float:
     me = [sys.executable, __file__, "--domain", domain, "--steps", str(trips),
           "--variant", variant, "--role"]
-    pong = procs.spawn(me + ["pong"], env=env)
-    ping = procs.spawn(me + ["ping"], env=env)
+    pong = procs.spawn(PIN[1] + me + ["pong"], env=env)
+    ping = procs.spawn(PIN[0] + me + ["ping"], env=env)
     try:
         out, _ = ping.communicate(timeout=180)
     finally:
@@ -176,9 +182,9 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
                              ifc.STREAM_QOS)
     monitor = SingleThreadedExecutor(context=context)
     monitor.add_node(node)
-    sim = procs.spawn([sys.executable, "-m", "sim_nodes.node", domain, "--ros-args",
-                       "-p", "seed:=0"], env=env)
-    learner = procs.spawn([sys.executable, "-m", "marl_ros.learner_node", "--ros-args",
+    sim = procs.spawn(PIN[0] + [sys.executable, "-m", "sim_nodes.node", domain, "--ros-args",
+                                "-p", "seed:=0"], env=env)
+    learner = procs.spawn(PIN[1] + [sys.executable, "-m", "marl_ros.learner_node", "--ros-args",
                            "-p", f"max_steps:={total}", "-p", "stats_rate_hz:=20.0",
                            "-p", "seed:=0"], env=env)
     try:
@@ -203,11 +209,16 @@ def main() -> int:
                                                                    "helicopter"))
     parser.add_argument("--steps", type=int, default=6000, help="measured steps per round")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--pin", action="store_true",
+                        help="run ping and sim on CPU 0, pong and learner on CPU 1 (taskset), "
+                        "so that both measurements have the same placement")
     parser.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
     parser.add_argument("--variant", default="raw", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role:
         return _run_role(args.role, args.domain, args.steps, 500, args.variant)
+    if args.pin:
+        PIN[0][:], PIN[1][:] = ["taskset", "-c", "0"], ["taskset", "-c", "1"]
     with procs.DomainLease() as lease:
         for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
             os.environ[key] = lease.env[key]
@@ -221,8 +232,9 @@ def main() -> int:
                   f"{rates[-1] / ceilings[-1]:.2f}", flush=True)
         single = ping_pong(lease.env, args.domain, args.steps, "single")
     c, s, t = (statistics.median(x) for x in (ceilings, rates, typed))
-    print(f"\n{args.domain}, lockstep, 2 processes, {args.steps} steps per round, "
-          f"{args.rounds} rounds, medians:")
+    placement = "pinned to CPUs 0 and 1" if args.pin else "placed by the OS"
+    print(f"\n{args.domain}, lockstep, 2 processes ({placement}), {args.steps} steps per "
+          f"round, {args.rounds} rounds, medians:")
     print(f"  bare rclpy ping-pong of the same serialized messages (ceiling): {c:7.0f} "
           "round trips/s")
     print(f"  sim node + learner node (gtd/mar, learning every step):       {s:7.0f} steps/s")
