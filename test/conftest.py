@@ -73,3 +73,19 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
     )
     assert result.returncode == 0, f"colcon build failed:\n{result.stdout}\n{result.stderr}"
     return ColconInstall(workspace)
+
+
+@pytest.fixture
+def nodes(ros_env: dict[str, str], tmp_path: Path):
+    """Start ROS nodes as child processes on the private graph; all are stopped at the end."""
+    from ros_helpers import node_processes
+
+    yield from node_processes(ros_env, tmp_path)
+
+
+@pytest.fixture
+def probe(ros_env: dict[str, str]):
+    """An rclpy node in the test process, on the private graph, for publishing and listening."""
+    from ros_helpers import probe_node
+
+    yield from probe_node(ros_env)

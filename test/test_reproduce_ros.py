@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ros_helpers import LEARNER, SIM, nodes, same_arrays  # noqa: F401 - nodes is a fixture
+from ros_helpers import LEARNER, SIM, same_arrays
 
 from marl_ros.agent import Agent
 from marl_ros.experiment import evaluate_greedy, run_seed
@@ -30,7 +30,7 @@ def ros_value(value: Any) -> str:
     return str(value)
 
 
-def test_lockstep_ros_run_gives_the_runners_fig1b_curve_points(nodes, tmp_path):  # noqa: F811
+def test_lockstep_ros_run_gives_the_runners_fig1b_curve_points(nodes, tmp_path):
     cfg = figure_config(load_paper(), "fig1b", run=RUN)
     assert cfg["domain"] == "pst" and cfg["algo"] == "gtd"
     reference = run_seed(cfg, "mar", SEED)
