@@ -24,8 +24,9 @@ this learner restarted from a checkpoint: it joins the running episode without l
 gap). The same observation again (the sim re-sent it) gets the same command again. Anything else
 (stale or unknown step ids, malformed messages, a different shape) is counted, logged once per
 kind and never applied. In realtime mode any newer step of the current episode is acted on.
-Lockstep never deadlocks: if a refused observation keeps coming (the sim re-sending it) while
-nothing else is acted on for STUCK_AFTER seconds, the learner joins the sim's episode there.
+Lockstep never deadlocks: if a refused observation keeps coming the way a sim re-sends an
+unanswered one (spaced by its resend_timeout) while nothing else is acted on, the learner joins
+the sim's episode there.
 
 Checkpoints (`Agent.save` format, loadable with `Agent.load`): every `checkpoint_every` steps and
 at the end (max_steps / max_episodes reached, SIGINT or SIGTERM). `resume_from` continues from a
@@ -43,16 +44,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import rclpy
+from rclpy.duration import Duration
 
 from marl_ros import interface as ifc
 from marl_ros.agent import Agent, make_agent
 from marl_ros.features import FEATURE_NAMES, Features, make_features
 from marl_ros.learners import ALGOS, learner_params
 from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+from marl_ros.procs import wait_for
 
 FALLBACK_GAMMA = 0.9
 MAX_SESSIONS_PER_STREAM = 4
-STUCK_AFTER = 0.25  # s without progress after which a repeated refused observation is joined
+FINAL_ACK_TIMEOUT = 3.0  # s to let late subscribers get the last messages at the end
+DEFAULT_RESEND_TIMEOUT = 0.5  # a sim's re-send period when its sim_info does not say
 RECENT_RETURNS = 10
 
 LEARNER_PARAMS = (
@@ -84,8 +89,9 @@ LEARNER_PARAMS = (
     NodeParam("max_episodes", int, 0, "stop after this many finished episodes (0: never)", 0),
     NodeParam("wait_for_all_sims", bool, False, "act only once every namespace in sims has "
               "sent an observation (so that they start together)"),
-    NodeParam("wait_for_subscribers", int, 0, "act only once the episodes topic has this many "
-              "subscribers (marl-ros launch: its monitor, and the recorder)", 0, 1000),
+    NodeParam("wait_for_subscribers", int, 0, "act only once the episodes topic and every "
+              "command topic have this many subscribers that receive (marl-ros launch: its "
+              "monitor or the sim, and the recorder)", 0, 1000),
     NodeParam("info_timeout", float, 5.0, "seconds to wait for sim_info when features or gamma "
               "are auto", 0.0, 60.0),
 )
@@ -99,8 +105,9 @@ class Session:
     key: tuple[int, int] | None = None  # (episode, step) last acted on
     last_command: bytes | None = None  # serialized, re-sent if the sim re-sends
     acted_at: float = 0.0  # monotonic time of the last observation acted on
-    rejected_key: tuple[int, int] | None = None  # last (episode, step) refused, and when
-    rejected_at: float = 0.0
+    rejected_key: tuple[int, int] | None = None  # last (episode, step) refused
+    rejected_last: float = 0.0  # when its latest copy came
+    rejected_spaced: int = 0  # copies that came like a sim's re-sends (spaced in time)
 
 
 @dataclass
@@ -135,6 +142,7 @@ class LearnerNode(ManagedNode):
                 f"{p['features_params']!r}") from None
         self.mode = p["mode"]
         self._holding = p["wait_for_all_sims"] or p["wait_for_subscribers"] > 0
+        self._probe_sent = False
         self.rejections = ifc.Rejections()
         self.agent_template: Agent | None = None  # learner + features, once known
         self.spec: ifc.ObservationSpec | None = None
@@ -316,9 +324,7 @@ class LearnerNode(ManagedNode):
         elif obs.episode > last[0] and (obs.step == 0 or self.mode == "realtime"):
             self._begin(stream, session, obs)
         else:
-            now = time.monotonic()
-            if (key == session.rejected_key and now - session.acted_at >= STUCK_AFTER
-                    and now - session.rejected_at >= STUCK_AFTER):
+            if self._resent_while_stuck(stream, session, key):
                 # The sim keeps re-sending this observation and nothing else comes: our place
                 # in its stream is wrong (e.g. we joined at a forged message). Join here.
                 if self.rejections.add("rejoin"):
@@ -327,11 +333,25 @@ class LearnerNode(ManagedNode):
                         f"{obs.episode} step {obs.step}: the sim keeps re-sending it")
                 self._begin(stream, session, obs)
                 return
-            if key != session.rejected_key:
-                session.rejected_key, session.rejected_at = key, now
             kind = "stale" if key < last else "unknown-step"
             self._reject(kind, f"observation for episode {obs.episode} step {obs.step}, last "
                                f"acted on episode {last[0]} step {last[1]}", stream)
+
+    def _resent_while_stuck(self, stream: Stream, session: Session,
+                            key: tuple[int, int]) -> bool:
+        """True when a refused observation arrives the way a sim re-sends an unanswered one
+        (the same ids again, each time at least 0.4 resend_timeout after the previous copy,
+        twice) while nothing has been acted on for resend_timeout. A flood of copies, as
+        garbage comes, never qualifies."""
+        now = time.monotonic()
+        timeout = float((stream.info or {}).get("resend_timeout", DEFAULT_RESEND_TIMEOUT))
+        if key != session.rejected_key:
+            session.rejected_key, session.rejected_last, session.rejected_spaced = key, now, 0
+            return False
+        if now - session.rejected_last >= 0.4 * timeout:
+            session.rejected_spaced += 1
+        session.rejected_last = now
+        return session.rejected_spaced >= 2 and now - session.acted_at >= timeout
 
     def _try_start(self) -> None:
         """End the hold of wait_for_all_sims / wait_for_subscribers when both are met, and act
@@ -340,8 +360,18 @@ class LearnerNode(ManagedNode):
             return
         if self.p["wait_for_all_sims"] and any(s.waiting is None for s in self.streams):
             return
-        if self.episodes_pub.get_subscription_count() < self.p["wait_for_subscribers"]:
-            return
+        wanted = self.p["wait_for_subscribers"]
+        if wanted:
+            publishers = [self.episodes_pub] + [s.command_pub for s in self.streams]
+            if any(pub.get_subscription_count() < wanted for pub in publishers):
+                return
+            # Matched here does not yet mean that they receive: wait until the statistics
+            # (published once for this) are acknowledged.
+            if not self._probe_sent:
+                self._probe_sent = True
+                self._publish_stats()
+            if not self.stats_pub.wait_for_all_acked(Duration(seconds=0)):
+                return
         self._holding = False
         self.get_logger().info("starting: every sim heard from and every subscriber there")
         for s in self.streams:
@@ -527,6 +557,14 @@ class LearnerNode(ManagedNode):
         if self.agent_template is not None:
             self._publish_omega()
             self._publish_stats()
+        if rclpy.ok():  # let subscribers that joined late get the last messages (bounded)
+            outputs = (self.episodes_pub, self.stats_pub, self.omega_pub, self.omega_sum_pub)
+            try:
+                wait_for(lambda: all(p.wait_for_all_acked(Duration(seconds=0))
+                                     for p in outputs), FINAL_ACK_TIMEOUT,
+                         "subscribers to acknowledge the last messages")
+            except TimeoutError:
+                pass
         path = self._save()
         theta_ok = self.agent_template is None or bool(np.all(np.isfinite(self.learner.theta)))
         per_stream = ", ".join(f"{s.namespace or 'own namespace'!r} {s.steps}"

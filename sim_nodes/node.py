@@ -36,6 +36,7 @@ import time
 from typing import Any
 
 import numpy as np
+from rclpy.duration import Duration
 
 from marl_ros import interface as ifc
 from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
@@ -77,6 +78,7 @@ class SimNode(ManagedNode):
         self.resend_timeout: float = p["resend_timeout"]
         self.wait_for_subscribers: int = p["wait_for_subscribers"]
         self._holding = self.wait_for_subscribers > 0
+        self._first_sent = False
         env = self.env
         self.names = tuple(env.sub_action_names)
         self.sizes = tuple(env.sub_action_sizes)
@@ -134,6 +136,7 @@ class SimNode(ManagedNode):
             "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
             "sub_action_choices": [list(c) for c in env.sub_action_choices],
             "mode": self.mode, "rate_hz": self.rate_hz, "seed": self.seed,
+            "resend_timeout": self.resend_timeout,
         }
         for key in ("rows", "cols", "n_uavs"):
             if hasattr(env, key):
@@ -207,6 +210,9 @@ class SimNode(ManagedNode):
                 "counted")
 
     def _on_command(self, msg: bytes) -> None:
+        if self._holding:  # a command for the held first observation (see _release)
+            self.rejections.add("early")
+            return
         try:
             cmd = self.decoder.decode(msg)
         except ifc.MalformedMessage as err:
@@ -247,11 +253,25 @@ class SimNode(ManagedNode):
     # ----- timers -------------------------------------------------------------------------
 
     def _release(self) -> bool:
-        """False while the first observation is held for `wait_for_subscribers`."""
-        if self._holding and self.obs_pub.get_subscription_count() >= self.wait_for_subscribers:
-            self._holding = False
-            self.get_logger().info(f"{self.wait_for_subscribers} subscribers: starting")
-        return not self._holding
+        """False while the start is held for `wait_for_subscribers`: until that many
+        subscribers are matched, then until they have acknowledged the first observation (a
+        subscriber may be matched here before it knows this publisher; the acknowledgement
+        proves it receives). Commands that arrive meanwhile are dropped; the observation is
+        sent again at the release, and the learner answers it again."""
+        if not self._holding:
+            return True
+        if not self._first_sent:
+            if self.obs_pub.get_subscription_count() < self.wait_for_subscribers:
+                return False
+            self._first_sent = True
+            self.obs_pub.publish(self._current)
+        if not self.obs_pub.wait_for_all_acked(Duration(seconds=0)):
+            return False
+        self._holding = False
+        self.get_logger().info(f"{self.wait_for_subscribers} subscribers receive: starting")
+        self._published_at = time.monotonic()
+        self.obs_pub.publish(self._current)
+        return True
 
     def _check_resend(self) -> None:
         if not self._release():

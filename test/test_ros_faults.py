@@ -158,9 +158,12 @@ def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes,
     checkpoint = tmp_path / "learner.npz"
     garbage = Garbage(probe)
     garbage.info_pub.publish(String(data="not json"))
-    sim = start_sim(nodes, "gridworld", f"seed:={seed}")
+    probe.node.create_subscription(Float64MultiArray, "/episodes", lambda _m: None,
+                                   ifc.HISTORY_QOS)
+    # Both hold until the probe receives (it listens to /observation and /episodes).
+    sim = start_sim(nodes, "gridworld", f"seed:={seed}", "wait_for_subscribers:=2")
     learner = start_learner(nodes, f"max_steps:={steps}", f"seed:={seed}",
-                            f"checkpoint:={checkpoint}")
+                            f"checkpoint:={checkpoint}", "wait_for_subscribers:=1")
     # Once the learner is in the sim's stream, garbage all along the run. (Before that, a
     # well-formed forgery of the sim's next observation cannot be told from the real one.)
     probe.wait_for(garbage.learning, 60, "the learner to learn from the sim")
