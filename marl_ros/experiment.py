@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 
 from marl_ros.agent import Agent, evaluation_rng, evaluation_seed, make_agent
-from marl_ros.features import Features, make_features
+from marl_ros.features import Features, domain_features
 from marl_ros.learners import ALGOS, METHODS, Learner, epsilon_greedy, legal_array, padding_mask
 from marl_ros.plots import CURVE_COLUMNS, curve_figure, mean_ci, omega_figure
 
@@ -130,14 +130,9 @@ def features_for(env: Any, spec: Mapping[str, Any]) -> Features:
     name) and its parameters; for GridWorld the grid size comes from the loaded map."""
     spec = dict(spec)
     name = spec.pop("name", env.name)
-    if name == "gridworld":
-        spec.setdefault("rows", int(env.rows))
-        spec.setdefault("cols", int(env.cols))
-    if name == "pst":
-        spec.setdefault("n_uavs", len(env.sub_action_sizes))
-    if name == "rbf":
-        spec.setdefault("state_dim", int(env.state_dim))
-    return make_features(name, **spec)
+    grid_shape = (env.rows, env.cols) if env.name == "gridworld" else None
+    return domain_features(name, spec, state_dim=env.state_dim,
+                           n_sub_actions=len(env.sub_action_sizes), grid_shape=grid_shape)
 
 
 def build_agent(cfg: Mapping[str, Any], method: str, seed: int, env: Any = None) -> Agent:

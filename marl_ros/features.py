@@ -28,7 +28,7 @@ Bases (`make_features(name, **params)`; every object has `n_features`, `__call__
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -236,6 +236,29 @@ def make_features(name: str, **params: Any) -> Features:
         return factory(**params)
     except TypeError as err:  # unknown keyword
         raise ValueError(f"bad parameters for features {name!r}: {err}") from None
+
+
+def domain_features(
+    name: str,
+    params: Mapping[str, Any],
+    *,
+    state_dim: int,
+    n_sub_actions: int,
+    grid_shape: tuple[int, int] | None = None,
+) -> Features:
+    """Features `name` for a domain, the domain's facts filling in what `params` leaves out: the
+    grid size for "gridworld", the number of UAVs for "pst", the state length for "rbf". The
+    in-process runner (facts from the domain object) and the learner node (facts from the sim's
+    observations and sim_info) both build their features here, so they always agree."""
+    params = dict(params)
+    if name == "gridworld" and grid_shape is not None:
+        params.setdefault("rows", int(grid_shape[0]))
+        params.setdefault("cols", int(grid_shape[1]))
+    if name == "pst":
+        params.setdefault("n_uavs", int(n_sub_actions))
+    if name == "rbf":
+        params.setdefault("state_dim", int(state_dim))
+    return make_features(name, **params)
 
 
 def sub_action_features(phi: np.ndarray, index: int, n_indices: int) -> np.ndarray:

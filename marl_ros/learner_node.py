@@ -49,7 +49,7 @@ from rclpy.duration import Duration
 
 from marl_ros import interface as ifc
 from marl_ros.agent import Agent, make_agent
-from marl_ros.features import FEATURE_NAMES, Features, make_features
+from marl_ros.features import FEATURE_NAMES, Features, domain_features
 from marl_ros.learners import ALGOS, learner_params
 from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.procs import wait_for
@@ -247,21 +247,15 @@ class LearnerNode(ManagedNode):
         return True
 
     def _features(self, spec: ifc.ObservationSpec, info: dict[str, Any] | None) -> Features:
-        """The state features, chosen as `marl_ros.experiment.features_for` chooses them for
-        the in-process runner, with the domain facts taken from sim_info."""
-        params = dict(self.features_params)
+        """The state features (`features.domain_features`, as the in-process runner builds
+        them), with the domain facts taken from the observations and sim_info."""
         name = self.p["features"]
         if name == "auto":
             domain = info.get("domain") if info else None
             name = domain if domain in FEATURE_NAMES else "rbf"
-        if name == "gridworld" and info is not None:
-            params.setdefault("rows", int(info["rows"]))
-            params.setdefault("cols", int(info["cols"]))
-        if name == "pst":
-            params.setdefault("n_uavs", spec.n_sub_actions)
-        if name == "rbf":
-            params.setdefault("state_dim", spec.state_dim)
-        features = make_features(name, **params)
+        grid_shape = (info["rows"], info["cols"]) if info and "rows" in info else None
+        features = domain_features(name, self.features_params, state_dim=spec.state_dim,
+                                   n_sub_actions=spec.n_sub_actions, grid_shape=grid_shape)
         if features.state_dim != spec.state_dim:
             raise ValueError(f"features {name!r} expect {features.state_dim} state entries, the "
                              f"sim sends {spec.state_dim}")
