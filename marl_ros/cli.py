@@ -54,4 +54,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m marl_ros.cli` runs this file as `__main__`; the sub-commands raise
+    # `marl_ros.cli.UserError`, so dispatch through the imported module, not this copy.
+    from marl_ros.cli import main as package_main
+
+    sys.exit(package_main())
