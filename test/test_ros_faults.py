@@ -10,12 +10,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from ros_helpers import (
     checkpoint_steps,
     in_process_run,
-    node_processes,
-    probe_node,
     rejection_counts,
     same_arrays,
     start_learner,
@@ -32,16 +29,6 @@ from marl_ros.procs import kill, stop
 NAMES = ("vertical", "horizontal")
 GRID = ifc.ObservationSpec(("row", "col"), NAMES, (3, 3))
 FAR = 10**6  # a step id no episode reaches
-
-
-@pytest.fixture
-def nodes(ros_env, tmp_path):
-    yield from node_processes(ros_env, tmp_path)
-
-
-@pytest.fixture
-def probe(ros_env):
-    yield from probe_node(ros_env)
 
 
 def _record(labels: list[tuple[str, int]], data: list[float]) -> Float64MultiArray:

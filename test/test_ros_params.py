@@ -8,8 +8,7 @@ import json
 import signal
 import subprocess
 
-import pytest
-from ros_helpers import LEARNER, SIM, probe_node
+from ros_helpers import LEARNER, SIM
 
 from marl_ros import interface as ifc
 from marl_ros.procs import python_cmd, spawn, stop
@@ -53,11 +52,6 @@ def test_bad_parameters_are_refused_naming_the_parameter_and_its_range(ros_env):
     finally:
         for proc in started:
             stop(proc)
-
-
-@pytest.fixture
-def probe(ros_env):
-    yield from probe_node(ros_env)
 
 
 def test_an_installed_executable_runs_with_parameters_and_a_remapped_namespace(
