@@ -57,6 +57,7 @@ import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from marl_ros import omega as om
+from marl_ros.params import ParamSpec, validate_all
 
 ALGOS = ("gtd", "gq", "lspi", "lstdq")
 METHODS = ("mar", "independent", "plain")
@@ -72,56 +73,9 @@ def learner_rng(seed: int) -> np.random.Generator:
 # ----- validated hyper-parameters -----------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Hyper:
-    """One learner parameter: type, default, allowed range and meaning (what the learner node
-    declares as its ROS parameter descriptor)."""
-
-    name: str
-    kind: type  # float, int, bool or str
-    default: Any
-    description: str
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = False  # the range excludes `low`
-    choices: tuple[str, ...] = ()
-
-    def range_text(self) -> str:
-        if self.kind is bool:
-            return "true or false"
-        if self.kind is str:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
-        kind = "an integer" if self.kind is int else "a number"
-        low = "-inf" if self.low is None else f"{self.low:g}"
-        high = "inf" if self.high is None else f"{self.high:g}"
-        left = "(" if self.low_open or self.low is None else "["
-        return f"{kind} in {left}{low}, {high}{')' if self.high is None else ']'}"
-
-    def validate(self, value: Any) -> Any:
-        problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
-        if self.kind is bool:
-            if isinstance(value, bool | np.bool_):
-                return bool(value)
-            raise ValueError(problem)
-        if self.kind is str:
-            if value in self.choices:
-                return str(value)
-            raise ValueError(problem)
-        if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-            raise ValueError(problem)
-        if self.kind is int:
-            if not isinstance(value, numbers.Integral):
-                raise ValueError(problem)
-            value = int(value)
-        else:
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(problem)
-        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
-            raise ValueError(problem)
-        if self.high is not None and value > self.high:
-            raise ValueError(problem)
-        return value
+# A learner parameter is described like the domains' and the nodes' (type, default, range,
+# meaning): what the learner node declares as its ROS parameter descriptor.
+Hyper = ParamSpec
 
 
 COMMON = (
@@ -294,18 +248,7 @@ class Learner:
 
     @classmethod
     def validate_hyper(cls, hyper: dict[str, Any]) -> dict[str, Any]:
-        known = {p.name: p for p in cls.PARAMS}
-        unknown = sorted(set(hyper) - set(known))
-        if unknown:
-            raise ValueError(
-                f"unknown parameter{'s' if len(unknown) > 1 else ''} "
-                f"{', '.join(repr(u) for u in unknown)} for learner '{cls.algo}'; valid: "
-                f"{', '.join(known)}"
-            )
-        return {
-            name: p.validate(hyper[name]) if name in hyper else p.default
-            for name, p in known.items()
-        }
+        return validate_all(cls.PARAMS, hyper, f"learner '{cls.algo}'")
 
     def config(self) -> dict[str, Any]:
         """`make_learner(**config)` rebuilds an equal (untrained) learner."""

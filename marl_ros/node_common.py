@@ -2,18 +2,15 @@
 refusal naming the parameter and its range), the executor, and `run_node`, the body of every
 executable's `main()` (init, spin, clean shutdown on SIGINT/SIGTERM, exit status).
 
-Parameters are described by objects with `name, kind, default, description, low, high`,
-`range_text()` and `validate(value)`: the simulators' `sim_nodes.domain.Parameter`, the learners'
-`marl_ros.learners.Hyper`, and `NodeParam` here for the nodes' own knobs.
+Parameters are described by `marl_ros.params.ParamSpec` (type, default, range, meaning), as the
+domains and the learners describe theirs; `NodeParam` is that for the nodes' own knobs.
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 import sys
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import rclpy
@@ -22,6 +19,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 
+from marl_ros.params import ParamSpec
+
 _INT64_MAX = 2**63 - 1
 
 
@@ -29,63 +28,8 @@ class ParameterError(ValueError):
     """A parameter value the node refuses to start with (the message names it and its range)."""
 
 
-@dataclass(frozen=True)
-class NodeParam:
-    """A node's own parameter (same interface as the domains' and learners' parameters)."""
-
-    name: str
-    kind: type  # bool, int, float, str or list (of strings)
-    default: Any
-    description: str
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = False
-    choices: tuple[str, ...] = ()
-
-    def range_text(self) -> str:
-        if self.kind is bool:
-            return "true or false"
-        if self.kind is list:
-            return "a list of strings"
-        if self.kind is str:
-            if self.choices:
-                return "one of " + ", ".join(repr(c) for c in self.choices)
-            return "a string"
-        kind = "an integer" if self.kind is int else "a number"
-        low = "-inf" if self.low is None else f"{self.low:g}"
-        high = "inf" if self.high is None else f"{self.high:g}"
-        left = "(" if self.low_open or self.low is None else "["
-        return f"{kind} in {left}{low}, {high}{')' if self.high is None else ']'}"
-
-    def validate(self, value: Any) -> Any:
-        problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
-        if self.kind is bool:
-            if isinstance(value, bool):
-                return value
-            raise ValueError(problem)
-        if self.kind is list:
-            if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
-                return [str(v) for v in value]
-            raise ValueError(problem)
-        if self.kind is str:
-            if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise ValueError(problem)
-            return value
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ValueError(problem)
-        if self.kind is int:
-            if not isinstance(value, numbers.Integral):
-                raise ValueError(problem)
-            value = int(value)
-        else:
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(problem)
-        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
-            raise ValueError(problem)
-        if self.high is not None and value > self.high:
-            raise ValueError(problem)
-        return value
+# A node's own parameter is described like the domains' and the learners' (`ParamSpec`).
+NodeParam = ParamSpec
 
 
 _ROS_TYPES = {

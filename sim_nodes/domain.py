@@ -16,14 +16,14 @@ first `reset()`: runs are deterministic unless a caller asks for something else.
 
 from __future__ import annotations
 
-import math
 import numbers
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
+
+from marl_ros.params import ParamSpec, validate_all
 
 DEFAULT_SEED = 0
 
@@ -60,55 +60,9 @@ class StepResult:
         return self.terminal or self.truncated
 
 
-@dataclass(frozen=True)
-class Parameter:
-    """One domain parameter: its type, default, allowed range and meaning (also what a ROS node
-    declares as the parameter's descriptor)."""
-
-    name: str
-    kind: type  # float, int, bool or str
-    default: Any
-    description: str
-    low: float | None = None
-    high: float | None = None
-
-    def range_text(self) -> str:
-        if self.kind is bool:
-            return "true or false"
-        if self.kind is str:
-            return "a string"
-        kind = "an integer" if self.kind is int else "a number"
-        return f"{kind} in [{_fmt(self.low)}, {_fmt(self.high)}]"
-
-    def validate(self, value: Any) -> Any:
-        """Return `value` converted to `kind`, or raise ValueError naming the parameter and its
-        allowed range."""
-        problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
-        if self.kind is bool:
-            if isinstance(value, bool | np.bool_):
-                return bool(value)
-            raise ValueError(problem)
-        if self.kind is str:
-            if isinstance(value, os.PathLike):
-                value = os.fspath(value)
-            if isinstance(value, str) and value:
-                return value
-            raise ValueError(problem)
-        if isinstance(value, bool | np.bool_):
-            raise ValueError(problem)
-        if self.kind is int:
-            if not isinstance(value, numbers.Integral):
-                raise ValueError(problem)
-            value = int(value)
-        else:
-            if not isinstance(value, numbers.Real) or not math.isfinite(value):
-                raise ValueError(problem)
-            value = float(value)
-        if (self.low is not None and value < self.low) or (
-            self.high is not None and value > self.high
-        ):
-            raise ValueError(problem)
-        return value
+# Domain parameters are described like the learners' and the nodes' (type, default, range,
+# meaning); `ParamSpec` validates them and gives the ROS parameter descriptors.
+Parameter = ParamSpec
 
 
 def physics_field(physics: Mapping[str, Any], key: str, length: int | None = None) -> Any:
@@ -125,12 +79,6 @@ def physics_field(physics: Mapping[str, Any], key: str, length: int | None = Non
         if n != length:
             raise ValueError(f"snapshot physics {key!r} must have {length} entries, got {value!r}")
     return value
-
-
-def _fmt(x: float | None) -> str:
-    if x is None:
-        return "inf"
-    return f"{x:g}"
 
 
 class Domain:
@@ -167,18 +115,7 @@ class Domain:
     def validate_params(cls, params: Mapping[str, Any]) -> dict[str, Any]:
         """All parameters with defaults filled in, each validated; unknown names are refused
         with the list of valid ones."""
-        known = {p.name: p for p in cls.PARAMETERS}
-        unknown = sorted(set(params) - set(known))
-        if unknown:
-            raise ValueError(
-                f"unknown parameter{'s' if len(unknown) > 1 else ''} "
-                f"{', '.join(repr(u) for u in unknown)} for domain '{cls.name}'; "
-                f"valid parameters: {', '.join(known) or '(none)'}"
-            )
-        return {
-            name: p.validate(params[name]) if name in params else p.default
-            for name, p in known.items()
-        }
+        return validate_all(cls.PARAMETERS, params, f"domain '{cls.name}'")
 
     # ----- sizes and names ----------------------------------------------------------------------
 

@@ -99,7 +99,7 @@ class GridWorld(Domain):
         Parameter("noise", float, 0.1, "probability that the move is replaced by a random one",
                   0.0, 1.0),
         Parameter("map", str, DEFAULT_MAP,
-                  "a shipped map name (6x9-Wall) or the path of a map text file"),
+                  "a shipped map name (6x9-Wall) or the path of a map text file", nonempty=True),
     )
     gamma = 0.9
     episode_cap = 1000
