@@ -12,12 +12,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
+import numpy as np
 
 CURVE_COLUMNS = (
     "domain", "algo", "method", "seed", "step", "eval_return", "eval_length", "omega_abs_sum",
@@ -29,6 +24,17 @@ METHOD_LABELS = {
 }
 
 
+def pyplot() -> Any:
+    """matplotlib's pyplot on the file-only Agg backend, imported on first use (importing it
+    costs most of a second, which every `marl-ros` command would otherwise pay at start)."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display needed
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
     """(mean, half-width of the Student-t confidence interval); half-width 0 for one value."""
     x = np.asarray(values, dtype=float)
@@ -37,6 +43,8 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]
     mean = float(x.mean())
     if x.size < 2:
         return mean, 0.0
+    from scipy import stats  # imported on first use, like pyplot
+
     sem = float(x.std(ddof=1)) / math.sqrt(x.size)
     return mean, float(stats.t.ppf(0.5 + level / 2.0, x.size - 1) * sem)
 
@@ -113,12 +121,12 @@ def curve_figure(
 ) -> Path:
     """Learning curve (paper Fig. 1): mean and 95 % CI band over seeds per method."""
     rows = list(rows)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = pyplot().subplots(figsize=(6.4, 4.2))
     plot_band(ax, rows, value)
     ax.set_xlabel(_xlabel(rows))
     ax.set_ylabel(ylabel)
     ax.set_title(title or _title(rows, "greedy evaluation"), fontsize="medium")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def omega_figure(
@@ -129,19 +137,20 @@ def omega_figure(
     """Sum of |Omega| entries over learning (paper Fig. 3), mean and 95 % CI per method. Its
     value is 1 for unrelated sub-actions (Omega = I/N) and grows with their correlation."""
     rows = list(rows)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = pyplot().subplots(figsize=(6.4, 4.2))
     plot_band(ax, rows, "omega_abs_sum")
     ax.set_xlabel(_xlabel(rows))
     ax.set_ylabel("sum of |Omega| entries")
     ax.set_title(title or _title(rows, "relationship"), fontsize="medium")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+def save_figure(fig: Any, path: str | os.PathLike[str]) -> Path:
+    """Write `fig` to `path` (folders made as needed) reproducibly, and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     # Fixed metadata so the same data give the same file.
     fig.savefig(path, dpi=110, metadata={"Software": None})
-    plt.close(fig)
+    pyplot().close(fig)
     return path

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from marl_ros.plots import pyplot, save_figure
 from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
 
 
@@ -93,17 +94,8 @@ def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]
     return curve, omega
 
 
-def _save(fig: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, metadata={"Software": None})
-    plt.close(fig)
-    return path
-
-
 def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path:
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n = omega.shape[0]
     fig, ax = plt.subplots(figsize=(1.6 + 1.1 * n, 1.2 + 1.0 * n))
@@ -117,13 +109,13 @@ def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path
                     color="white" if dark else "black", fontsize="small")
     fig.colorbar(image, ax=ax, shrink=0.8)
     ax.set_title(f"Omega (sum |Omega| = {np.abs(omega).sum():.3f})", fontsize="medium")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
     """Positions visited (paper Fig. 2): the horizontal plane, and altitude step by step. The
     pose is in the world NED frame, so altitude is -z."""
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (plane, height) = plt.subplots(1, 2, figsize=(10.0, 4.2))
     for ns, p in sorted(positions.items()):
@@ -141,7 +133,7 @@ def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     if len(positions) > 1:
         height.legend(fontsize="small")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_recording(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> list[Path]:
