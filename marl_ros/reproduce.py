@@ -49,7 +49,7 @@ from marl_ros.experiment import (
     run_seed,
 )
 from marl_ros.learners import METHODS
-from marl_ros.plots import METHOD_LABELS, plot_band, read_curves
+from marl_ros.plots import METHOD_LABELS, plot_band, pyplot, read_curves, save_figure
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
 PARTS = (*FIGURES, "fig2", "fig3", "sweep")
@@ -365,28 +365,13 @@ def _jsonable(value: Any) -> Any:
 # ----- figures -----------------------------------------------------------------------------------
 
 
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, metadata={"Software": None})
-    _plt().close(fig)
-
-
 def _xlabel(algo: str) -> str:
     return "samples collected" if algo in ("lspi", "lstdq") else "training steps"
 
 
 def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> None:
     """The PNGs, drawn from the CSVs in `out` (mean and 95 % band over seeds per method)."""
-    plt = _plt()
+    plt = pyplot()
     parts = set(parts)
     figs = [f for f in FIGURES if f in parts]
     for fig in figs:
@@ -396,7 +381,7 @@ def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> N
         ax.set_xlabel(_xlabel(paper["figures"][fig]["algo"]))
         ax.set_ylabel("mean greedy return per episode")
         ax.set_title(paper["figures"][fig].get("title", fig), fontsize="medium")
-        _save(f, out / f"{FIGURE_FILES[fig]}.png")
+        save_figure(f, out / f"{FIGURE_FILES[fig]}.png")
     if len(figs) == len(FIGURES):  # the paper's Fig. 1: three panels side by side
         f, axes = plt.subplots(1, 3, figsize=(16, 4.4))
         for ax, fig, letter in zip(axes, FIGURES, "abc", strict=True):
@@ -405,7 +390,7 @@ def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> N
             ax.set_ylabel("mean greedy return")
             ax.set_title(f"({letter}) {paper['figures'][fig]['domain']} / "
                          f"{paper['figures'][fig]['algo']}", fontsize="medium")
-        _save(f, out / "fig1.png")
+        save_figure(f, out / "fig1.png")
     if "fig2" in parts:
         _plot_positions(paper, out)
     if "fig3" in parts:
@@ -417,13 +402,13 @@ def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> N
             ax.set_xlabel(_xlabel(paper["figures"][fig]["algo"]))
             ax.set_ylabel("sum of |Omega| entries")
             ax.set_title(f"({letter}) {paper['figures'][fig]['domain']}", fontsize="medium")
-        _save(f, out / "fig3_omega_abs_sum.png")
+        save_figure(f, out / "fig3_omega_abs_sum.png")
     if "sweep" in parts:
         _plot_sweep(out)
 
 
 def _plot_positions(paper: Mapping[str, Any], out: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     rows = _read_csv(out / POSITIONS_CSV)
     methods = list(dict.fromkeys(r["method"] for r in rows))
     f = plt.figure(figsize=(6.0 * max(1, len(methods)), 5.4))
@@ -448,7 +433,7 @@ def _plot_positions(paper: Mapping[str, Any], out: Path) -> None:
 
 
 def _plot_sweep(out: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     cells = _read_csv(out / SWEEP_CELLS_CSV)
     domains = list(dict.fromkeys(c["domain"] for c in cells))
     f, axes = plt.subplots(1, len(domains), figsize=(5.6 * len(domains), 4.4), squeeze=False)
@@ -472,7 +457,7 @@ def _plot_sweep(out: Path) -> None:
         ax.set_title(f"{domain}: mar - independent, curve mean return\n"
                      "(+ / -: 95 % CI excludes 0)", fontsize="medium")
         f.colorbar(im, ax=ax, shrink=0.8)
-    _save(f, out / "sweep.png")
+    save_figure(f, out / "sweep.png")
 
 
 # ----- results.md, from the CSVs -----------------------------------------------------------------

@@ -20,7 +20,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy import stats as sps
 
 from marl_ros.plots import mean_ci
 
@@ -64,6 +63,8 @@ def paired_tests(a: Sequence[float], b: Sequence[float]) -> dict[str, float]:
     if d.size < 2 or np.all(d == 0):
         p_t = p_w = 1.0
     else:
+        from scipy import stats as sps  # imported on first use: it costs ~0.4 s at start
+
         p_t = float(sps.ttest_rel(x, y).pvalue) if np.std(d) > 0 else 0.0
         p_w = float(sps.wilcoxon(x, y, zero_method="zsplit").pvalue)
     return {"mean_diff": mean, "ci95": ci, "p_ttest": p_t, "p_wilcoxon": p_w, "n": int(d.size)}
