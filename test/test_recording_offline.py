@@ -129,8 +129,11 @@ def test_a_learner_learns_from_a_replayed_stream(gridworld_log, ros_env, tmp_pat
     try:
         learner = children.start(LEARNER, "--ros-args", "-p", "max_steps:=400",
                                  name="learner")
+        # A replay cannot wait for the learner's commands as a lockstep sim does: play the
+        # lockstep log (recorded at thousands of steps/s) slowly enough that the learner never
+        # falls more than a queue depth behind, even while it builds its learner.
         replay = children.start(REPLAY, str(gridworld_log), "--topics", "/observation",
-                                "/sim_info", "-w", "1", "--rate", "0.5", name="replay")
+                                "/sim_info", "-w", "1", "--rate", "0.1", name="replay")
         assert children.finish(learner, timeout=60) == 0, children.log(learner)
         log = children.log(learner)
         assert "stopped (max_steps) after 400 steps" in log, log
