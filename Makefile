@@ -15,8 +15,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
+# The main job: GridWorld sim, learner and recorder as separate ROS 2 nodes, learning in
+# lockstep; each run writes a new folder (checkpoint, episodes, summary, logs, run.mcap).
+RUN_DIR = runs/make-run-$(shell date +%Y%m%d-%H%M%S)
 run: venv
-	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out runs/make-run
+	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out $(RUN_DIR) --record $(RUN_DIR)/run.mcap
 
 test: venv
 	$(BIN)/python -m pytest -q
