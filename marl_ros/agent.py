@@ -235,15 +235,18 @@ class Agent:
             state[f"learner_{key}"] = value
         return state
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
+    def save(
+        self, path: str | os.PathLike[str], extra: dict[str, np.ndarray] | None = None
+    ) -> Path:
         """Write the full state to `path` (.npz), atomically (a crash never leaves half a
-        file)."""
+        file); `extra` entries (e.g. an offline model's provenance) are stored beside it and
+        ignored by `load`."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as handle:
-                np.savez(handle, **self.state_dict())
+                np.savez(handle, **self.state_dict(), **(extra or {}))
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):

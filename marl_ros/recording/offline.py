@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -255,19 +254,8 @@ def learn_offline(
 
 
 def save_model(agent: Any, path: str | os.PathLike[str], meta: dict[str, Any]) -> Path:
-    """The agent's checkpoint (`Agent.save` content) plus `offline_meta`, written atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **agent.state_dict(), **{META_KEY: np.array(json.dumps(meta))})
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """The agent's checkpoint (`Agent.save`, atomic) plus its provenance under `offline_meta`."""
+    return agent.save(path, extra={META_KEY: np.array(json.dumps(meta))})
 
 
 def model_meta(path: str | os.PathLike[str]) -> dict[str, Any]:
