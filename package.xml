@@ -21,8 +21,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- mcap and mcap-ros2-support (with zstandard and lz4) have no rosdep key in rosdistro;
-       they are installed from PyPI by requirements.txt (`make venv`). -->
+  <!-- mcap and mcap-ros2-support (with zstandard and lz4) and threadpoolctl have no rosdep
+       key in rosdistro; they are installed from PyPI by requirements.txt (`make venv`). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
