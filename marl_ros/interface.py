@@ -64,6 +64,12 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+#: how the learner reads sim_info: latched like the writer, but a few samples deep, so that
+#: another publisher on the topic cannot evict the sim's info before the executor takes it.
+INFO_READER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 #: finished episodes: a late subscriber gets the recent ones (up to 1000) when it joins.
 HISTORY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1000,

@@ -192,7 +192,7 @@ class LearnerNode(ManagedNode):
                 lambda msg, s=stream: self._on_observation(s, msg), ifc.STEP_QOS, raw=True)
             self.create_subscription(
                 ifc.String, ifc.namespaced(ns, ifc.SIM_INFO),
-                lambda msg, s=stream: self._on_info(s, msg), ifc.LATCHED_QOS)
+                lambda msg, s=stream: self._on_info(s, msg), ifc.INFO_READER_QOS)
             self.streams.append(stream)
         self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
         if self._holding:
