@@ -38,6 +38,7 @@ import json
 import os
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -111,10 +112,15 @@ class Agent:
         terminal: bool,
         truncated: bool = False,
         masks: Any = None,
+        on_next_action: Callable[[np.ndarray], None] | None = None,
     ) -> np.ndarray | None:
         """Learn from the answered action (`rewards` per sub-action, the next state and its
         legal `masks`) and return the next composite action, or None when the episode ended
-        (terminal, or truncated: then the update still bootstraps from `next_state`)."""
+        (terminal, or truncated: then the update still bootstraps from `next_state`).
+
+        The next action is chosen with the current Theta before the update; when the episode
+        goes on, `on_next_action(actions)` is called right then, so a node can send its command
+        while it learns (the result is the same with or without it)."""
         if self._actions is None:
             raise RuntimeError("Agent.step called outside an episode; call begin_episode first")
         r = np.asarray(rewards, dtype=float)
@@ -130,6 +136,8 @@ class Agent:
             next_phi = self._phi_of(next_state)
             legal = learner.legal_array(masks)
             next_actions = learner.act(next_phi, legal)
+            if on_next_action is not None and not truncated:
+                on_next_action(next_actions.copy())
         learner.update(self._phi, self._actions, r, next_phi, next_actions, legal, bool(terminal))
         self.total_steps += 1
         self.episode_steps += 1

@@ -154,8 +154,6 @@ class LearnerNode(ManagedNode):
             maxlen=RECENT_RETURNS)
         self._td_sum = 0.0
         self._td_count = 0
-        self._early: tuple[Stream, Session, ifc.Observation] | None = None
-        self._sent_early = False
         self._stats_steps = 0
         self._stats_time = time.monotonic()
         self._started = time.monotonic()
@@ -207,7 +205,6 @@ class LearnerNode(ManagedNode):
     # ----- building the learner -------------------------------------------------------------
 
     def _adopt(self, learner: Any, features: Features) -> None:
-        self._install_early_send(learner)
         self.learner = learner
         self.features = features
         self.agent_template = Agent(learner, features)
@@ -441,16 +438,18 @@ class LearnerNode(ManagedNode):
         agent = session.agent
         steps = self.total_steps + 1
         last = bool(self.p["max_steps"]) and steps >= self.p["max_steps"]
-        if not (obs.terminal or obs.truncated or last):
-            self._early = (stream, session, obs)
-        self._sent_early = False
+
+        def send_early(actions: np.ndarray) -> None:
+            # The sim steps while this node learns; the update still finishes before the next
+            # observation is handled (one executor thread), so results are unchanged.
+            self._send(stream, session, obs, actions)
+
         try:
-            actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks)
+            actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks,
+                                 on_next_action=None if last else send_early)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
-        finally:
-            self._early = None
         session.key = (obs.episode, obs.step)
         session.acted_at = time.monotonic()
         self.total_steps = steps
@@ -460,8 +459,6 @@ class LearnerNode(ManagedNode):
         self._td_count += 1
         if actions is None:
             self._episode_ended(stream, obs, agent)
-        elif not self._sent_early and not last:
-            self._send(stream, session, obs, actions)
         if steps % self.p["publish_every"] == 0:
             self._publish_omega()
         every = self.p["checkpoint_every"]
@@ -471,25 +468,6 @@ class LearnerNode(ManagedNode):
             self.stop("max_steps")
         elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
             self.stop("max_episodes")
-
-    def _install_early_send(self, learner: Any) -> None:
-        """`Agent.step` chooses the next action with the current Theta and then learns from
-        the transition (see marl_ros.agent). Sending the command as soon as it is chosen lets
-        the sim step while this node learns; the update still finishes before the next
-        observation is handled (one executor thread), so results are unchanged."""
-        act = learner.act
-
-        def act_then_send(phi: np.ndarray, legal: np.ndarray | None = None,
-                          greedy: bool = False, rng: Any = None) -> np.ndarray:
-            actions = act(phi, legal, greedy, rng)
-            early = self._early
-            if early is not None:
-                self._early = None
-                self._send(*early, actions)
-                self._sent_early = True
-            return actions
-
-        learner.act = act_then_send
 
     def _episode_ended(self, stream: Stream, obs: ifc.Observation, agent: Agent) -> None:
         self.total_episodes += 1
