@@ -43,7 +43,7 @@ import yaml
 
 from marl_ros.agent import Agent, evaluation_rng, evaluation_seed, make_agent
 from marl_ros.features import Features, domain_features
-from marl_ros.learners import ALGOS, METHODS, Learner, epsilon_greedy, legal_array, padding_mask
+from marl_ros.learners import ALGOS, METHODS, Learner, LegalMasks, epsilon_greedy
 from marl_ros.plots import CURVE_COLUMNS, curve_figure, mean_ci, omega_figure
 
 DOMAIN_NAMES = ("gridworld", "pst", "helicopter")
@@ -155,8 +155,8 @@ class GreedyPolicy:
     ) -> None:
         self.features = features
         self.sizes = tuple(int(s) for s in sub_action_sizes)
-        self.padding = padding_mask(self.sizes)
-        n, a, f = len(self.sizes), self.padding.shape[1], features.n_features
+        self.legal = LegalMasks(self.sizes)
+        n, a, f = len(self.sizes), self.legal.padding.shape[1], features.n_features
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (f * a, n):
             raise ValueError(f"theta must have shape {(f * a, n)}, got {theta.shape}")
@@ -180,7 +180,7 @@ class GreedyPolicy:
 
     def __call__(self, state: np.ndarray, masks: Any, rng: np.random.Generator) -> np.ndarray:
         q = (self.features(state) @ self._t2).reshape(self._shape).T
-        return epsilon_greedy(q, legal_array(masks, self.sizes, self.padding), 0.0, rng)
+        return epsilon_greedy(q, self.legal(masks), 0.0, rng)
 
 
 def evaluate_greedy(

@@ -138,16 +138,62 @@ def epsilon_greedy(
 ) -> np.ndarray:
     """One index per sub-action from q (N, A) over `legal` (N, A): with probability epsilon a
     uniformly random legal index, else a greedy one with ties broken uniformly at random. Draws
-    exactly N * (A + 1) uniforms."""
+    exactly N * (A + 1) uniforms: u[i] decides exploration for sub-action i, u[N + i A + a] is
+    index a's tie-break key (the candidate with the largest key wins)."""
     n, a = q.shape
-    u = rng.random(n * (a + 1))
+    u = rng.random(n * (a + 1)).tolist()
+    # N x A is a handful of numbers: plain Python loops are about twice as fast as numpy calls
+    # here (this runs on every training and evaluation step). A row with a non-finite Q or no
+    # legal index takes the array path, whose -inf / NaN semantics are the reference.
+    q_rows, legal_rows = q.tolist(), legal.tolist()
+    out = []
+    for i in range(n):
+        row, ok, base = q_rows[i], legal_rows[i], n + i * a
+        explore = epsilon > 0.0 and u[i] < epsilon
+        if not explore:
+            best = -math.inf
+            for j in range(a):
+                if ok[j] and row[j] > best:
+                    best = row[j]
+            if best == -math.inf or not math.isfinite(sum(row)):
+                out.append(_greedy_index_array(q[i], legal[i], np.asarray(u[base:base + a])))
+                continue
+        best_key, best_j = -1.0, 0  # the candidate with the largest key, the first on ties
+        for j in range(a):
+            if ok[j] and (explore or row[j] == best) and u[base + j] > best_key:
+                best_key, best_j = u[base + j], j
+        out.append(best_j)
+    return np.array(out, dtype=np.intp)
+
+
+def _greedy_index_array(q: np.ndarray, legal: np.ndarray, keys: np.ndarray) -> int:
     masked = np.where(legal, q, -np.inf)
-    candidates = masked == masked.max(axis=1, keepdims=True)
+    return int(np.argmax(np.where(masked == masked.max(), keys, -1.0)))
+
+
+def epsilon_greedy_reference(
+    q: np.ndarray, legal: np.ndarray, epsilon: float, rng: np.random.Generator
+) -> np.ndarray:
+    """`epsilon_greedy` written with whole-array operations (the definition the fast version is
+    tested against)."""
+    n, a = q.shape
+    return epsilon_greedy_arrays(q, legal, epsilon, rng.random(n * (a + 1)))
+
+
+def epsilon_greedy_arrays(
+    q: np.ndarray, legal: np.ndarray, epsilon: float, u: np.ndarray
+) -> np.ndarray:
+    """`epsilon_greedy` from its uniforms `u` (..., N * (A + 1)), for q and legal (..., N, A)
+    with any leading axes (e.g. one row per seed): (..., N) indices."""
+    n, a = q.shape[-2:]
+    masked = np.where(legal, q, -np.inf)
+    candidates = masked == masked.max(axis=-1, keepdims=True)
     if epsilon > 0.0:
-        explore = u[:n] < epsilon
+        explore = u[..., :n] < epsilon
         if explore.any():
-            candidates = np.where(explore[:, None], legal, candidates)
-    return np.argmax(np.where(candidates, u[n:].reshape(n, a), -1.0), axis=1)
+            candidates = np.where(explore[..., None], legal, candidates)
+    keys = u[..., n:].reshape(*u.shape[:-1], n, a)
+    return np.argmax(np.where(candidates, keys, -1.0), axis=-1)
 
 
 def padding_mask(sub_action_sizes: tuple[int, ...] | list[int]) -> np.ndarray:
@@ -191,6 +237,37 @@ def legal_array(
     return legal
 
 
+class LegalMasks:
+    """`legal_array` for one set of sub-action sizes, remembering the results for a domain's
+    read-only mask arrays (its cached per-state masks, recognised by identity: they are never
+    changed, so the same arrays always give the same legal array)."""
+
+    MAX_CACHED = 4096
+
+    def __init__(
+        self, sub_action_sizes: tuple[int, ...] | list[int], padding: np.ndarray | None = None
+    ) -> None:
+        self.sizes = tuple(int(s) for s in sub_action_sizes)
+        self.padding = padding_mask(self.sizes) if padding is None else padding
+        self._cache: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
+
+    def __call__(self, masks: Any) -> np.ndarray:
+        if isinstance(masks, list | tuple) and masks and all(
+            isinstance(m, np.ndarray) and not m.flags.writeable for m in masks
+        ):
+            key = tuple(map(id, masks))
+            hit = self._cache.get(key)
+            # the stored masks keep the arrays alive, so their ids cannot be reused
+            if hit is not None and all(m is c for m, c in zip(masks, hit[0], strict=True)):
+                return hit[1]
+            legal = legal_array(masks, self.sizes, self.padding)
+            legal.flags.writeable = False
+            if len(self._cache) < self.MAX_CACHED:
+                self._cache[key] = (tuple(masks), legal)
+            return legal
+        return legal_array(masks, self.sizes, self.padding)
+
+
 def greedy_values(q: np.ndarray, legal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(first greedy legal index, its value) per row of q (..., N, A); deterministic."""
     masked = np.where(legal, q, -np.inf)
@@ -231,7 +308,7 @@ class Learner:
         self.n_indices = a = max(sizes)
         self.padding_legal = padding_mask(sizes)  # (N, A)
         self.padding_legal.flags.writeable = False
-        self._mask_cache: tuple[tuple[np.ndarray, ...], np.ndarray] | None = None
+        self._legal = LegalMasks(sizes, self.padding_legal)
         # Theta entries of padding indices are not parameters: they stay 0 (None: no padding).
         keep = np.tile(self.padding_legal.T, (self.n_features, 1))
         self._keep: np.ndarray | None = None if keep.all() else keep.astype(float)
@@ -318,20 +395,8 @@ class Learner:
         return (phi @ self._theta.reshape(self.n_features, a * n)).reshape(a, n).T
 
     def legal_array(self, masks: Any) -> np.ndarray:
-        """(N, A) legal indices from masks (see `legal_array`). Read-only mask arrays (a domain's
-        cached "all legal" masks) are recognised by identity and not converted again."""
-        if isinstance(masks, list | tuple) and masks and all(
-            isinstance(m, np.ndarray) and not m.flags.writeable for m in masks
-        ):
-            cached = self._mask_cache
-            if cached is not None and len(cached[0]) == len(masks) and all(
-                m is c for m, c in zip(masks, cached[0], strict=True)
-            ):
-                return cached[1]
-            legal = legal_array(masks, self.sub_action_sizes, self.padding_legal)
-            self._mask_cache = (tuple(masks), legal)
-            return legal
-        return legal_array(masks, self.sub_action_sizes, self.padding_legal)
+        """(N, A) legal indices from masks (see `legal_array` and `LegalMasks`)."""
+        return self._legal(masks)
 
     def act(
         self,

@@ -125,7 +125,14 @@ def relationship_unchecked(theta: np.ndarray, eps: float, floor: float) -> Relat
     """`relationship` for a finite float d x N array and valid eps, floor (the learners' hot
     path: one Gram product and one N x N eigendecomposition; the eps shift is added to the
     eigenvalues, which is the same as adding eps * I to the Gram matrix)."""
-    gram = theta.T @ theta
+    return relationship_from_gram(theta.T @ theta, theta, eps, floor)
+
+
+def relationship_from_gram(
+    gram: np.ndarray, theta: np.ndarray, eps: float, floor: float
+) -> Relationship:
+    """`relationship_unchecked` given `gram` = Theta^T Theta already computed (e.g. for many
+    seeds at once); `theta` is only read if the Gram matrix is out of the safe range."""
     s, v, info = dsyev(gram)
     top = s[-1]
     if info != 0 or not _SAFE_LOW < top < _SAFE_HIGH:

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from marl_ros.features import sub_action_features
 from marl_ros.learners import (
     Transitions,
     epsilon_greedy,
+    epsilon_greedy_reference,
     learner_params,
     make_learner,
 )
@@ -198,6 +201,31 @@ def test_epsilon_greedy_acts_only_on_legal_indices_and_breaks_ties_uniformly() -
         explore[epsilon_greedy(q, legal, 0.5, rng)[0]] += 1
     # half greedy (0 or 2), half uniform over the 3 legal indices: index 3 gets 1/6
     assert explore[1] == 0 and abs(explore[3] / 4000 - 1 / 6) < 0.03
+
+
+# Q entries as they occur (ties from a zero Theta, repeated values) and as they must not break
+# anything (infinities, NaN); rows may have no legal index.
+_Q_VALUES = st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 1e300, -1e300, np.inf, -np.inf, np.nan])
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    n=st.integers(1, 4), a=st.integers(1, 5), data=st.data(),
+    epsilon=st.sampled_from([0.0, 0.1, 0.5, 1.0]), seed=st.integers(0, 2**32 - 1),
+)
+def test_epsilon_greedy_equals_its_array_definition(n, a, data, epsilon, seed) -> None:  # noqa: ANN001
+    """The plain-Python hot path picks the same indices as the whole-array definition and
+    consumes the same draws, for any Q (ties, infinities, NaN) and any legal mask."""
+    q = np.array(data.draw(st.lists(_Q_VALUES, min_size=n * a, max_size=n * a))).reshape(n, a)
+    if data.draw(st.booleans()):  # also continuous values: ties only by chance
+        q = q + np.random.default_rng(seed).normal(size=(n, a))
+    legal = np.array(data.draw(st.lists(st.booleans(), min_size=n * a, max_size=n * a)))
+    legal = legal.reshape(n, a)
+    fast_rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+    for _ in range(3):
+        np.testing.assert_array_equal(epsilon_greedy(q, legal, epsilon, fast_rng),
+                                      epsilon_greedy_reference(q, legal, epsilon, ref_rng))
+    assert fast_rng.random() == ref_rng.random()
 
 
 def test_acting_draws_a_fixed_number_of_uniforms() -> None:

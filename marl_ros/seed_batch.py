@@ -1,0 +1,327 @@
+"""Many seeds of one GTD run as one computation over a leading seed axis: the reproduction's
+runner. `run_seeds(cfg, method, seeds)` returns exactly `[run_seed(cfg, method, s) for s in
+seeds]` (the same records, Omegas and Theta, bit for bit; test_seed_batch.py checks it), several
+times faster, because numpy's fixed cost per call is paid once per step for all seeds instead of
+once per seed.
+
+Why it is the same computation:
+
+- every seed keeps its own `GTD` learner (its generator, counters, Omega, regularizer step),
+  whose Theta is one slice of a stacked (S, d, N) array; `SeedBatch.update` applies the same
+  numpy operations as `GTD.update` to the whole stack (a stacked matmul gives each slice the
+  same BLAS call as the 2-D product; element-wise operations are exact per element);
+- the random draws are made per seed, from the seed's own generators, in the order of the
+  per-seed protocol (`marl_ros.agent`): the next action before the update, then the first
+  action of a new episode;
+- domains and features stay per seed (they are Python objects with their own generators);
+- evaluation (`evaluate_greedy_lanes`) runs one lane per seed through `evaluate_greedy`'s
+  protocol: the lane's own evaluation domain and tie-break generator, re-created at every
+  evaluation.
+
+Only the `gtd` learner is batched (the paper's TD experiments); `batchable(cfg)` says whether a
+run configuration qualifies, and the reproduction runs the others (LSPI) one seed at a time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from marl_ros import omega as om
+from marl_ros.agent import evaluation_rng, evaluation_seed
+from marl_ros.experiment import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.features import Features
+from marl_ros.learners import GTD, LegalMasks, epsilon_greedy_arrays, greedy_values
+
+
+def batchable(cfg: Mapping[str, Any]) -> bool:
+    """Whether `run_seeds` can run this configuration (the `gtd` learner)."""
+    return cfg.get("algo") == "gtd"
+
+
+def _stacked_product(phi: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """phi (S, F) times t2 (S, F, K), slice by slice: (S, K), each row equal to phi[s] @ t2[s]."""
+    return np.matmul(phi[:, None, :], t2)[:, 0, :]
+
+
+class SeedBatch:
+    """S `GTD` learners of one configuration (they differ only in their seed) updated together;
+    their Theta arrays become slices of `self.theta` (S, d, N), so each learner stays a complete,
+    usable learner (`learners[s].theta`, `.omega`, `.state_dict()`)."""
+
+    def __init__(self, learners: Sequence[GTD]) -> None:
+        if not learners:
+            raise ValueError("a seed batch needs at least one learner")
+        first = learners[0]
+        for learner in learners:
+            if type(learner) is not GTD:
+                raise ValueError(f"only gtd learners can be batched, got {learner!r}")
+            if {**learner.config(), "seed": 0} != {**first.config(), "seed": 0}:
+                raise ValueError("batched learners must share every parameter but the seed")
+        self.learners = list(learners)
+        self.n_seeds = len(learners)
+        self.n_sub_actions = n = first.n_sub_actions
+        self.n_indices = a = first.n_indices
+        f = first.n_features
+        self.theta = np.stack([learner._theta for learner in learners])  # (S, d, N)
+        for s, learner in enumerate(learners):
+            learner._theta = self.theta[s]
+            learner._bind_views()
+        self._t2 = self.theta.reshape(self.n_seeds, f, a * n)
+        self._t3 = self.theta.reshape(self.n_seeds, f, a, n)
+        self._cols = np.arange(n)
+        self._all = np.arange(self.n_seeds)
+        self.epsilon = first.epsilon
+        self.alpha, self.gamma = first.alpha, first.gamma
+        self.sarsa = first.target == "sarsa"
+        self.keep = first._keep
+        self.learns_omega = first.method == "mar"
+
+    def act(self, phi: np.ndarray, legal: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Epsilon-greedy composite actions (len(rows), N) of the seeds `rows` in states phi
+        (len(rows), F) with legal indices (len(rows), N, A): `Learner.act` per seed."""
+        n, a = self.n_sub_actions, self.n_indices
+        t2 = self._t2 if len(rows) == self.n_seeds else self._t2[rows]
+        q = _stacked_product(phi, t2).reshape(len(rows), a, n).transpose(0, 2, 1)
+        u = np.stack([self.learners[s].rng.random(n * (a + 1)) for s in rows.tolist()])
+        return epsilon_greedy_arrays(q, legal, self.epsilon, u)
+
+    def update(
+        self,
+        phi: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_phi: np.ndarray,
+        next_actions: np.ndarray,
+        next_legal: np.ndarray,
+        terminal: np.ndarray,
+    ) -> None:
+        """One `GTD.update` per seed, all seeds at once: arrays with a leading seed axis
+        (next_phi zero and next_actions ignored where terminal)."""
+        n = self.n_sub_actions
+        q_sa = np.take_along_axis(_stacked_product(phi, self._t2), actions * n + self._cols, 1)
+        q_next = _stacked_product(next_phi, self._t2)
+        if self.sarsa:
+            target = np.take_along_axis(q_next, next_actions * n + self._cols, 1)
+        else:
+            _, target = greedy_values(
+                q_next.reshape(self.n_seeds, self.n_indices, n).transpose(0, 2, 1), next_legal)
+        delta = np.where(terminal[:, None], rewards - q_sa,
+                         rewards + self.gamma * target - q_sa)
+        steps = self.alpha * delta
+        accepted = np.isfinite(steps).all(axis=1)
+        rows = self._all if accepted.all() else np.flatnonzero(accepted)
+        for s in np.flatnonzero(~accepted).tolist():
+            self.learners[s].n_rejected += 1
+        if not len(rows):
+            return
+        for s in rows.tolist():
+            self.learners[s].last_td_error = delta[s]
+        explicit = np.array([self.learners[s].step_mode == "explicit" for s in rows.tolist()])
+        self._regularize(rows[explicit])  # Eq. 10 with the old Theta in both terms
+        t3 = self._t3
+        for i in range(n):  # the TD part touches one block per column
+            t3[rows, :, actions[rows, i], i] += steps[rows, i, None] * phi[rows]
+        self._regularize(rows[~explicit])  # proximal step after the TD part
+        omega_rows = []
+        for s in rows.tolist():
+            learner = self.learners[s]
+            learner.n_updates += 1
+            if self.learns_omega and learner.n_updates % learner.omega_every == 0:
+                omega_rows.append(s)
+        if omega_rows:
+            self._update_omega(np.array(omega_rows))
+
+    def _regularize(self, rows: np.ndarray) -> None:
+        """`GTD._regularize` for the seeds `rows`: Theta <- Theta R (a scalar, or N x N)."""
+        if not len(rows):
+            return
+        whole = len(rows) == self.n_seeds
+        scalars = [self.learners[s]._step_scalar for s in rows.tolist()]
+        if all(x is not None for x in scalars) and len(set(scalars)) == 1:
+            if scalars[0] != 1.0:
+                if whole:
+                    self.theta *= scalars[0]
+                else:
+                    self.theta[rows] *= scalars[0]
+            return
+        for s in rows.tolist():  # mixed scalar and matrix steps (rare): seed by seed
+            if self.learners[s]._step_scalar is not None:
+                break
+        else:
+            matrices = np.stack([self.learners[s]._step_matrix for s in rows.tolist()])
+            theta = self.theta if whole else self.theta[rows]
+            mixed = np.matmul(theta, matrices)
+            if self.keep is not None:  # mixing columns must not fill padding entries
+                mixed *= self.keep
+            self.theta[rows] = mixed
+            return
+        for s in rows.tolist():
+            self.learners[s]._regularize()
+
+    def _update_omega(self, rows: np.ndarray) -> None:
+        """The Omega-step (Eq. 11) and the new regularizer step for the seeds `rows`."""
+        theta = self.theta if len(rows) == self.n_seeds else self.theta[rows]
+        grams = np.matmul(theta.transpose(0, 2, 1), theta)
+        for k, s in enumerate(rows.tolist()):
+            learner = self.learners[s]
+            learner._set_relationship(om.relationship_from_gram(
+                grams[k], self.theta[s], learner.omega_eps, learner.omega_floor))
+            learner._refresh_step()
+
+
+def evaluate_greedy_lanes(
+    thetas: np.ndarray,
+    features: Features,
+    envs: Sequence[Any],
+    seeds: Sequence[int],
+    episodes: int,
+    max_steps: int | None = None,
+) -> list[tuple[float, float]]:
+    """`marl_ros.experiment.evaluate_greedy` of each Theta in `thetas` (S, d, N) on its own
+    evaluation domain `envs[s]` for run seed `seeds[s]`, all lanes stepped together: per lane
+    (mean return, mean length), the same numbers as one `evaluate_greedy` per seed."""
+    thetas = np.asarray(thetas, dtype=float)
+    n_lanes = len(envs)
+    sizes = envs[0].sub_action_sizes
+    legal_of = LegalMasks(sizes)
+    n, a, f = len(sizes), legal_of.padding.shape[1], features.n_features
+    if thetas.shape != (n_lanes, f * a, n):
+        raise ValueError(f"thetas must have shape {(n_lanes, f * a, n)}, got {thetas.shape}")
+    if not np.all(np.isfinite(thetas)):
+        raise ValueError("theta has NaN or infinite entries")
+    t2 = thetas.reshape(n_lanes, f, a * n)
+    rngs = [evaluation_rng(s) for s in seeds]
+    caps = [env.episode_cap if max_steps is None else min(int(max_steps), env.episode_cap)
+            for env in envs]
+    states = [env.reset(seed=evaluation_seed(s)) for env, s in zip(envs, seeds, strict=True)]
+    returns: list[list[float]] = [[] for _ in envs]
+    lengths: list[list[int]] = [[] for _ in envs]
+    totals, counts = [0.0] * n_lanes, [0] * n_lanes
+    active = list(range(n_lanes)) if episodes > 0 else []
+    while active:
+        rows = np.array(active)
+        phi = np.stack([features(states[k]) for k in active])
+        q = _stacked_product(phi, t2[rows]).reshape(len(active), a, n).transpose(0, 2, 1)
+        legal = np.stack([legal_of(envs[k].valid_mask()) for k in active])
+        u = np.stack([rngs[k].random(n * (a + 1)) for k in active])
+        actions = epsilon_greedy_arrays(q, legal, 0.0, u).tolist()
+        still = []
+        for k, act in zip(active, actions, strict=True):
+            result = envs[k].step(act)
+            totals[k] += float(result.rewards.sum())
+            counts[k] += 1
+            if result.terminal or result.truncated or counts[k] >= caps[k]:
+                returns[k].append(totals[k])
+                lengths[k].append(counts[k])
+                totals[k], counts[k] = 0.0, 0
+                if len(returns[k]) == episodes:
+                    continue
+                states[k] = envs[k].reset()
+            else:
+                states[k] = result.state
+            still.append(k)
+        active = still
+    return [(float(np.mean(r)), float(np.mean(le))) for r, le in zip(returns, lengths,
+                                                                       strict=True)]
+
+
+def run_seeds(
+    cfg: Mapping[str, Any],
+    method: str,
+    seeds: Sequence[int],
+    progress: Callable[[int], None] | None = None,
+    on_step: Callable[[int, int, Any], None] | None = None,
+) -> list[SeedRun]:
+    """`[run_seed(cfg, method, s) for s in seeds]` for a `gtd` configuration, the seeds in
+    lockstep. `progress(k)`: k more seed-steps done; `on_step(seed_index, step, StepResult)` sees
+    every training step of every seed (e.g. to record the states visited)."""
+    if not batchable(cfg):
+        raise ValueError(f"run_seeds batches the gtd learner only, not {cfg.get('algo')!r}")
+    seeds = [int(s) for s in seeds]
+    count = len(seeds)
+    envs = [make_env(cfg) for _ in seeds]
+    eval_envs = [make_env(cfg) for _ in seeds]
+    agents = [build_agent(cfg, method, s, env) for s, env in zip(seeds, envs, strict=True)]
+    learners = [agent.learner for agent in agents]
+    features = agents[0].features
+    batch = SeedBatch(learners)
+    legal_of = [learner.legal_array for learner in learners]
+    n = batch.n_sub_actions
+    total = int(cfg["steps"])
+    points = set(evaluation_points(total, int(cfg["eval_every"])))
+    records: list[list[dict[str, Any]]] = [[] for _ in seeds]
+    omegas: list[list[np.ndarray]] = [[] for _ in seeds]
+    episodes = [0] * count
+    report_every = max(1, total // 200)
+
+    def evaluate(step: int) -> None:
+        outcomes = evaluate_greedy_lanes(batch.theta, features, eval_envs, seeds,
+                                         int(cfg["eval_episodes"]), cfg.get("eval_max_steps"))
+        for k, (ret, length) in enumerate(outcomes):
+            omega = learners[k].omega
+            omegas[k].append(omega)
+            records[k].append({
+                "domain": cfg["domain"], "algo": cfg["algo"], "method": method,
+                "seed": seeds[k], "step": step, "eval_return": ret, "eval_length": length,
+                "omega_abs_sum": float(np.abs(omega).sum()),
+            })
+
+    evaluate(0)
+    started = time.perf_counter()
+    everyone = np.arange(count)
+    first = [env.reset(seed=s) for env, s in zip(envs, seeds, strict=True)]
+    phi = np.stack([features(state) for state in first])
+    legal = np.stack([legal_of[k](env.valid_mask()) for k, env in enumerate(envs)])
+    actions = batch.act(phi, legal, everyone)
+    zero_phi = np.zeros(features.n_features)
+    padding = learners[0].padding_legal
+    for step in range(1, total + 1):
+        results = [env.step(act) for env, act in zip(envs, actions.tolist(), strict=True)]
+        if on_step is not None:
+            for k, result in enumerate(results):
+                on_step(k, step, result)
+        rewards = np.stack([result.rewards for result in results]).astype(float)
+        if rewards.shape != (count, n) or not np.isfinite(rewards).all():
+            raise ValueError(f"rewards must be {n} finite numbers per seed, got {rewards!r}")
+        terminal = np.array([result.terminal for result in results])
+        going = np.flatnonzero(~terminal)
+        next_phi = np.stack([zero_phi if result.terminal else features(result.state)
+                             for result in results])
+        next_legal = np.stack([padding if result.terminal else legal_of[k](envs[k].valid_mask())
+                               for k, result in enumerate(results)])
+        next_actions = np.zeros_like(actions)
+        if len(going):
+            next_actions[going] = batch.act(next_phi[going], next_legal[going], going)
+        batch.update(phi, actions, rewards, next_phi, next_actions, next_legal, terminal)
+        ended = [k for k, result in enumerate(results) if result.terminal or result.truncated]
+        phi, actions = next_phi, next_actions
+        if ended:
+            rows = np.array(ended)
+            for k in ended:
+                episodes[k] += 1
+                phi[k] = features(envs[k].reset())
+                next_legal[k] = legal_of[k](envs[k].valid_mask())
+            actions[rows] = batch.act(phi[rows], next_legal[rows], rows)
+        if step in points:
+            evaluate(step)
+        if progress is not None and step % report_every == 0:
+            progress(report_every * count)
+    if progress is not None and total % report_every:
+        progress((total % report_every) * count)
+    wall = time.perf_counter() - started
+    runs = []
+    for k, learner in enumerate(learners):
+        stats = {
+            "train_episodes": episodes[k],
+            "rejected_updates": learner.n_rejected,
+            "omega_updates": learner.n_omega_updates,
+            "wall_time_s": wall / count,  # the batch's time, shared out over its seeds
+            "regularizer_step_at_end": learner.step_mode,
+        }
+        runs.append(SeedRun(method, seeds[k], records[k], np.asarray(sorted(points)),
+                            np.stack(omegas[k]), learner.theta, stats))
+    return runs

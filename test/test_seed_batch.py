@@ -1,0 +1,86 @@
+"""The seed-batched runner is the per-seed runner, bit for bit: `run_seeds` gives exactly the
+records, Omegas, Theta and counters of `run_seed` for every seed, in every domain, for every
+method, with both TD targets, with both regularizer steps and with seeds whose episodes end at
+different times; its greedy evaluation lanes equal `evaluate_greedy`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marl_ros.experiment import evaluate_greedy, make_env, resolve_config, run_seed
+from marl_ros.seed_batch import SeedBatch, batchable, evaluate_greedy_lanes, run_seeds
+
+SEEDS = (0, 1, 5)
+
+
+def small(domain: str, steps: int, **hyper: object) -> dict:
+    return resolve_config(domain, "gtd", overrides=hyper,
+                          run={"steps": steps, "eval_every": steps // 3, "eval_episodes": 2,
+                               "eval_max_steps": 150})
+
+
+def assert_same_runs(cfg: dict, method: str, seeds: tuple[int, ...] = SEEDS) -> None:
+    batched = run_seeds(cfg, method, seeds)
+    for seed, got in zip(seeds, batched, strict=True):
+        want = run_seed(cfg, method, seed)
+        assert got.seed == want.seed and got.method == want.method
+        assert got.records == want.records, (method, seed)
+        np.testing.assert_array_equal(got.steps, want.steps)
+        np.testing.assert_array_equal(got.omegas, want.omegas)
+        np.testing.assert_array_equal(got.theta, want.theta)
+        for key in ("train_episodes", "rejected_updates", "omega_updates",
+                    "regularizer_step_at_end"):
+            assert got.stats[key] == want.stats[key], key
+
+
+@pytest.mark.parametrize("method", ["mar", "independent", "plain"])
+def test_pst_seeds_in_a_batch_equal_seeds_one_by_one(method: str) -> None:
+    cfg = small("pst", 1500)
+    assert batchable(cfg)
+    assert_same_runs(cfg, method)
+
+
+def test_helicopter_batch_with_episodes_ending_apart_equals_one_by_one() -> None:
+    cfg = small("helicopter", 900)
+    runs = run_seeds(cfg, "mar", SEEDS)
+    assert len({r.stats["train_episodes"] for r in runs}) > 1  # the seeds' episodes differ
+    assert_same_runs(cfg, "mar")
+
+
+def test_gridworld_greedy_target_and_implicit_step_equal_one_by_one() -> None:
+    # A large lambda2: the auto rule picks the implicit (proximal) step for some seeds and
+    # updates, so the batch holds explicit and implicit seeds at once.
+    cfg = small("gridworld", 900, target="greedy", lambda2=0.4, regularizer_step="auto")
+    runs = [run_seed(cfg, "mar", s) for s in SEEDS]
+    assert any(r.stats["regularizer_step_at_end"] == "implicit" for r in runs)
+    assert_same_runs(cfg, "mar")
+
+
+def test_evaluation_lanes_equal_evaluate_greedy() -> None:
+    cfg = small("pst", 600)
+    runs = [run_seed(cfg, "mar", s) for s in SEEDS]
+    thetas = np.stack([r.theta for r in runs])
+    from marl_ros.experiment import features_for
+
+    envs = [make_env(cfg) for _ in SEEDS]
+    features = features_for(envs[0], cfg["features"])
+    lanes = evaluate_greedy_lanes(thetas, features, envs, SEEDS, episodes=3, max_steps=120)
+    for theta, seed, lane in zip(thetas, SEEDS, lanes, strict=True):
+        assert lane == evaluate_greedy(theta, "pst", cfg["domain_params"], seed=seed,
+                                       episodes=3, max_steps=120, features=features)
+
+
+def test_batch_refuses_what_it_cannot_run() -> None:
+    cfg = resolve_config("gridworld", "lspi", run={"steps": 10, "eval_every": 5})
+    assert not batchable(cfg)
+    with pytest.raises(ValueError, match="gtd"):
+        run_seeds(cfg, "mar", [0])
+    from marl_ros.learners import make_learner
+
+    a = make_learner("gtd", "mar", 4, (2, 2), 0.9, seed=0, alpha=0.1)
+    b = make_learner("gtd", "mar", 4, (2, 2), 0.9, seed=1, alpha=0.2)
+    with pytest.raises(ValueError, match="every parameter but the seed"):
+        SeedBatch([a, b])
+    with pytest.raises(ValueError, match="only gtd"):
+        SeedBatch([make_learner("gq", "mar", 4, (2, 2), 0.9)])
