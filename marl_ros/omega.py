@@ -32,7 +32,7 @@ DEFAULT_EPS = 1e-8
 DEFAULT_FLOOR = 1e-6
 _EPS_CAP = 1e300  # above this the eps term swamps Theta^T Theta: Omega = I/N
 # Largest Gram eigenvalue for which the unscaled fast path is accurate (no under- or overflow).
-_SAFE_LOW, _SAFE_HIGH = 1e-200, 1e200
+SAFE_LOW, SAFE_HIGH = 1e-200, 1e200  # the Gram's top eigenvalue range of the fast path
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ def relationship_from_gram(
     seeds at once); `theta` is only read if the Gram matrix is out of the safe range."""
     s, v, info = dsyev(gram)
     top = s[-1]
-    if info != 0 or not _SAFE_LOW < top < _SAFE_HIGH:
+    if info != 0 or not SAFE_LOW < top < SAFE_HIGH:
         return _relationship_scaled(theta, eps, floor)
     return Relationship(v, np.array(floored_weights_list(
         [math.sqrt(max(x + eps, 0.0)) for x in s.tolist()], floor)))

@@ -50,6 +50,7 @@ from marl_ros.experiment import (
 )
 from marl_ros.learners import METHODS
 from marl_ros.plots import METHOD_LABELS, plot_band, pyplot, read_curves, save_figure
+from marl_ros.seed_batch import batchable, run_seeds
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
 PARTS = (*FIGURES, "fig2", "fig3", "sweep")
@@ -66,8 +67,10 @@ SWEEP_COLUMNS = ("domain", "algo", "step_param", "step_value", "lambda2", "metho
 CELL_COLUMNS = ("domain", "step_param", "step_value", "lambda2", "n_seeds",
                 "final_diff", "final_diff_ci95", "final_p_ttest",
                 "curve_diff", "curve_diff_ci95", "curve_p_ttest", "curve_p_wilcoxon", "verdict")
-# Rough seconds per training step (one core), to start the longest runs first.
+# Rough seconds per training step (one core, one seed), to start the longest tasks first, and
+# how much faster a seed-step is in a seed batch.
 STEP_COST = {"gridworld": 6e-4, "pst": 1.2e-4, "helicopter": 1.0e-4}
+BATCH_SPEEDUP = 2.0
 
 
 # ----- configuration -----------------------------------------------------------------------------
@@ -127,41 +130,55 @@ def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
 
 @dataclass(frozen=True)
 class Task:
-    """One training run: `group` is a figure name or a sweep cell id."""
+    """Training runs of one method and configuration for some seeds: `group` is a figure name or
+    a sweep cell id. The seeds of a `gtd` task run as one seed batch (`marl_ros.seed_batch`,
+    the same numbers as one run per seed); other learners run one seed after another."""
 
     group: str
     cfg: dict[str, Any]
     method: str
-    seed: int
+    seeds: tuple[int, ...]
     record_every: int = 0  # > 0: record positions (first 3 state entries) every so many steps
 
-    @property
-    def key(self) -> tuple[str, str, int]:
-        return (self.group, self.method, self.seed)
+    def key(self, seed: int) -> tuple[str, str, int]:
+        return (self.group, self.method, seed)
 
     @property
     def cost(self) -> float:
         base = STEP_COST.get(self.cfg["domain"], 1e-4) * int(self.cfg["steps"])
-        return base * (1.6 if self.method == "mar" else 1.0)
+        batched = BATCH_SPEEDUP if batchable(self.cfg) and len(self.seeds) > 1 else 1.0
+        return base * (1.6 if self.method == "mar" else 1.0) * len(self.seeds) / batched
 
 
-def run_task(task: Task) -> dict[str, Any]:
-    """Run one task (in whichever process or Ray worker): its curve records, positions, stats."""
+def run_task(task: Task) -> dict[int, dict[str, Any]]:
+    """Run one task (in whichever process or Ray worker): per seed its curve records,
+    positions and stats."""
     from threadpoolctl import threadpool_limits
 
-    positions: list[tuple[int, float, float, float]] = []
-    on_step = None
-    if task.record_every > 0:
-        every = task.record_every
+    positions: dict[int, list[tuple[int, float, float, float]]] = {s: [] for s in task.seeds}
+    every = task.record_every
 
-        def on_step(step: int, result: Any) -> None:
-            if step % every == 0:
-                s = result.state
-                positions.append((step, float(s[0]), float(s[1]), float(s[2])))
+    def on_step(k: int, step: int, result: Any) -> None:
+        if step % every == 0:
+            s = result.state
+            positions[task.seeds[k]].append((step, float(s[0]), float(s[1]), float(s[2])))
 
     with threadpool_limits(1, user_api="blas"):  # small matrices: threads only fight
-        run = run_seed(task.cfg, task.method, task.seed, on_step=on_step)
-    return {"records": run.records, "positions": positions, "stats": run.stats}
+        if batchable(task.cfg):
+            runs = run_seeds(task.cfg, task.method, task.seeds,
+                             on_step=on_step if every > 0 else None)
+        else:
+            runs = [run_seed(task.cfg, task.method, seed,
+                             on_step=(lambda step, result, k=k: on_step(k, step, result))
+                             if every > 0 else None)
+                    for k, seed in enumerate(task.seeds)]
+    return {run.seed: {"records": run.records, "positions": positions[run.seed],
+                       "stats": run.stats} for run in runs}
+
+
+def seed_chunks(seeds: int, size: int) -> list[tuple[int, ...]]:
+    """Seeds 0..seeds-1 in consecutive chunks of at most `size`."""
+    return [tuple(range(start, min(start + size, seeds))) for start in range(0, seeds, size)]
 
 
 def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -185,8 +202,11 @@ def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
     return cells
 
 
-def plan(paper: Mapping[str, Any], parts: Sequence[str]) -> list[Task]:
-    """Every run the selected parts need (Fig. 2 and 3 come from the Fig. 1 runs)."""
+def plan(paper: Mapping[str, Any], parts: Sequence[str], batch_seeds: int = 10) -> list[Task]:
+    """Every run the selected parts need (Fig. 2 and 3 come from the Fig. 1 runs), the seeds of
+    one method and configuration grouped `batch_seeds` at a time."""
+    if isinstance(batch_seeds, bool) or not isinstance(batch_seeds, int) or batch_seeds < 1:
+        raise ValueError(f"--batch-seeds must be a positive integer, got {batch_seeds!r}")
     parts = set(parts)
     figs = {f for f in FIGURES if f in parts}
     if "fig2" in parts:
@@ -203,13 +223,13 @@ def plan(paper: Mapping[str, Any], parts: Sequence[str]) -> list[Task]:
             record = (int(fig2.get("record_every", 100)) if "fig2" in parts
                       and fig == fig2.get("source", "fig1c")
                       and method in fig2.get("methods", paper["methods"]) else 0)
-            for seed in range(cfg["seeds"]):
-                tasks.append(Task(fig, cfg, method, seed, record))
+            for chunk in seed_chunks(cfg["seeds"], batch_seeds):
+                tasks.append(Task(fig, cfg, method, chunk, record))
     if "sweep" in parts:
         for cell in sweep_cells(paper):
             for method in paper["sweep"].get("methods", ["mar", "independent"]):
-                for seed in range(cell["cfg"]["seeds"]):
-                    tasks.append(Task(cell["id"], cell["cfg"], method, seed))
+                for chunk in seed_chunks(cell["cfg"]["seeds"], batch_seeds):
+                    tasks.append(Task(cell["id"], cell["cfg"], method, chunk))
     for task in tasks:
         build_agent(task.cfg, task.method, 0)  # bad parameters fail here, before any run
     return tasks
@@ -224,13 +244,15 @@ def execute(
     """Run every task (longest first) in this process (jobs 1), in `jobs` processes, or on a
     Ray cluster; the outcome does not depend on how."""
     order = sorted(tasks, key=lambda t: -t.cost)
+    n_runs = sum(len(t.seeds) for t in tasks)
     results: dict[tuple[str, str, int], dict[str, Any]] = {}
     started = time.perf_counter()
 
-    def done(task: Task, out: dict[str, Any]) -> None:
-        results[task.key] = out
+    def done(task: Task, out: dict[int, dict[str, Any]]) -> None:
+        for seed, outcome in out.items():
+            results[task.key(seed)] = outcome
         if progress is not None:
-            progress(len(results), len(order), task, time.perf_counter() - started)
+            progress(len(results), n_runs, task, time.perf_counter() - started)
 
     if ray_address is not None:
         _execute_ray(order, ray_address, done)
@@ -759,10 +781,13 @@ def reproduce(
     command: str | None = None,
     show_progress: bool = True,
     report_only: bool = False,
+    batch_seeds: int = 10,
 ) -> Path:
     """Run the selected parts of the reproduction and write every output; returns results.md.
-    ValueError for a bad configuration. `report_only`: no training, only results.md,
-    sweep_cells.csv and the PNGs again from the CSVs (and run.json, paper.yaml) in `out`."""
+    ValueError for a bad configuration. `batch_seeds`: seeds of one method and configuration
+    run together (gtd); the results do not depend on it. `report_only`: no training, only
+    results.md, sweep_cells.csv and the PNGs again from the CSVs (and run.json, paper.yaml) in
+    `out`."""
     if report_only:
         out = Path(out)
         if not (out / "run.json").is_file() or not (out / "paper.yaml").is_file():
@@ -781,17 +806,19 @@ def reproduce(
     parts = list(PARTS) if not only else [p for p in PARTS if p in set(only)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = plan(paper, parts)
+    tasks = plan(paper, parts, batch_seeds)
     bar = None
     if show_progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(tasks), unit="run", smoothing=0.1, file=sys.stderr)
+        bar = tqdm(total=sum(len(t.seeds) for t in tasks), unit="run", smoothing=0.1,
+                   file=sys.stderr)
 
     def progress(k: int, n: int, task: Task, elapsed: float) -> None:
         if bar is not None:
-            bar.set_postfix_str(f"{task.group} {task.method} seed {task.seed}", refresh=False)
-            bar.update(1)
+            seeds = f"{task.seeds[0]}-{task.seeds[-1]}" if len(task.seeds) > 1 else task.seeds[0]
+            bar.set_postfix_str(f"{task.group} {task.method} seeds {seeds}", refresh=False)
+            bar.update(len(task.seeds))
 
     started = time.perf_counter()
     try:
@@ -810,7 +837,8 @@ def reproduce(
 
     run_info = {
         "command": command or "marl-ros reproduce", "quick": bool(quick), "parts": parts,
-        "seeds": paper["seeds"], "runs": len(tasks), "wall_time_s": wall,
+        "seeds": paper["seeds"], "runs": len(results), "wall_time_s": wall,
+        "batch_seeds": batch_seeds,
         "backend": (f"Ray ({ray_address})" if ray_address is not None
                     else f"{jobs} local process{'es' if jobs > 1 else ''}"),
         "host": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}",
@@ -853,6 +881,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--config", help="a paper config other than the shipped paper.yaml")
     p.add_argument("--report-only", action="store_true", help="no training: write results.md "
                    "and the PNGs again from the CSVs already in --out")
+    p.add_argument("--batch-seeds", type=int, default=10,
+                   help="seeds of one method run as one array computation (gtd; default 10); "
+                   "the results do not depend on it")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_command)
 
@@ -864,13 +895,15 @@ def run_command(args: argparse.Namespace) -> int:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
     if args.seeds is not None and args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.batch_seeds < 1:
+        raise UserError(f"--batch-seeds must be >= 1, got {args.batch_seeds}")
     if args.config and not Path(args.config).is_file():
         raise UserError(f"--config {args.config!r}: no such file")
     command = "marl-ros reproduce " + _argv_text(args)
     try:
         path = reproduce(args.out, args.seeds, args.quick, args.jobs, args.only,
                          args.ray_address, args.config, command, show_progress=not args.quiet,
-                         report_only=args.report_only)
+                         report_only=args.report_only, batch_seeds=args.batch_seeds)
     except (ValueError, yaml.YAMLError) as err:
         raise UserError(str(err)) from None
     info = json.loads((path.parent / "run.json").read_text())
@@ -890,6 +923,8 @@ def _argv_text(args: argparse.Namespace) -> str:
         parts.append("--quick")
     if args.jobs != 1:
         parts.append(f"--jobs {args.jobs}")
+    if args.batch_seeds != 10:
+        parts.append(f"--batch-seeds {args.batch_seeds}")
     for o in args.only or []:
         parts.append(f"--only {o}")
     if args.ray_address:

@@ -29,12 +29,19 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dsyev
 
 from marl_ros import omega as om
 from marl_ros.agent import evaluation_rng, evaluation_seed
 from marl_ros.experiment import SeedRun, build_agent, evaluation_points, make_env
 from marl_ros.features import Features
-from marl_ros.learners import GTD, LegalMasks, epsilon_greedy_arrays, greedy_values
+from marl_ros.learners import (
+    AUTO_EXPLICIT_LIMIT,
+    GTD,
+    LegalMasks,
+    epsilon_greedy_arrays,
+    greedy_values,
+)
 
 
 def batchable(cfg: Mapping[str, Any]) -> bool:
@@ -48,9 +55,10 @@ def _stacked_product(phi: np.ndarray, t2: np.ndarray) -> np.ndarray:
 
 
 class SeedBatch:
-    """S `GTD` learners of one configuration (they differ only in their seed) updated together;
-    their Theta arrays become slices of `self.theta` (S, d, N), so each learner stays a complete,
-    usable learner (`learners[s].theta`, `.omega`, `.state_dict()`)."""
+    """S `GTD` learners of one configuration (they differ only in their seed) updated together.
+    Their Theta arrays become slices of `self.theta` (S, d, N); their counters, Omega and
+    regularizer step are kept here as arrays while the batch runs and written back by
+    `finish()`, after which each learner is a complete, usable learner again."""
 
     def __init__(self, learners: Sequence[GTD]) -> None:
         if not learners:
@@ -62,7 +70,7 @@ class SeedBatch:
             if {**learner.config(), "seed": 0} != {**first.config(), "seed": 0}:
                 raise ValueError("batched learners must share every parameter but the seed")
         self.learners = list(learners)
-        self.n_seeds = len(learners)
+        self.n_seeds = count = len(learners)
         self.n_sub_actions = n = first.n_sub_actions
         self.n_indices = a = first.n_indices
         f = first.n_features
@@ -70,15 +78,36 @@ class SeedBatch:
         for s, learner in enumerate(learners):
             learner._theta = self.theta[s]
             learner._bind_views()
-        self._t2 = self.theta.reshape(self.n_seeds, f, a * n)
-        self._t3 = self.theta.reshape(self.n_seeds, f, a, n)
+        self._t2 = self.theta.reshape(count, f, a * n)
+        self._t3 = self.theta.reshape(count, f, a, n)
         self._cols = np.arange(n)
-        self._all = np.arange(self.n_seeds)
-        self.epsilon = first.epsilon
-        self.alpha, self.gamma = first.alpha, first.gamma
+        self._all = np.arange(count)
+        self.epsilon, self.alpha, self.gamma = first.epsilon, first.alpha, first.gamma
+        self.lambda1, self.lambda2 = first.lambda1, first.lambda2_eff
         self.sarsa = first.target == "sarsa"
         self.keep = first._keep
         self.learns_omega = first.method == "mar"
+        self.omega_every = first.omega_every
+        self.omega_eps, self.omega_floor = first.omega_eps, first.omega_floor
+        self.step_setting = first.regularizer_step
+        self.n_updates = np.array([learner.n_updates for learner in learners])
+        self.n_rejected = np.array([learner.n_rejected for learner in learners])
+        self.n_omega_updates = np.array([learner.n_omega_updates for learner in learners])
+        self.last_td_error = np.stack([learner.last_td_error for learner in learners])
+        # Omega = V diag(w) V^T per seed; V's slices keep the column-major layout LAPACK returns
+        # (and the per-seed learner holds), so every product with them is the same BLAS call.
+        self._vectors_t = np.stack([learner._rel.vectors.T for learner in learners])
+        self.vectors = self._vectors_t.transpose(0, 2, 1)
+        self.weights = np.stack([learner._rel.weights for learner in learners])
+        # The regularizer step (GTD._refresh_step): a scalar common to all seeds (plain,
+        # independent, lambda2 = 0) or one N x N matrix and mode per seed.
+        self.scalar_step = first._step_scalar is not None
+        if self.scalar_step:
+            self.step_scalar = first._step_scalar
+            self.explicit_all = first.step_mode == "explicit"
+        else:
+            self.step_matrices = np.stack([learner._step_matrix for learner in learners])
+            self.explicit = np.array([learner.step_mode == "explicit" for learner in learners])
 
     def act(self, phi: np.ndarray, legal: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Epsilon-greedy composite actions (len(rows), N) of the seeds `rows` in states phi
@@ -88,6 +117,10 @@ class SeedBatch:
         q = _stacked_product(phi, t2).reshape(len(rows), a, n).transpose(0, 2, 1)
         u = np.stack([self.learners[s].rng.random(n * (a + 1)) for s in rows.tolist()])
         return epsilon_greedy_arrays(q, legal, self.epsilon, u)
+
+    def omega(self, seed_index: int) -> np.ndarray:
+        """The current Omega of one seed (`Learner.omega`)."""
+        return om.Relationship(self.vectors[seed_index], self.weights[seed_index]).omega
 
     def update(
         self,
@@ -113,64 +146,100 @@ class SeedBatch:
                          rewards + self.gamma * target - q_sa)
         steps = self.alpha * delta
         accepted = np.isfinite(steps).all(axis=1)
-        rows = self._all if accepted.all() else np.flatnonzero(accepted)
-        for s in np.flatnonzero(~accepted).tolist():
-            self.learners[s].n_rejected += 1
-        if not len(rows):
-            return
-        for s in rows.tolist():
-            self.learners[s].last_td_error = delta[s]
-        explicit = np.array([self.learners[s].step_mode == "explicit" for s in rows.tolist()])
-        self._regularize(rows[explicit])  # Eq. 10 with the old Theta in both terms
+        if accepted.all():
+            rows = self._all
+        else:
+            self.n_rejected += ~accepted
+            rows = np.flatnonzero(accepted)
+            if not len(rows):
+                return
+        self.last_td_error[rows] = delta[rows]
+        if self.scalar_step:
+            explicit = rows if self.explicit_all else rows[:0]
+            implicit = rows[:0] if self.explicit_all else rows
+        else:
+            explicit, implicit = rows[self.explicit[rows]], rows[~self.explicit[rows]]
+        self._regularize(explicit)  # Eq. 10 with the old Theta in both terms
         t3 = self._t3
         for i in range(n):  # the TD part touches one block per column
             t3[rows, :, actions[rows, i], i] += steps[rows, i, None] * phi[rows]
-        self._regularize(rows[~explicit])  # proximal step after the TD part
-        omega_rows = []
-        for s in rows.tolist():
-            learner = self.learners[s]
-            learner.n_updates += 1
-            if self.learns_omega and learner.n_updates % learner.omega_every == 0:
-                omega_rows.append(s)
-        if omega_rows:
-            self._update_omega(np.array(omega_rows))
+        self._regularize(implicit)  # proximal step after the TD part
+        self.n_updates[rows] += 1
+        if self.learns_omega:
+            due = rows[self.n_updates[rows] % self.omega_every == 0]
+            if len(due):
+                self._update_omega(due)
 
     def _regularize(self, rows: np.ndarray) -> None:
         """`GTD._regularize` for the seeds `rows`: Theta <- Theta R (a scalar, or N x N)."""
         if not len(rows):
             return
         whole = len(rows) == self.n_seeds
-        scalars = [self.learners[s]._step_scalar for s in rows.tolist()]
-        if all(x is not None for x in scalars) and len(set(scalars)) == 1:
-            if scalars[0] != 1.0:
+        if self.scalar_step:
+            if self.step_scalar != 1.0:
                 if whole:
-                    self.theta *= scalars[0]
+                    self.theta *= self.step_scalar
                 else:
-                    self.theta[rows] *= scalars[0]
+                    self.theta[rows] *= self.step_scalar
             return
-        for s in rows.tolist():  # mixed scalar and matrix steps (rare): seed by seed
-            if self.learners[s]._step_scalar is not None:
-                break
-        else:
-            matrices = np.stack([self.learners[s]._step_matrix for s in rows.tolist()])
-            theta = self.theta if whole else self.theta[rows]
-            mixed = np.matmul(theta, matrices)
-            if self.keep is not None:  # mixing columns must not fill padding entries
-                mixed *= self.keep
-            self.theta[rows] = mixed
-            return
-        for s in rows.tolist():
-            self.learners[s]._regularize()
+        theta = self.theta if whole else self.theta[rows]
+        mixed = np.matmul(theta, self.step_matrices if whole else self.step_matrices[rows])
+        if self.keep is not None:  # mixing columns must not fill padding entries
+            mixed *= self.keep
+        self.theta[rows] = mixed
 
     def _update_omega(self, rows: np.ndarray) -> None:
-        """The Omega-step (Eq. 11) and the new regularizer step for the seeds `rows`."""
+        """The Omega-step (Eq. 11, `omega.relationship_unchecked` per seed) and the new
+        regularizer step (`GTD._refresh_step` per seed) for the seeds `rows`."""
         theta = self.theta if len(rows) == self.n_seeds else self.theta[rows]
         grams = np.matmul(theta.transpose(0, 2, 1), theta)
+        eigenvalues = np.empty((len(rows), self.n_sub_actions))
+        safe = np.ones(len(rows), dtype=bool)
         for k, s in enumerate(rows.tolist()):
-            learner = self.learners[s]
-            learner._set_relationship(om.relationship_from_gram(
-                grams[k], self.theta[s], learner.omega_eps, learner.omega_floor))
+            values, vectors, info = dsyev(grams[k])
+            if info != 0 or not om.SAFE_LOW < values[-1] < om.SAFE_HIGH:
+                rel = om.relationship_from_gram(grams[k], self.theta[s], self.omega_eps,
+                                                self.omega_floor)
+                self.vectors[s], self.weights[s] = rel.vectors, rel.weights
+                safe[k] = False
+                continue
+            eigenvalues[k] = values
+            self.vectors[s] = vectors
+        ok = rows[safe]
+        if len(ok):
+            shifted = eigenvalues[safe] + self.omega_eps
+            root = np.sqrt(np.where(0.0 > shifted, 0.0, shifted))  # Python's max(x, 0.0)
+            total = root[:, 0].copy()
+            for j in range(1, self.n_sub_actions):  # Python's sum: left to right
+                total += root[:, j]
+            weights = root / total[:, None]
+            for k in np.flatnonzero(weights.min(axis=1) < self.omega_floor).tolist():
+                weights[k] = om.floored_weights(root[k], self.omega_floor)
+            self.weights[ok] = weights
+        self.n_omega_updates[rows] += 1
+        if self.scalar_step:
+            return  # a scalar step does not depend on Omega
+        alpha, m = self.alpha, self.lambda1 + self.lambda2 / self.weights[rows]
+        if self.step_setting == "auto":
+            explicit = alpha * m.max(axis=1) <= AUTO_EXPLICIT_LIMIT
+        else:
+            explicit = np.full(len(rows), self.step_setting == "explicit")
+        self.explicit[rows] = explicit
+        factors = np.where(explicit[:, None], 1.0 - alpha * m, 1.0 / (1.0 + alpha * m))
+        v = self._vectors_t[rows].transpose(0, 2, 1)  # a gathered copy, still column-major
+        self.step_matrices[rows] = np.matmul(v * factors[:, None, :], v.transpose(0, 2, 1))
+
+    def finish(self) -> list[GTD]:
+        """Write the counters, Omega and regularizer step back into the learners; returns them."""
+        for s, learner in enumerate(self.learners):
+            learner.n_updates = int(self.n_updates[s])
+            learner.n_rejected = int(self.n_rejected[s])
+            learner.n_omega_updates = int(self.n_omega_updates[s])
+            learner.last_td_error = self.last_td_error[s].copy()
+            learner._rel = om.Relationship(np.asfortranarray(self.vectors[s]),
+                                           self.weights[s].copy())
             learner._refresh_step()
+        return self.learners
 
 
 def evaluate_greedy_lanes(
@@ -262,7 +331,7 @@ def run_seeds(
         outcomes = evaluate_greedy_lanes(batch.theta, features, eval_envs, seeds,
                                          int(cfg["eval_episodes"]), cfg.get("eval_max_steps"))
         for k, (ret, length) in enumerate(outcomes):
-            omega = learners[k].omega
+            omega = batch.omega(k)
             omegas[k].append(omega)
             records[k].append({
                 "domain": cfg["domain"], "algo": cfg["algo"], "method": method,
@@ -313,6 +382,7 @@ def run_seeds(
     if progress is not None and total % report_every:
         progress((total % report_every) * count)
     wall = time.perf_counter() - started
+    batch.finish()
     runs = []
     for k, learner in enumerate(learners):
         stats = {

@@ -141,16 +141,21 @@ def test_report_only_rewrites_results_and_pngs_from_the_csvs(quick_out: Path,
 
 
 def test_rerunning_one_figure_gives_the_same_csv(quick_out: Path, tmp_path: Path) -> None:
-    result = reproduce("--out", str(tmp_path), "--quick", "--only", "fig1b", "--jobs", "1")
+    """Also one seed at a time in one process instead of seed batches over two: the same bytes
+    (Fig. 2's positions are recorded inside the batched helicopter runs)."""
+    result = reproduce("--out", str(tmp_path), "--quick", "--only", "fig1b", "--only", "fig2",
+                       "--jobs", "1", "--batch-seeds", "1")
     assert result.returncode == 0, result.stdout + result.stderr
-    name = "fig1b_pst_gtd.csv"
-    assert (tmp_path / name).read_bytes() == (quick_out / name).read_bytes()
+    for name in ("fig1b_pst_gtd.csv", "fig2_helicopter_positions.csv"):
+        assert (tmp_path / name).read_bytes() == (quick_out / name).read_bytes(), name
     assert not (tmp_path / "sweep.csv").exists()
 
 
 def test_bad_input_is_one_clear_error(tmp_path: Path) -> None:
     result = reproduce("--out", str(tmp_path), "--quick", "--seeds", "0")
     assert result.returncode == 2 and "--seeds must be >= 1" in result.stderr
+    result = reproduce("--out", str(tmp_path), "--quick", "--batch-seeds", "0")
+    assert result.returncode == 2 and "--batch-seeds must be >= 1" in result.stderr
     bad = tmp_path / "bad.yaml"
     bad.write_text("figures: [1, 2]\n")
     result = reproduce("--out", str(tmp_path), "--config", str(bad))
