@@ -9,7 +9,7 @@ learners keep Theta as an (F, A, N) array whose (F*A, N) reshape is the paper's 
 padding indices (a >= size of sub-action i) are masked and never chosen.
 
 Bases (`make_features(name, **params)`; every object has `n_features`, `__call__(state)`,
-`name`, `params`, and `spec()` to rebuild it):
+`many(states)` for a stack of states, `name`, `params`, and `spec()` to rebuild it):
 
 - "gridworld": one-hot of the cell `row * cols + col` (6 x 9 map: F = 54, d = 162).
 - "pst": independent discretization, one-hot of each state variable's value (per UAV location
@@ -54,6 +54,13 @@ class Features:
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def many(self, states: np.ndarray) -> np.ndarray:
+        """phi of each row of `states` (K, state_dim) as (K, n_features): row k equals
+        `self(states[k])` exactly (bases override it with one array computation)."""
+        if len(states) == 0:
+            return np.zeros((0, self.n_features))
+        return np.stack([self(s) for s in states])
 
     def spec(self) -> dict[str, Any]:
         """What `make_features(**spec)` needs to rebuild these features (JSON-serializable)."""
@@ -135,6 +142,18 @@ class IndependentDiscretization(Features):
             phi[-1] = 1.0
         return phi
 
+    def many(self, states: np.ndarray) -> np.ndarray:
+        values = np.asarray(states).astype(np.intp)
+        if values.ndim != 2 or values.shape[1] != self.state_dim or (
+            values.view(np.uintp) >= self._cards_unsigned
+        ).any():
+            return super().many(states)  # the row-by-row path names the bad state
+        phi = np.zeros((len(values), self.n_features))
+        phi[np.arange(len(values))[:, None], self.offsets + values] = 1.0
+        if self.bias:
+            phi[:, -1] = 1.0
+        return phi
+
 
 class PSTDiscretization(IndependentDiscretization):
     """PST: per UAV location (4), fuel (0..fuel_max), actuator (2), sensor (2), plus a bias."""
@@ -198,6 +217,14 @@ class RBF(Features):
         phi = np.empty(self.n_features)
         np.exp(-0.5 * z * z, out=phi[:-1])
         phi[-1] = 1.0
+        return phi
+
+    def many(self, states: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, dtype=float)
+        z = (np.repeat(states, self._repeat, axis=1) - self._centers) * self._inv_sigma
+        phi = np.empty((len(states), self.n_features))
+        np.exp(-0.5 * z * z, out=phi[:, :-1])
+        phi[:, -1] = 1.0
         return phi
 
 

@@ -252,14 +252,16 @@ class LegalMasks:
         self._cache: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
 
     def __call__(self, masks: Any) -> np.ndarray:
+        if isinstance(masks, list | tuple):
+            key = tuple(map(id, masks))
+            hit = self._cache.get(key)
+            # The cache holds the masks it saw, so they stay alive and no other object can have
+            # their ids: a hit is the very same (read-only) arrays.
+            if hit is not None:
+                return hit[1]
         if isinstance(masks, list | tuple) and masks and all(
             isinstance(m, np.ndarray) and not m.flags.writeable for m in masks
         ):
-            key = tuple(map(id, masks))
-            hit = self._cache.get(key)
-            # the stored masks keep the arrays alive, so their ids cannot be reused
-            if hit is not None and all(m is c for m, c in zip(masks, hit[0], strict=True)):
-                return hit[1]
             legal = legal_array(masks, self.sizes, self.padding)
             legal.flags.writeable = False
             if len(self._cache) < self.MAX_CACHED:

@@ -79,7 +79,10 @@ class SeedBatch:
             learner._theta = self.theta[s]
             learner._bind_views()
         self._t2 = self.theta.reshape(count, f, a * n)
-        self._t3 = self.theta.reshape(count, f, a, n)
+        self._flat = self.theta.reshape(-1)
+        # flat index of entry (s, f * A, 0): seed s's block of feature f
+        self._block_starts = (np.arange(count)[:, None] * (f * a * n)
+                              + np.arange(f)[None, :] * (a * n))
         self._cols = np.arange(n)
         self._all = np.arange(count)
         self.epsilon, self.alpha, self.gamma = first.epsilon, first.alpha, first.gamma
@@ -160,9 +163,11 @@ class SeedBatch:
         else:
             explicit, implicit = rows[self.explicit[rows]], rows[~self.explicit[rows]]
         self._regularize(explicit)  # Eq. 10 with the old Theta in both terms
-        t3 = self._t3
-        for i in range(n):  # the TD part touches one block per column
-            t3[rows, :, actions[rows, i], i] += steps[rows, i, None] * phi[rows]
+        # The TD part touches one block per column: entry (s, f * A + a_i, i) gets
+        # steps[s, i] * phi[s, f], all seeds and columns in one gather-add-scatter (the
+        # entries are distinct).
+        where = self._block_starts[rows][:, None, :] + (actions[rows] * n + self._cols)[:, :, None]
+        self._flat[where] += steps[rows][:, :, None] * phi[rows][:, None, :]
         self._regularize(implicit)  # proximal step after the TD part
         self.n_updates[rows] += 1
         if self.learns_omega:
@@ -273,7 +278,7 @@ def evaluate_greedy_lanes(
     active = list(range(n_lanes)) if episodes > 0 else []
     while active:
         rows = np.array(active)
-        phi = np.stack([features(states[k]) for k in active])
+        phi = features.many(np.stack([states[k] for k in active]))
         q = _stacked_product(phi, t2[rows]).reshape(len(active), a, n).transpose(0, 2, 1)
         legal = np.stack([legal_of(envs[k].valid_mask()) for k in active])
         u = np.stack([rngs[k].random(n * (a + 1)) for k in active])
@@ -343,10 +348,9 @@ def run_seeds(
     started = time.perf_counter()
     everyone = np.arange(count)
     first = [env.reset(seed=s) for env, s in zip(envs, seeds, strict=True)]
-    phi = np.stack([features(state) for state in first])
+    phi = features.many(np.stack(first))
     legal = np.stack([legal_of[k](env.valid_mask()) for k, env in enumerate(envs)])
     actions = batch.act(phi, legal, everyone)
-    zero_phi = np.zeros(features.n_features)
     padding = learners[0].padding_legal
     for step in range(1, total + 1):
         results = [env.step(act) for env, act in zip(envs, actions.tolist(), strict=True)]
@@ -358,8 +362,9 @@ def run_seeds(
             raise ValueError(f"rewards must be {n} finite numbers per seed, got {rewards!r}")
         terminal = np.array([result.terminal for result in results])
         going = np.flatnonzero(~terminal)
-        next_phi = np.stack([zero_phi if result.terminal else features(result.state)
-                             for result in results])
+        next_phi = np.zeros((count, features.n_features))
+        if len(going):
+            next_phi[going] = features.many(np.stack([results[k].state for k in going.tolist()]))
         next_legal = np.stack([padding if result.terminal else legal_of[k](envs[k].valid_mask())
                                for k, result in enumerate(results)])
         next_actions = np.zeros_like(actions)
@@ -372,7 +377,8 @@ def run_seeds(
             rows = np.array(ended)
             for k in ended:
                 episodes[k] += 1
-                phi[k] = features(envs[k].reset())
+            phi[rows] = features.many(np.stack([envs[k].reset() for k in ended]))
+            for k in ended:
                 next_legal[k] = legal_of[k](envs[k].valid_mask())
             actions[rows] = batch.act(phi[rows], next_legal[rows], rows)
         if step in points:

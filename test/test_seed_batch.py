@@ -84,3 +84,28 @@ def test_batch_refuses_what_it_cannot_run() -> None:
         SeedBatch([a, b])
     with pytest.raises(ValueError, match="only gtd"):
         SeedBatch([make_learner("gq", "mar", 4, (2, 2), 0.9)])
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])
+def test_features_of_many_states_equal_row_by_row_bit_for_bit(domain: str) -> None:
+    from marl_ros.experiment import features_for
+
+    cfg = resolve_config(domain, "gtd", run={"steps": 10, "eval_every": 5})
+    env = make_env(cfg)
+    features = features_for(env, cfg["features"])
+    rng = np.random.default_rng(7)
+    states = [env.reset(seed=7)]
+    for _ in range(2000):  # states a random policy visits, episode starts included
+        result = env.step([int(rng.integers(size)) for size in env.sub_action_sizes])
+        states.append(env.reset() if result.terminal or result.truncated else result.state)
+    stacked = np.stack(states)
+    for count in (1, 3, len(stacked)):
+        many = features.many(stacked[:count])
+        one_by_one = np.stack([features(s) for s in stacked[:count]])
+        assert many.dtype == one_by_one.dtype == np.float64
+        assert np.array_equal(many.view(np.uint64), one_by_one.view(np.uint64))
+    if domain == "pst":  # a bad state is refused the same way as one at a time
+        bad = stacked[:3].copy()
+        bad[1, 0] = 9
+        with pytest.raises(ValueError, match="outside the value ranges"):
+            features.many(bad)
