@@ -845,26 +845,30 @@ class LSPI(Learner):
         grams = [scale * (p.T @ p) for p in psis]
         rhs = np.stack([scale * (p.T @ batch.rewards[:, i]) for i, p in enumerate(psis)], axis=1)
 
-        def objective(theta: np.ndarray) -> float:
+        def data_term(theta: np.ndarray) -> float:
             resid = sum(
                 float(np.sum((batch.rewards[:, i] - p @ theta[:, i]) ** 2))
                 for i, p in enumerate(psis)
             )
-            return resid / (t * t) + om.regularizer_objective(
-                theta, self._rel, self.lambda1, self.lambda2_eff, self.omega_eps
+            return resid / (t * t)
+
+        def objective(data: float) -> float:
+            return data + om.regularizer_objective(
+                self._theta, self._rel, self.lambda1, self.lambda2_eff, self.omega_eps
             )
 
-        objectives = [objective(self._theta)]
+        objectives = [objective(data_term(self._theta))]
         for _ in range(self.alternations):
             self._theta = solve_theta_step(
                 grams, rhs, self._rel.omega_inv, self.lambda1, self.lambda2_eff,
                 decoupled=self._decoupled(), keep=self._keep,
             )
-            objectives.append(objective(self._theta))
+            data = data_term(self._theta)
+            objectives.append(objective(data))
             if self.method != "mar":
                 break  # Omega fixed: one Theta-step is the exact minimizer
             self._update_omega()
-            objectives.append(objective(self._theta))
+            objectives.append(objective(data))  # Theta, so the data term, is unchanged
             before, after = objectives[-3], objectives[-1]
             if before - after <= self.alternation_tol * abs(before):
                 break
