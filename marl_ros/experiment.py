@@ -27,6 +27,7 @@ import csv
 import importlib.resources
 import io
 import json
+import math
 import multiprocessing
 import platform
 import queue as queue_mod
@@ -332,8 +333,27 @@ def _init_worker() -> None:
     threadpool_limits(1, user_api="blas")
 
 
-def _run_task(cfg: dict[str, Any], method: str, seed: int, progress_queue: Any) -> SeedRun:
-    return run_seed(cfg, method, seed, progress=progress_queue.put)
+BATCH_SEEDS = 10  # seeds of one method run together as a seed batch (gtd)
+
+
+def run_seed_group(
+    cfg: Mapping[str, Any],
+    method: str,
+    seeds: Sequence[int],
+    progress: Callable[[int], None] | None = None,
+) -> list[SeedRun]:
+    """`run_seed` for each seed: as one seed batch for gtd (`marl_ros.seed_batch.run_seeds`,
+    the same numbers), else one after another."""
+    from marl_ros.seed_batch import batchable, run_seeds
+
+    if batchable(cfg) and len(seeds) > 1:
+        return run_seeds(cfg, method, seeds, progress=progress)
+    return [run_seed(cfg, method, seed, progress=progress) for seed in seeds]
+
+
+def _run_task(cfg: dict[str, Any], method: str, seeds: list[int],
+              progress_queue: Any) -> list[SeedRun]:
+    return run_seed_group(cfg, method, seeds, progress=progress_queue.put)
 
 
 def run_experiment(
@@ -343,8 +363,9 @@ def run_experiment(
     jobs: int = 1,
     show_progress: bool = True,
 ) -> ExperimentResult:
-    """`run_seed` for every (method, seed), in `jobs` processes (1: in this process), with a
-    tqdm progress bar over all training steps. The result does not depend on `jobs`."""
+    """`run_seed` for every (method, seed), in `jobs` processes (1: in this process), gtd seeds
+    `BATCH_SEEDS` at a time as seed batches, with a tqdm progress bar over all training steps.
+    The result does not depend on `jobs`."""
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
 
@@ -355,16 +376,21 @@ def run_experiment(
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
         build_agent(cfg, method, 0)  # bad parameters fail here, before any process starts
-    tasks = [(m, s) for m in methods for s in seeds]
+    # chunks small enough that every process gets one, at most BATCH_SEEDS seeds each
+    per_method = max(1, math.ceil(jobs / len(methods)))
+    size = max(1, min(BATCH_SEEDS, math.ceil(len(seeds) / per_method)))
+    tasks = [(m, seeds[k:k + size]) for m in methods for k in range(0, len(seeds), size)]
     started = time.perf_counter()
     runs: dict[tuple[str, int], SeedRun] = {}
-    bar = tqdm(total=len(tasks) * int(cfg["steps"]), unit="step", disable=not show_progress,
-               desc=f"{cfg['domain']}/{cfg['algo']}", smoothing=0.05)
+    bar = tqdm(total=len(methods) * len(seeds) * int(cfg["steps"]), unit="step",
+               disable=not show_progress, desc=f"{cfg['domain']}/{cfg['algo']}",
+               smoothing=0.05)
     try:
         if jobs <= 1 or len(tasks) == 1:
             with threadpool_limits(1, user_api="blas"):
-                for method, seed in tasks:
-                    runs[(method, seed)] = run_seed(cfg, method, seed, progress=bar.update)
+                for method, chunk in tasks:
+                    for run in run_seed_group(cfg, method, chunk, progress=bar.update):
+                        runs[(method, run.seed)] = run
         else:
             ctx = multiprocessing.get_context("spawn")
             with ctx.Manager() as manager:
@@ -380,7 +406,8 @@ def run_experiment(
                                                  return_when=FIRST_COMPLETED)
                             _drain(progress_queue, bar)
                             for fut in done:
-                                runs[futures[fut]] = fut.result()
+                                for run in fut.result():
+                                    runs[(futures[fut][0], run.seed)] = run
                     except BaseException:
                         for fut in pending:
                             fut.cancel()

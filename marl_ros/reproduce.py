@@ -618,8 +618,11 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
         f"Wall time: {run_info['wall_time_s'] / 60:.1f} min ({run_info['wall_time_s']:.0f} s) "
         f"for {run_info['runs']} training runs on {run_info['backend']}; host: "
         f"{run_info['host']}"
-        + (f"; the figures' runs, one after another, would take {train_s / 60:.1f} min "
-           "(sum of their own wall times)" if train_s else "") + ".", "",
+        + (f"; gtd seeds run {run_info['batch_seeds']} at a time as one seed batch "
+           "(`marl_ros.seed_batch`, the same numbers as one seed at a time)"
+           if run_info.get("batch_seeds", 1) > 1 else "")
+        + (f"; the figures' training, one task after another, would take {train_s / 60:.1f} "
+           "min (sum of the tasks' wall times)" if train_s else "") + ".", "",
         "Configuration: `marl_ros/configs/paper.yaml` (inside the package, so an installed "
         "`marl-ros` finds it; copied here as `paper.yaml`"
         + (", with its `quick` section applied" if run_info.get("quick") else "")
