@@ -151,6 +151,17 @@ def test_rerunning_one_figure_gives_the_same_csv(quick_out: Path, tmp_path: Path
     assert not (tmp_path / "sweep.csv").exists()
 
 
+def test_a_local_ray_instance_gives_the_same_csv(quick_out: Path, tmp_path: Path) -> None:
+    """`--ray-address local` starts a fresh single-machine Ray instance (Ray from PyPI) and runs
+    the tasks as Ray tasks: the same bytes as local processes."""
+    result = reproduce("--out", str(tmp_path), "--quick", "--only", "fig1b",
+                       "--ray-address", "local")
+    assert result.returncode == 0, result.stdout + result.stderr
+    name = "fig1b_pst_gtd.csv"
+    assert (tmp_path / name).read_bytes() == (quick_out / name).read_bytes()
+    assert '"backend": "Ray (local)"' in (tmp_path / "run.json").read_text()
+
+
 def test_bad_input_is_one_clear_error(tmp_path: Path) -> None:
     result = reproduce("--out", str(tmp_path), "--quick", "--seeds", "0")
     assert result.returncode == 2 and "--seeds must be >= 1" in result.stderr
