@@ -33,13 +33,16 @@ CONTRACT = [f"/{t.name}" for t in ifc.TOPICS if t.name in (
 
 def _learner_then_sim(children: Processes, name: str, *learner_params: str) -> \
         tuple[object, object]:
-    """A learner (waits for observations), then the sim once the recorder hears the learner:
-    the recorder's DDS endpoints are matched with the learner's before the loop starts."""
+    """A learner (waits for observations), then the sim once the recorder hears the learner;
+    the sim holds its first observation until both receive it (`wait_for_subscribers`, as
+    `marl-ros launch --record` sets it): a lockstep run can be over before a late DDS discovery
+    between the recorder and the sim completes (seen on a loaded machine: 43 of 4000 steps)."""
     learner = children.start(LEARNER, "--ros-args", "-p", "seed:=0", *learner_params,
                              name=f"{name}_learner")
     wait_for(lambda: "First message on '/learner_stats'" in children.log(children.recorder),
              timeout=30, what="the recorder to hear the learner")
-    sim = children.start(SIM, "gridworld", "--ros-args", "-p", "seed:=0", name=f"{name}_sim")
+    sim = children.start(SIM, "gridworld", "--ros-args", "-p", "seed:=0", "-p",
+                         "wait_for_subscribers:=2", name=f"{name}_sim")
     return learner, sim
 
 
@@ -129,11 +132,13 @@ def test_a_learner_learns_from_a_replayed_stream(gridworld_log, ros_env, tmp_pat
     try:
         learner = children.start(LEARNER, "--ros-args", "-p", "max_steps:=400",
                                  name="learner")
-        # A replay cannot wait for the learner's commands as a lockstep sim does: play the
-        # lockstep log (recorded at thousands of steps/s) slowly enough that the learner never
-        # falls more than a queue depth behind, even while it builds its learner.
+        # A replay cannot wait for the learner's commands as a lockstep sim does. The log starts
+        # with the sim's start hold (its first observation, then about 3 s until its
+        # subscribers acknowledge it), in which the learner builds its learner; after that the
+        # lockstep run was recorded at some 650 steps/s (LSPI refits): at half speed the
+        # learner never falls a queue depth behind.
         replay = children.start(REPLAY, str(gridworld_log), "--topics", "/observation",
-                                "/sim_info", "-w", "1", "--rate", "0.1", name="replay")
+                                "/sim_info", "-w", "1", "--rate", "0.5", name="replay")
         assert children.finish(learner, timeout=60) == 0, children.log(learner)
         log = children.log(learner)
         assert "stopped (max_steps) after 400 steps" in log, log
