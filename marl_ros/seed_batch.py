@@ -97,8 +97,8 @@ class SeedBatch:
         self.n_rejected = np.array([learner.n_rejected for learner in learners])
         self.n_omega_updates = np.array([learner.n_omega_updates for learner in learners])
         self.last_td_error = np.stack([learner.last_td_error for learner in learners])
-        # Omega = V diag(w) V^T per seed; V's slices keep the column-major layout LAPACK returns
-        # (and the per-seed learner holds), so every product with them is the same BLAS call.
+        # Omega = V diag(w) V^T per seed; V's slices keep the column-major layout in which LAPACK
+        # returns V and the per-seed learner holds it (products see the same memory layout).
         self._vectors_t = np.stack([learner._rel.vectors.T for learner in learners])
         self.vectors = self._vectors_t.transpose(0, 2, 1)
         self.weights = np.stack([learner._rel.weights for learner in learners])

@@ -57,6 +57,20 @@ def test_gridworld_greedy_target_and_implicit_step_equal_one_by_one() -> None:
     assert_same_runs(cfg, "mar")
 
 
+def test_omega_every_k_steps_equals_one_by_one() -> None:
+    assert_same_runs(small("pst", 1200, omega_every=7), "mar")
+
+
+def test_a_diverging_step_size_rejects_the_same_updates_one_by_one() -> None:
+    """alpha 10 on the helicopter: Theta blows up, non-finite updates are rejected and Q values
+    overflow (the epsilon-greedy fallback path), identically in the batch."""
+    cfg = small("helicopter", 600, alpha=10.0, regularizer_step="explicit")
+    with np.errstate(all="ignore"):
+        runs = run_seeds(cfg, "mar", SEEDS)
+        assert all(r.stats["rejected_updates"] > 0 for r in runs)
+        assert_same_runs(cfg, "mar")
+
+
 def test_evaluation_lanes_equal_evaluate_greedy() -> None:
     cfg = small("pst", 600)
     runs = [run_seed(cfg, "mar", s) for s in SEEDS]
