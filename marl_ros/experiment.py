@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import functools
 import importlib.resources
 import io
 import json
@@ -341,14 +342,18 @@ def run_seed_group(
     method: str,
     seeds: Sequence[int],
     progress: Callable[[int], None] | None = None,
+    on_step: Callable[[int, int, Any], None] | None = None,
 ) -> list[SeedRun]:
     """`run_seed` for each seed: as one seed batch for gtd (`marl_ros.seed_batch.run_seeds`,
-    the same numbers), else one after another."""
+    the same numbers), else one after another. `on_step(seed_index, step, StepResult)` sees
+    every training step of every seed."""
     from marl_ros.seed_batch import batchable, run_seeds
 
     if batchable(cfg) and len(seeds) > 1:
-        return run_seeds(cfg, method, seeds, progress=progress)
-    return [run_seed(cfg, method, seed, progress=progress) for seed in seeds]
+        return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
+    return [run_seed(cfg, method, seed, progress=progress,
+                     on_step=None if on_step is None else functools.partial(on_step, k))
+            for k, seed in enumerate(seeds)]
 
 
 def _run_task(cfg: dict[str, Any], method: str, seeds: list[int],

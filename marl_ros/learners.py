@@ -156,7 +156,8 @@ def epsilon_greedy(
                 if ok[j] and row[j] > best:
                     best = row[j]
             if best == -math.inf or not math.isfinite(sum(row)):
-                out.append(_greedy_index_array(q[i], legal[i], np.asarray(u[base:base + a])))
+                draws = np.asarray(u[i:i + 1] + u[base:base + a])
+                out.append(int(epsilon_greedy_arrays(q[i:i + 1], legal[i:i + 1], 0.0, draws)[0]))
                 continue
         best_key, best_j = -1.0, 0  # the candidate with the largest key, the first on ties
         for j in range(a):
@@ -166,25 +167,12 @@ def epsilon_greedy(
     return np.array(out, dtype=np.intp)
 
 
-def _greedy_index_array(q: np.ndarray, legal: np.ndarray, keys: np.ndarray) -> int:
-    masked = np.where(legal, q, -np.inf)
-    return int(np.argmax(np.where(masked == masked.max(), keys, -1.0)))
-
-
-def epsilon_greedy_reference(
-    q: np.ndarray, legal: np.ndarray, epsilon: float, rng: np.random.Generator
-) -> np.ndarray:
-    """`epsilon_greedy` written with whole-array operations (the definition the fast version is
-    tested against)."""
-    n, a = q.shape
-    return epsilon_greedy_arrays(q, legal, epsilon, rng.random(n * (a + 1)))
-
-
 def epsilon_greedy_arrays(
     q: np.ndarray, legal: np.ndarray, epsilon: float, u: np.ndarray
 ) -> np.ndarray:
     """`epsilon_greedy` from its uniforms `u` (..., N * (A + 1)), for q and legal (..., N, A)
-    with any leading axes (e.g. one row per seed): (..., N) indices."""
+    with any leading axes (e.g. one row per seed): (..., N) indices. Whole-array operations:
+    the definition the plain-Python `epsilon_greedy` is tested against."""
     n, a = q.shape[-2:]
     masked = np.where(legal, q, -np.inf)
     candidates = masked == masked.max(axis=-1, keepdims=True)
@@ -259,14 +247,12 @@ class LegalMasks:
             # their ids: a hit is the very same (read-only) arrays.
             if hit is not None:
                 return hit[1]
-        if isinstance(masks, list | tuple) and masks and all(
-            isinstance(m, np.ndarray) and not m.flags.writeable for m in masks
-        ):
-            legal = legal_array(masks, self.sizes, self.padding)
-            legal.flags.writeable = False
-            if len(self._cache) < self.MAX_CACHED:
-                self._cache[key] = (tuple(masks), legal)
-            return legal
+            if masks and all(isinstance(m, np.ndarray) and not m.flags.writeable for m in masks):
+                legal = legal_array(masks, self.sizes, self.padding)
+                legal.flags.writeable = False
+                if len(self._cache) < self.MAX_CACHED:
+                    self._cache[key] = (tuple(masks), legal)
+                return legal
         return legal_array(masks, self.sizes, self.padding)
 
 

@@ -32,7 +32,7 @@ DEFAULT_EPS = 1e-8
 DEFAULT_FLOOR = 1e-6
 _EPS_CAP = 1e300  # above this the eps term swamps Theta^T Theta: Omega = I/N
 # Largest Gram eigenvalue for which the unscaled fast path is accurate (no under- or overflow).
-SAFE_LOW, SAFE_HIGH = 1e-200, 1e200  # the Gram's top eigenvalue range of the fast path
+SAFE_LOW, SAFE_HIGH = 1e-200, 1e200
 
 
 @dataclass(frozen=True)
@@ -125,14 +125,7 @@ def relationship_unchecked(theta: np.ndarray, eps: float, floor: float) -> Relat
     """`relationship` for a finite float d x N array and valid eps, floor (the learners' hot
     path: one Gram product and one N x N eigendecomposition; the eps shift is added to the
     eigenvalues, which is the same as adding eps * I to the Gram matrix)."""
-    return relationship_from_gram(theta.T @ theta, theta, eps, floor)
-
-
-def relationship_from_gram(
-    gram: np.ndarray, theta: np.ndarray, eps: float, floor: float
-) -> Relationship:
-    """`relationship_unchecked` given `gram` = Theta^T Theta already computed (e.g. for many
-    seeds at once); `theta` is only read if the Gram matrix is out of the safe range."""
+    gram = theta.T @ theta
     s, v, info = dsyev(gram)
     top = s[-1]
     if info != 0 or not SAFE_LOW < top < SAFE_HIGH:

@@ -40,17 +40,18 @@ import yaml
 
 from marl_ros import stats
 from marl_ros.experiment import (
+    BATCH_SEEDS,
     DOMAIN_NAMES,
     build_agent,
     check_run_config,
     curves_csv_text,
     merge,
     package_versions,
-    run_seed,
+    run_seed_group,
 )
 from marl_ros.learners import METHODS
 from marl_ros.plots import METHOD_LABELS, plot_band, pyplot, read_curves, save_figure
-from marl_ros.seed_batch import batchable, run_seeds
+from marl_ros.seed_batch import batchable
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
 PARTS = (*FIGURES, "fig2", "fig3", "sweep")
@@ -164,14 +165,8 @@ def run_task(task: Task) -> dict[int, dict[str, Any]]:
             positions[task.seeds[k]].append((step, float(s[0]), float(s[1]), float(s[2])))
 
     with threadpool_limits(1, user_api="blas"):  # small matrices: threads only fight
-        if batchable(task.cfg):
-            runs = run_seeds(task.cfg, task.method, task.seeds,
-                             on_step=on_step if every > 0 else None)
-        else:
-            runs = [run_seed(task.cfg, task.method, seed,
-                             on_step=(lambda step, result, k=k: on_step(k, step, result))
-                             if every > 0 else None)
-                    for k, seed in enumerate(task.seeds)]
+        runs = run_seed_group(task.cfg, task.method, task.seeds,
+                              on_step=on_step if every > 0 else None)
     return {run.seed: {"records": run.records, "positions": positions[run.seed],
                        "stats": run.stats} for run in runs}
 
@@ -202,7 +197,8 @@ def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
     return cells
 
 
-def plan(paper: Mapping[str, Any], parts: Sequence[str], batch_seeds: int = 10) -> list[Task]:
+def plan(paper: Mapping[str, Any], parts: Sequence[str],
+         batch_seeds: int = BATCH_SEEDS) -> list[Task]:
     """Every run the selected parts need (Fig. 2 and 3 come from the Fig. 1 runs), the seeds of
     one method and configuration grouped `batch_seeds` at a time."""
     if isinstance(batch_seeds, bool) or not isinstance(batch_seeds, int) or batch_seeds < 1:
@@ -784,7 +780,7 @@ def reproduce(
     command: str | None = None,
     show_progress: bool = True,
     report_only: bool = False,
-    batch_seeds: int = 10,
+    batch_seeds: int = BATCH_SEEDS,
 ) -> Path:
     """Run the selected parts of the reproduction and write every output; returns results.md.
     ValueError for a bad configuration. `batch_seeds`: seeds of one method and configuration
@@ -884,8 +880,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--config", help="a paper config other than the shipped paper.yaml")
     p.add_argument("--report-only", action="store_true", help="no training: write results.md "
                    "and the PNGs again from the CSVs already in --out")
-    p.add_argument("--batch-seeds", type=int, default=10,
-                   help="seeds of one method run as one array computation (gtd; default 10); "
+    p.add_argument("--batch-seeds", type=int, default=BATCH_SEEDS,
+                   help="seeds of one method run as one array computation (gtd; default "
+                   f"{BATCH_SEEDS}); "
                    "the results do not depend on it")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_command)
@@ -926,7 +923,7 @@ def _argv_text(args: argparse.Namespace) -> str:
         parts.append("--quick")
     if args.jobs != 1:
         parts.append(f"--jobs {args.jobs}")
-    if args.batch_seeds != 10:
+    if args.batch_seeds != BATCH_SEEDS:
         parts.append(f"--batch-seeds {args.batch_seeds}")
     for o in args.only or []:
         parts.append(f"--only {o}")

@@ -203,8 +203,7 @@ class SeedBatch:
         for k, s in enumerate(rows.tolist()):
             values, vectors, info = dsyev(grams[k])
             if info != 0 or not om.SAFE_LOW < values[-1] < om.SAFE_HIGH:
-                rel = om.relationship_from_gram(grams[k], self.theta[s], self.omega_eps,
-                                                self.omega_floor)
+                rel = om.relationship_unchecked(self.theta[s], self.omega_eps, self.omega_floor)
                 self.vectors[s], self.weights[s] = rel.vectors, rel.weights
                 safe[k] = False
                 continue

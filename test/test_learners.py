@@ -12,7 +12,7 @@ from marl_ros.features import sub_action_features
 from marl_ros.learners import (
     Transitions,
     epsilon_greedy,
-    epsilon_greedy_reference,
+    epsilon_greedy_arrays,
     learner_params,
     make_learner,
 )
@@ -223,8 +223,8 @@ def test_epsilon_greedy_equals_its_array_definition(n, a, data, epsilon, seed) -
     legal = legal.reshape(n, a)
     fast_rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
     for _ in range(3):
-        np.testing.assert_array_equal(epsilon_greedy(q, legal, epsilon, fast_rng),
-                                      epsilon_greedy_reference(q, legal, epsilon, ref_rng))
+        reference = epsilon_greedy_arrays(q, legal, epsilon, ref_rng.random(n * (a + 1)))
+        np.testing.assert_array_equal(epsilon_greedy(q, legal, epsilon, fast_rng), reference)
     assert fast_rng.random() == ref_rng.random()
 
 
