@@ -335,6 +335,9 @@ def _init_worker() -> None:
 
 
 BATCH_SEEDS = 10  # seeds of one method run together as a seed batch (gtd)
+# Fewer seeds than this run one after another: a batch of 2 is slower than 2 single runs
+# (bench/seed_batch.py: 0.6x), 3-4 break even, 10 gain 1.5x.
+MIN_BATCH_SEEDS = 3
 
 
 def run_seed_group(
@@ -344,12 +347,12 @@ def run_seed_group(
     progress: Callable[[int], None] | None = None,
     on_step: Callable[[int, int, Any], None] | None = None,
 ) -> list[SeedRun]:
-    """`run_seed` for each seed: as one seed batch for gtd (`marl_ros.seed_batch.run_seeds`,
-    the same numbers), else one after another. `on_step(seed_index, step, StepResult)` sees
-    every training step of every seed."""
+    """`run_seed` for each seed: as one seed batch for gtd and at least `MIN_BATCH_SEEDS` seeds
+    (`marl_ros.seed_batch.run_seeds`, the same numbers), else one after another.
+    `on_step(seed_index, step, StepResult)` sees every training step of every seed."""
     from marl_ros.seed_batch import batchable, run_seeds
 
-    if batchable(cfg) and len(seeds) > 1:
+    if batchable(cfg) and len(seeds) >= MIN_BATCH_SEEDS:
         return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
     return [run_seed(cfg, method, seed, progress=progress,
                      on_step=None if on_step is None else functools.partial(on_step, k))

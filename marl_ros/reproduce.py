@@ -42,6 +42,7 @@ from marl_ros import stats
 from marl_ros.experiment import (
     BATCH_SEEDS,
     DOMAIN_NAMES,
+    MIN_BATCH_SEEDS,
     build_agent,
     check_run_config,
     curves_csv_text,
@@ -147,7 +148,8 @@ class Task:
     @property
     def cost(self) -> float:
         base = STEP_COST.get(self.cfg["domain"], 1e-4) * int(self.cfg["steps"])
-        batched = BATCH_SPEEDUP if batchable(self.cfg) and len(self.seeds) > 1 else 1.0
+        batched = (BATCH_SPEEDUP if batchable(self.cfg) and len(self.seeds) >= MIN_BATCH_SEEDS
+                   else 1.0)
         return base * (1.6 if self.method == "mar" else 1.0) * len(self.seeds) / batched
 
 
