@@ -1,5 +1,6 @@
-"""ament_python package `marl_ros`: the learners, the learner node, recording and the CLI
-(`marl_ros/`) and the simulators with their nodes (`sim_nodes/`)."""
+"""ament_python package `marl_ros`: the layered Python package `marl_ros` (core, sims,
+experiments, ros, recording, cli; see docs/architecture.md) and `sim_nodes`, the facade under
+the domain spec's name."""
 
 from glob import glob
 
@@ -11,7 +12,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["marl_ros", "marl_ros.*", "sim_nodes", "sim_nodes.*"]),
-    package_data={"sim_nodes": ["maps/*.txt"], "marl_ros": ["configs/*.yaml"]},
+    package_data={"marl_ros.sims": ["maps/*.txt"], "marl_ros": ["configs/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -28,10 +29,10 @@ setup(
     entry_points={
         "console_scripts": [
             "marl-ros = marl_ros.cli:main",
-            "gridworld_sim = sim_nodes.node:main_gridworld",
-            "pst_sim = sim_nodes.node:main_pst",
-            "helicopter_sim = sim_nodes.node:main_helicopter",
-            "learner = marl_ros.learner_node:main",
+            "gridworld_sim = marl_ros.ros.sim_node:main_gridworld",
+            "pst_sim = marl_ros.ros.sim_node:main_pst",
+            "helicopter_sim = marl_ros.ros.sim_node:main_helicopter",
+            "learner = marl_ros.ros.learner_node:main",
             "recorder = marl_ros.recording.recorder:main",
             "replay = marl_ros.recording.replay:main",
         ],

@@ -21,10 +21,10 @@ import numpy as np
 import scipy.linalg
 from threadpoolctl import threadpool_limits
 
-from marl_ros.experiment import build_agent, resolve_config
-from marl_ros.features import sub_action_features
-from marl_ros.learners import Transitions, greedy_values
-from sim_nodes import make_domain
+from marl_ros.core.features import sub_action_features
+from marl_ros.core.learners import Transitions, greedy_values
+from marl_ros.experiments.experiment import build_agent, resolve_config
+from marl_ros.sims import make_domain
 
 HYPER = {"lambda1": 1e-3, "lambda2": 1e-3, "epsilon": 0.1}
 

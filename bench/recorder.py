@@ -31,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from marl_ros import procs  # noqa: E402
+from marl_ros.ros import procs  # noqa: E402
 
 TOPICS = {"/bench/counter": "std_msgs/msg/Int64", "/bench/pose": "geometry_msgs/msg/PoseStamped"}
 DEFAULT_RATES = (2000, 5000, 10000, 15000, 20000, 25000, 30000, 40000)
@@ -42,8 +42,8 @@ def count_subscriber() -> int:
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from marl_ros.node_common import make_executor, spin_until
     from marl_ros.recording.msgdefs import message_class
+    from marl_ros.ros.node_common import make_executor, spin_until
 
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))

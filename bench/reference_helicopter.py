@@ -1,6 +1,6 @@
 """A straightforward port of RLPy's HelicopterHover step (numpy arrays, quaternion products in
 plain Python as in RLPy's `transformations` module), kept as the speed reference for
-bench/simulators.py and as the oracle that test/test_helicopter.py checks sim_nodes.helicopter
+bench/simulators.py and as the oracle that test/test_helicopter.py checks marl_ros.sims.helicopter
 against. Controls are given directly as the physical vector
 [aileron, elevator, rudder, collective], which is how RLPy's composite actions are applied.
 """

@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from marl_ros import procs  # noqa: E402
+from marl_ros.ros import procs  # noqa: E402
 
 PING, PONG = "bench_ping", "bench_pong"
 
@@ -40,8 +40,8 @@ def _messages(domain: str) -> tuple[bytes, bytes, int, int]:
     them, and the byte offsets of their step id (where the ping-pong keeps its sequence)."""
     import numpy as np
 
-    from marl_ros import interface as ifc
-    from sim_nodes import make_domain
+    from marl_ros.ros import interface as ifc
+    from marl_ros.sims import make_domain
 
     env = make_domain(domain)
     spec = ifc.ObservationSpec(tuple(env.state_labels), tuple(env.sub_action_names),
@@ -64,8 +64,8 @@ def _run_role(role: str, domain: str, trips: int, warmup: int, variant: str) -> 
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
 
-    from marl_ros import interface as ifc
-    from marl_ros.node_common import make_executor, spin_until
+    from marl_ros.ros import interface as ifc
+    from marl_ros.ros.node_common import make_executor, spin_until
 
     rclpy.init()
     node = Node(role)
@@ -165,7 +165,7 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from marl_ros import interface as ifc
+    from marl_ros.ros import interface as ifc
 
     total = warmup + steps
     samples: list[tuple[float, float]] = []
@@ -182,9 +182,9 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
                              ifc.STREAM_QOS)
     monitor = SingleThreadedExecutor(context=context)
     monitor.add_node(node)
-    sim = procs.spawn(PIN[0] + [sys.executable, "-m", "sim_nodes.node", domain, "--ros-args",
+    sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain, "--ros-args",
                                 "-p", "seed:=0"], env=env)
-    learner = procs.spawn(PIN[1] + [sys.executable, "-m", "marl_ros.learner_node", "--ros-args",
+    learner = procs.spawn(PIN[1] + [sys.executable, "-m", "marl_ros.ros.learner_node", "--ros-args",
                            "-p", f"max_steps:={total}", "-p", "stats_rate_hz:=20.0",
                            "-p", "seed:=0"], env=env)
     try:

@@ -13,9 +13,9 @@ import time
 
 from threadpoolctl import threadpool_limits
 
-from marl_ros.experiment import run_seed
-from marl_ros.reproduce import figure_config, load_paper
-from marl_ros.seed_batch import run_seeds
+from marl_ros.experiments.experiment import run_seed
+from marl_ros.experiments.reproduce import figure_config, load_paper
+from marl_ros.experiments.seed_batch import run_seeds
 
 
 def main() -> None:

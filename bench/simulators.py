@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_helicopter import ReferenceHelicopter  # noqa: E402
 
-from sim_nodes import make_domain  # noqa: E402
+from marl_ros.sims import make_domain  # noqa: E402
 
 HELICOPTER_GOAL_US = 50.0
 
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"helicopter, {n_ref} steps, noise_level 1:")
     print(f"  reference port (numpy + quaternion products) {ref * 1e6:>9.1f} us/step")
-    print(f"  sim_nodes.helicopter                         {ours * 1e6:>9.1f} us/step")
+    print(f"  marl_ros.sims.helicopter                         {ours * 1e6:>9.1f} us/step")
     print(f"  speed-up                                     {ref / ours:>9.1f} x")
     verdict = "met" if ours * 1e6 <= HELICOPTER_GOAL_US else "NOT met"
     print(f"  goal <= {HELICOPTER_GOAL_US:.0f} us/step: {verdict}")

@@ -7,23 +7,21 @@ import argparse
 import importlib
 import sys
 
+from marl_ros.errors import UserError
+
 # Module that owns each sub-command, in the order `marl-ros --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
-    "marl_ros.demo",
-    "marl_ros.experiment",
-    "marl_ros.reproduce",
+    "marl_ros.experiments.demo",
+    "marl_ros.experiments.experiment",
+    "marl_ros.experiments.reproduce",
     "marl_ros.recording.recorder",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",
     "marl_ros.recording.offline",
     "marl_ros.recording.plot",
-    "marl_ros.launch",
-    "marl_ros.topic_tool",
+    "marl_ros.ros.launch",
+    "marl_ros.ros.topic_tool",
 )
-
-
-class UserError(Exception):
-    """An error caused by the user's input: printed as one clear line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,8 +52,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # `python -m marl_ros.cli` runs this file as `__main__`; the sub-commands raise
-    # `marl_ros.cli.UserError`, so dispatch through the imported module, not this copy.
-    from marl_ros.cli import main as package_main
-
-    sys.exit(package_main())
+    sys.exit(main())

@@ -1,33 +1,27 @@
-"""The simulated domains (pure Python and numpy, no ROS) and, in `sim_nodes.node`, their ROS nodes.
+"""`sim_nodes`: the simulators' public name of `shared/specs/domains.md`, kept as a thin facade.
 
     from sim_nodes import make_domain
     env = make_domain("helicopter", noise_level=0.0)
-    state = env.reset(seed=7)
-    result = env.step([1, 2, 2])
+
+The simulators live in `marl_ros.sims` (pure Python, no ROS) and their nodes in
+`marl_ros.ros.sim_node`; this package only re-exports them, so that the spec's import and
+`python -m sim_nodes.node pst` keep working (see docs/architecture.md, "Why sim_nodes is a
+facade").
 """
 
-from __future__ import annotations
-
-from typing import Any
-
-from sim_nodes.domain import DEFAULT_SEED, Domain, Parameter, StepResult, Substitution
-from sim_nodes.gridworld import GridWorld
-from sim_nodes.helicopter import Helicopter
-from sim_nodes.pst import PST
-
-DOMAINS: dict[str, type[Domain]] = {cls.name: cls for cls in (GridWorld, PST, Helicopter)}
-DOMAIN_NAMES: tuple[str, ...] = tuple(DOMAINS)
-
-
-def make_domain(name: str, **params: Any) -> Domain:
-    """A new domain by name ("gridworld", "pst", "helicopter") with keyword parameters.
-    Unknown names, unknown parameters and out-of-range values raise ValueError saying what is
-    valid."""
-    cls = DOMAINS.get(name) if isinstance(name, str) else None
-    if cls is None:
-        raise ValueError(f"unknown domain {name!r}; valid domains: {', '.join(DOMAIN_NAMES)}")
-    return cls(**cls.validate_params(params))
-
+from marl_ros.sims import (
+    DEFAULT_SEED,
+    DOMAIN_NAMES,
+    DOMAINS,
+    PST,
+    Domain,
+    GridWorld,
+    Helicopter,
+    Parameter,
+    StepResult,
+    Substitution,
+    make_domain,
+)
 
 __all__ = [
     "DEFAULT_SEED",

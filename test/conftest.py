@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from marl_ros.procs import DomainLease
+from marl_ros.ros.procs import DomainLease
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

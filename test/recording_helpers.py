@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from marl_ros.procs import python_cmd, spawn, stop
+from marl_ros.ros.procs import python_cmd, spawn, stop
 
 PATTERN = "marl_ros.recording.pattern"
 RECORDER = "marl_ros.recording.recorder"

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 from recording_helpers import Processes
 
-from marl_ros.procs import wait_for
+from marl_ros.ros.procs import wait_for
 
-SIM = "sim_nodes.node"
-LEARNER = "marl_ros.learner_node"
+SIM = "marl_ros.ros.sim_node"
+LEARNER = "marl_ros.ros.learner_node"
 
 
 def node_processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Processes]:
@@ -111,16 +111,16 @@ def in_process_run(domain: str, seed: int, steps: int, hyper: dict[str, Any] | N
                    algo: str = "gtd", method: str = "mar", from_config: bool = True) -> \
         tuple[Any, list[float]]:
     """The in-process reference: the runner's parts (`make_env`, `build_agent`) and the seeding
-    protocol of marl_ros.agent; returns the agent and the returns of finished episodes."""
-    from marl_ros.agent import make_agent
-    from marl_ros.experiment import build_agent, features_for, make_env, resolve_config
+    protocol of marl_ros.core.agent; returns the agent and the returns of finished episodes."""
+    from marl_ros.core.agent import make_agent
+    from marl_ros.experiments.experiment import build_agent, features_for, make_env, resolve_config
 
     if from_config:
         cfg = resolve_config(domain, algo, run={"steps": steps})
         env = make_env(cfg)
         agent = build_agent(cfg, method, seed, env)
     else:  # the learner node's own defaults
-        from sim_nodes import make_domain
+        from marl_ros.sims import make_domain
 
         env = make_domain(domain)
         agent = make_agent(algo, method, features_for(env, {}), env.sub_action_sizes,
@@ -139,7 +139,7 @@ def in_process_run(domain: str, seed: int, steps: int, hyper: dict[str, Any] | N
 
 def checkpoint_steps(path: Path) -> int:
     """Total steps recorded in a learner checkpoint (0 while there is none)."""
-    from marl_ros.agent import Agent
+    from marl_ros.core.agent import Agent
 
     if not path.exists():
         return 0

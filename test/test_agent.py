@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marl_ros.agent import Agent, evaluation_rng, evaluation_seed
-from marl_ros.experiment import build_agent, evaluate_greedy, resolve_config, run_seed
-from sim_nodes import make_domain
+from marl_ros.core.agent import Agent, evaluation_rng, evaluation_seed
+from marl_ros.experiments.experiment import build_agent, evaluate_greedy, resolve_config, run_seed
+from marl_ros.sims import make_domain
 
 
 def config(domain: str, algo: str, **hyper: object) -> dict:
@@ -17,7 +17,7 @@ def config(domain: str, algo: str, **hyper: object) -> dict:
 
 
 def train(agent: Agent, env, steps: int, seed: int | None, actions=None):  # noqa: ANN001, ANN201
-    """The seeding protocol of marl_ros.agent: reset(seed) once, then reset()."""
+    """The seeding protocol of marl_ros.core.agent: reset(seed) once, then reset()."""
     trace = []
     if actions is None:
         actions = agent.begin_episode(env.reset(seed=seed), env.valid_mask())

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_nodes import DOMAIN_NAMES, StepResult, make_domain
+from marl_ros.sims import DOMAIN_NAMES, StepResult, make_domain
 
 NOISY = {
     "gridworld": {"noise": 0.5},

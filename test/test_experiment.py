@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from marl_ros.cli import main
-from marl_ros.experiment import evaluate_greedy, resolve_config, run_seed
-from marl_ros.features import make_features
-from marl_ros.plots import CURVE_COLUMNS
+from marl_ros.core.features import make_features
+from marl_ros.experiments.experiment import evaluate_greedy, resolve_config, run_seed
+from marl_ros.experiments.plots import CURVE_COLUMNS
 
 SMALL = {
     "gridworld": ["--algo", "lspi", "--steps", "400", "--eval-every", "200", "--set",

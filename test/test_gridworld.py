@@ -9,8 +9,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from sim_nodes import make_domain
-from sim_nodes.gridworld import shipped_maps
+from marl_ros.sims import make_domain
+from marl_ros.sims.gridworld import shipped_maps
 
 UP, STAY, DOWN = 0, 1, 2
 LEFT, RIGHT = 0, 2

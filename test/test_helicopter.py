@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_nodes import make_domain
-from sim_nodes.helicopter import MIN_QW, terminal_reason
+from marl_ros.sims import make_domain
+from marl_ros.sims.helicopter import MIN_QW, terminal_reason
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from reference_helicopter import ReferenceHelicopter  # noqa: E402

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
-from marl_ros import interface as ifc
-from sim_nodes import make_domain
+from marl_ros.ros import interface as ifc
+from marl_ros.sims import make_domain
 
 GRID = ifc.ObservationSpec(("row", "col"), ("vertical", "horizontal"), (3, 3),
                            (("up", "stay", "down"), ("left", "stay", "right")))

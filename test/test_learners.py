@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from marl_ros.features import sub_action_features
-from marl_ros.learners import (
+from marl_ros.core.features import sub_action_features
+from marl_ros.core.learners import (
     Transitions,
     epsilon_greedy,
     epsilon_greedy_arrays,

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marl_ros import omega as om
-from marl_ros.experiment import evaluate_greedy, resolve_config, run_seed
-from marl_ros.features import sub_action_features
-from marl_ros.learners import Transitions, make_learner, solve_theta_step
+from marl_ros.core import omega as om
+from marl_ros.core.features import sub_action_features
+from marl_ros.core.learners import Transitions, make_learner, solve_theta_step
+from marl_ros.experiments.experiment import evaluate_greedy, resolve_config, run_seed
 
 F = 5
 SIZES = (3, 3, 3)
@@ -174,6 +174,6 @@ def test_gridworld_lspi_greedy_policy_reaches_the_goal(method: str) -> None:
 
 
 def _gridworld_features():  # noqa: ANN202
-    from marl_ros.features import make_features
+    from marl_ros.core.features import make_features
 
     return make_features("gridworld")

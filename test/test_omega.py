@@ -9,7 +9,7 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from marl_ros import omega as om
+from marl_ros.core import omega as om
 
 
 def assert_valid_omega(omega: np.ndarray, n: int, floor: float = om.DEFAULT_FLOOR) -> None:

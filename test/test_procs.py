@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from marl_ros.procs import DomainLease, spawn, stop, wait_for
+from marl_ros.ros.procs import DomainLease, spawn, stop, wait_for
 
 
 def test_domain_leases_are_exclusive():

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_nodes import make_domain
-from sim_nodes.pst import ADVANCE, BASE, COMMS, LOITER, REFUEL, RETREAT, SURVEIL, legal_moves
+from marl_ros.sims import make_domain
+from marl_ros.sims.pst import ADVANCE, BASE, COMMS, LOITER, REFUEL, RETREAT, SURVEIL, legal_moves
 
 R, L, A = RETREAT, LOITER, ADVANCE
 

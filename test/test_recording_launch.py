@@ -13,9 +13,9 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from marl_ros import interface as ifc
-from marl_ros.launch import run_topics
-from marl_ros.procs import python_cmd, spawn, stop
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.launch import run_topics
+from marl_ros.ros.procs import python_cmd, spawn, stop
 
 STEPS = 1000
 

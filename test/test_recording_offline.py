@@ -14,17 +14,17 @@ import pytest
 from rclpy.serialization import serialize_message
 from recording_helpers import RECORDER, REPLAY, Processes
 
-from marl_ros import interface as ifc
-from marl_ros.agent import Agent
-from marl_ros.cli import UserError
-from marl_ros.procs import DomainLease, stop, wait_for
+from marl_ros.core.agent import Agent
+from marl_ros.errors import UserError
 from marl_ros.recording.mcap_io import RecordingWriter, open_recording
 from marl_ros.recording.offline import evaluate_model, learn_offline, model_meta, read_transitions
 from marl_ros.recording.pattern import pattern_message
 from marl_ros.recording.plot import plot_recording, read_series
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.procs import DomainLease, stop, wait_for
 
-LEARNER = "marl_ros.learner_node"
-SIM = "sim_nodes.node"
+LEARNER = "marl_ros.ros.learner_node"
+SIM = "marl_ros.ros.sim_node"
 STEPS = 4000
 CONTRACT = [f"/{t.name}" for t in ifc.TOPICS if t.name in (
     ifc.OBSERVATION, ifc.COMMAND, ifc.SIM_INFO, ifc.OMEGA, ifc.OMEGA_ABS_SUM, ifc.LEARNER_STATS,
@@ -194,7 +194,7 @@ def test_plot_draws_the_learning_curve_and_omega_of_a_recorded_run(gridworld_log
 def test_plot_draws_the_helicopter_positions_visited(tmp_path):
     from builtin_interfaces.msg import Time
 
-    from sim_nodes import make_domain
+    from marl_ros.sims import make_domain
 
     env = make_domain("helicopter", noise_level=0.0)
     env.reset(seed=0)

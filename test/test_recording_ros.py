@@ -17,10 +17,10 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from recording_helpers import PATTERN, RECORDER, REPLAY, Processes
 
-from marl_ros import procs
-from marl_ros.procs import DomainLease, stop, wait_for
 from marl_ros.recording.mcap_io import RecordingError, RecordingWriter, open_recording, repair
 from marl_ros.recording.pattern import pattern_values
+from marl_ros.ros import procs
+from marl_ros.ros.procs import DomainLease, stop, wait_for
 
 OURS = {  # topic -> type of the pattern publishers below
     "/counter": "std_msgs/msg/Int64",

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from marl_ros import stats
-from marl_ros.experiment import run_seed
-from marl_ros.reproduce import FIGURE_FILES, figure_config, fmt, fmt_p, load_paper
+from marl_ros.experiments import stats
+from marl_ros.experiments.experiment import run_seed
+from marl_ros.experiments.reproduce import FIGURE_FILES, figure_config, fmt, fmt_p, load_paper
 
 PNGS = ("fig1.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png", "fig1c_helicopter_gtd.png",
         "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png", "sweep.png")

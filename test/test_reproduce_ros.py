@@ -11,9 +11,9 @@ from typing import Any
 
 from ros_helpers import LEARNER, SIM, same_arrays
 
-from marl_ros.agent import Agent
-from marl_ros.experiment import evaluate_greedy, run_seed
-from marl_ros.reproduce import figure_config, load_paper
+from marl_ros.core.agent import Agent
+from marl_ros.experiments.experiment import evaluate_greedy, run_seed
+from marl_ros.experiments.reproduce import figure_config, load_paper
 
 SEED = 3
 RUN = {"steps": 900, "eval_every": 300, "eval_episodes": 3, "eval_max_steps": 200}

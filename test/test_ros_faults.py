@@ -22,9 +22,9 @@ from ros_helpers import (
 )
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
-from marl_ros import interface as ifc
-from marl_ros.agent import Agent
-from marl_ros.procs import kill, stop
+from marl_ros.core.agent import Agent
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.procs import kill, stop
 
 NAMES = ("vertical", "horizontal")
 GRID = ifc.ObservationSpec(("row", "col"), NAMES, (3, 3))

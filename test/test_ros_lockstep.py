@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 from ros_helpers import in_process_run, marl_ros_cli, same_arrays, stopped_steps
 
-from marl_ros import interface as ifc
-from marl_ros.agent import Agent
+from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
+from marl_ros.ros import interface as ifc
 
 STEPS = 3000
 

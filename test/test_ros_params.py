@@ -10,8 +10,8 @@ import subprocess
 
 from ros_helpers import LEARNER, SIM
 
-from marl_ros import interface as ifc
-from marl_ros.procs import python_cmd, spawn, stop
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.procs import python_cmd, spawn, stop
 
 REFUSALS = [
     (SIM, ["gridworld", "-p", "noise:=2.0"],

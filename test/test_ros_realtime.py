@@ -16,9 +16,9 @@ import pytest
 from recording_helpers import Processes
 from ros_helpers import Probe, marl_ros_cli, start_learner, start_sim, stopped_steps
 
-from marl_ros import interface as ifc
-from marl_ros.agent import Agent
-from marl_ros.procs import DomainLease, stop
+from marl_ros.core.agent import Agent
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.procs import DomainLease, stop
 
 RATE = 40.0
 

@@ -36,7 +36,7 @@ from typing import Any
 
 import yaml
 
-from marl_ros.cli import UserError
+from marl_ros.errors import UserError
 from marl_ros.recording.msgdefs import MessageDefinition, message_definition
 from marl_ros.recording.qos import dump_offered_qos, parse_offered_qos
 from marl_ros.recording.yaml_emit import emit

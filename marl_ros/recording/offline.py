@@ -4,7 +4,7 @@
     marl-ros evaluate model.npz --domain gridworld --episodes 10
 
 Transitions are rebuilt from the recorded `observation` and `command` topics of every sim
-namespace in the recording (decoded with `marl_ros.interface`): the command answering
+namespace in the recording (decoded with `marl_ros.ros.interface`): the command answering
 observation (session, episode, step) = k, followed by observation k+1 of the same session and
 episode, is one transition (s_k, a_k, r_{k+1}, s_{k+1}, terminal_{k+1}, masks_{k+1}); the action
 of step k+1 is kept for gtd's SARSA target (steps without it, where the run stopped or a
@@ -18,7 +18,7 @@ The domain (and its parameters, hence the features and the discount) come from t
 `sim_info`; `--domain` names it when the recording has none. Hyper-parameters are the domain's
 defaults (`marl_ros/configs/<domain>.yaml`), changed with `--set KEY=VALUE`.
 
-The model is an `Agent` checkpoint (`marl_ros.agent`, format `marl_ros.agent/1`: `Agent.load`
+The model is an `Agent` checkpoint (`marl_ros.core.agent`, format `marl_ros.agent/1`: `Agent.load`
 reads it, and the learner node continues from it with `-p resume_from:=model.npz`), plus one key
 `offline_meta` (JSON: domain, domain parameters, source recording, counts) that `Agent.load`
 ignores and `evaluate` uses.
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from marl_ros.cli import UserError
+from marl_ros.errors import UserError
 from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
 
 OFFLINE_ALGOS = ("lspi", "lstdq", "gtd")
@@ -68,7 +68,7 @@ class LoggedTransitions:
 
 def _stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
     """Per sim namespace, its observation / command / sim_info topics present in the file."""
-    from marl_ros import interface as ifc
+    from marl_ros.ros import interface as ifc
 
     streams: dict[str, dict[str, str]] = {}
     for topic in recording.topics:
@@ -83,7 +83,7 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
     RecordingError when it has no observations, no commands or no complete transition."""
     from rclpy.serialization import deserialize_message
 
-    from marl_ros import interface as ifc
+    from marl_ros.ros import interface as ifc
 
     streams = _stream_topics(recording)
     if not streams:
@@ -204,7 +204,7 @@ def learn_offline(
 ) -> tuple[Path, LoggedTransitions, Any]:
     """Fit `algo`/`method` to the transitions of a recording and save the agent to `out`.
     Returns (model path, the transitions, the agent)."""
-    from marl_ros.experiment import build_agent, make_env, resolve_config
+    from marl_ros.experiments.experiment import build_agent, make_env, resolve_config
 
     if algo not in OFFLINE_ALGOS:
         raise UserError(f"--algo must be one of {', '.join(OFFLINE_ALGOS)}, got {algo!r}")
@@ -275,8 +275,8 @@ def evaluate_model(
     max_steps: int | None = None,
 ) -> tuple[float, float, str]:
     """(mean return, mean length, domain) of the model's greedy policy on the simulator."""
-    from marl_ros.agent import Agent
-    from marl_ros.experiment import evaluate_greedy
+    from marl_ros.core.agent import Agent
+    from marl_ros.experiments.experiment import evaluate_greedy
 
     if not Path(path).is_file():
         raise UserError(f"{path}: no such model file")

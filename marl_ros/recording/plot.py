@@ -8,7 +8,8 @@
 - `positions.png` (helicopter runs): the positions visited, from the `pose` topic of every sim
   (paper Fig. 2): the horizontal plane, and the altitude over time.
 
-Curves reuse `marl_ros.plots` (the experiment's figures); only the heatmap and the positions are
+Curves reuse `marl_ros.experiments.plots` (the experiment's figures); only the heatmap and the
+positions are
 drawn here. A recording without any of these topics is refused with the list of its topics.
 """
 
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from marl_ros.plots import pyplot, save_figure
+from marl_ros.experiments.plots import pyplot, save_figure
 from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
 
 
@@ -45,7 +46,7 @@ def read_series(recording: Recording) -> RunSeries:
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
 
-    from marl_ros import interface as ifc
+    from marl_ros.ros import interface as ifc
 
     by_kind: dict[str, list[str]] = {}
     for topic in recording.topics:
@@ -84,7 +85,7 @@ def read_series(recording: Recording) -> RunSeries:
 
 
 def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Curve rows in the `marl_ros.plots` format (one 'seed': the recorded run)."""
+    """Curve rows in the `marl_ros.experiments.plots` format (one 'seed': the recorded run)."""
     base = {"domain": series.domain, "algo": "", "method": "recorded run", "seed": 0}
     curve = [dict(base, step=int(e["steps"]), eval_return=e["return"], eval_length=e["length"],
                   omega_abs_sum=float("nan")) for e in series.episodes]
@@ -138,7 +139,7 @@ def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
 
 def plot_recording(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> list[Path]:
     """Write the figures a recording allows into `out`; the files written."""
-    from marl_ros.plots import curve_figure, omega_figure
+    from marl_ros.experiments.plots import curve_figure, omega_figure
 
     series = read_series(open_recording(path))
     out = Path(out)

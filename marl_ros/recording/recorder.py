@@ -13,7 +13,7 @@ publish_time) is the receive time, taken in the subscription callback as rosbag2
 Topics are found by looking at the ROS graph every `discovery_period`; a topic is subscribed to
 once it has a publisher, with the QoS all its publishers can serve (reliable / transient-local
 only if every publisher offers it). A topic named in `--topics` that belongs to the marl_ros
-contract (`marl_ros.interface`: observation, command, omega, ...) is subscribed to at once with
+contract (`marl_ros.ros.interface`: observation, command, omega, ...) is subscribed to at once with
 the contract's type and QoS, before any publisher exists, so a run started after the recorder is
 recorded from its first message.
 
@@ -31,8 +31,8 @@ import sys
 import time
 from typing import Any
 
-from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE
+from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 
 NODE_NAME = "recorder"
 
@@ -116,8 +116,8 @@ class Recorder(ManagedNode):
         return topic in self._topics or bool(self._regex and self._regex.fullmatch(topic))
 
     def _subscribe_contract_topics(self) -> None:
-        from marl_ros import interface
         from marl_ros.recording.qos import profile_to_dict
+        from marl_ros.ros import interface
 
         for topic in sorted(self._topics):
             spec = interface.topic_spec(topic)

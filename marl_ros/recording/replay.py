@@ -22,8 +22,8 @@ import threading
 import time
 from typing import Any
 
-from marl_ros.node_common import NodeParam, declare
 from marl_ros.recording.recorder import parameter_overrides
+from marl_ros.ros.node_common import NodeParam, declare
 
 NODE_NAME = "replay"
 
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     from rclpy.exceptions import ParameterException
     from rclpy.signals import SignalHandlerOptions
 
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `replay` executable."""
     from rclpy.utilities import remove_ros_args
 
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
     parser = argparse.ArgumentParser(prog=NODE_NAME, description=__doc__.splitlines()[0])

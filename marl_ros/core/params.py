@@ -1,6 +1,6 @@
 """Validated parameters, described once: type, default, allowed range and meaning.
 
-The domains (`sim_nodes`), the learners and the nodes all describe their parameters with
+The domains (`marl_ros.sims`), the learners and the nodes all describe their parameters with
 `ParamSpec`, so a bad value is refused with the same message wherever it comes from (a keyword,
 a config file or `--ros-args -p`), and the nodes' ROS parameter descriptors (type, range,
 description) are made from the same description. Pure Python: no ROS import.

@@ -9,7 +9,7 @@ Defaults per domain (hyper-parameters, basis, run lengths) come from `marl_ros/c
 Evaluation protocol (RLPy's): at step 0 and every `eval_every` training steps (for LSPI: samples
 collected), `eval_episodes` episodes of the greedy policy (epsilon 0, no learning) on a separate
 copy of the domain, which is reset with `evaluation_seed(seed)` at the start of every evaluation
-and breaks greedy ties with its own generator `evaluation_rng(seed)` (see `marl_ros.agent` for
+and breaks greedy ties with its own generator `evaluation_rng(seed)` (see `marl_ros.core.agent` for
 the seeding protocol). Recorded: the mean global return (sum over sub-actions and steps of the
 rewards), the mean episode length, Omega and the sum of |Omega| entries. Evaluation episodes stop
 at the domain's episode cap or at `eval_max_steps` if the config sets it.
@@ -43,10 +43,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from marl_ros.agent import Agent, evaluation_rng, evaluation_seed, make_agent
-from marl_ros.features import Features, domain_features
-from marl_ros.learners import ALGOS, METHODS, Learner, LegalMasks, epsilon_greedy
-from marl_ros.plots import CURVE_COLUMNS, curve_figure, mean_ci, omega_figure
+from marl_ros.core.agent import Agent, evaluation_rng, evaluation_seed, make_agent
+from marl_ros.core.features import Features, domain_features
+from marl_ros.core.learners import ALGOS, METHODS, Learner, LegalMasks, epsilon_greedy
+from marl_ros.experiments.plots import CURVE_COLUMNS, curve_figure, mean_ci, omega_figure
 
 DOMAIN_NAMES = ("gridworld", "pst", "helicopter")
 DEFAULT_METHODS = ("mar", "independent")
@@ -122,7 +122,7 @@ def check_run_config(cfg: Mapping[str, Any]) -> None:
 
 
 def make_env(cfg: Mapping[str, Any]) -> Any:
-    from sim_nodes import make_domain  # the runner is the one place that knows both sides
+    from marl_ros.sims import make_domain  # the runner is the one place that knows both sides
 
     return make_domain(cfg["domain"], **cfg["domain_params"])
 
@@ -200,7 +200,7 @@ def evaluate_greedy(
     numbers for the same Theta, whatever ran before. `policy` is an Agent, a Learner (with
     `features`) or a d x N Theta snapshot (with `features`, e.g. from a ROS run)."""
     if env is None:
-        from sim_nodes import make_domain
+        from marl_ros.sims import make_domain
 
         env = make_domain(domain, **(domain_params or {}))
     greedy = GreedyPolicy.of(policy, features, env.sub_action_sizes)
@@ -255,7 +255,7 @@ def run_seed(
     on_step: Callable[[int, Any], None] | None = None,
 ) -> SeedRun:
     """Train one agent for `cfg["steps"]` steps with run seed `seed` and evaluate it greedily at
-    every evaluation point. Training follows the seeding protocol of `marl_ros.agent` exactly
+    every evaluation point. Training follows the seeding protocol of `marl_ros.core.agent` exactly
     (what the ROS learner and sim nodes reproduce); evaluation does not affect it. `on_step`, if
     given, sees every training step as (step, StepResult), e.g. to record the states visited."""
     env = make_env(cfg)
@@ -348,9 +348,9 @@ def run_seed_group(
     on_step: Callable[[int, int, Any], None] | None = None,
 ) -> list[SeedRun]:
     """`run_seed` for each seed: as one seed batch for gtd and at least `MIN_BATCH_SEEDS` seeds
-    (`marl_ros.seed_batch.run_seeds`, the same numbers), else one after another.
+    (`marl_ros.experiments.seed_batch.run_seeds`, the same numbers), else one after another.
     `on_step(seed_index, step, StepResult)` sees every training step of every seed."""
-    from marl_ros.seed_batch import batchable, run_seeds
+    from marl_ros.experiments.seed_batch import batchable, run_seeds
 
     if batchable(cfg) and len(seeds) >= MIN_BATCH_SEEDS:
         return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
@@ -565,7 +565,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     file_config = None
     if args.config:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter, physics_field
+from marl_ros.sims.domain import Domain, Parameter, physics_field
 
 EMPTY, WALL, START, GOAL, PIT = 0, 1, 2, 3, 4
 STEP_REWARD = -0.001
@@ -30,7 +30,7 @@ DEFAULT_MAP = "6x9-Wall"
 
 def shipped_maps() -> tuple[str, ...]:
     """Names of the maps that come with the package (usable as `map=` values)."""
-    folder = resources.files("sim_nodes") / "maps"
+    folder = resources.files("marl_ros.sims") / "maps"
     return tuple(sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".txt")))
 
 
@@ -42,7 +42,7 @@ def load_map(map_name_or_path: str | os.PathLike[str]) -> np.ndarray:
 
 def _read_map_text(spec: str) -> tuple[str, str]:
     name = spec[:-4] if spec.endswith(".txt") else spec
-    shipped = resources.files("sim_nodes") / "maps" / f"{name}.txt"
+    shipped = resources.files("marl_ros.sims") / "maps" / f"{name}.txt"
     if os.sep not in spec and shipped.is_file():
         return shipped.read_text(), f"map '{name}'"
     path = Path(spec)

@@ -9,8 +9,8 @@ import textwrap
 
 import numpy as np
 
-from sim_nodes import DOMAIN_NAMES, make_domain
-from sim_nodes.helicopter import terminal_reason
+from marl_ros.sims import DOMAIN_NAMES, make_domain
+from marl_ros.sims.helicopter import terminal_reason
 
 INTRO = (
     "marl_ros learns with several simultaneous sub-actions: each domain below takes one index "
@@ -107,7 +107,7 @@ def run_demo(domains: list[str], episodes: int, seed: int, max_steps: int, out=p
         play(env, episodes, seed, max_steps, out)
     out("")
     out("In Python:")
-    out("    from sim_nodes import make_domain")
+    out("    from marl_ros.sims import make_domain")
     out("    env = make_domain('pst'); env.reset(seed=0); env.step([2, 2, 1])")
     out("The full ROS 2 run (simulator and learner nodes talking over DDS) comes with "
         "`marl-ros launch`.")
@@ -137,7 +137,7 @@ def add_parser(subparsers) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     if args.seed < 0:
-        from marl_ros.cli import UserError
+        from marl_ros.errors import UserError
 
         raise UserError(f"--seed must be a non-negative integer, got {args.seed}")
     run_demo(args.domain or list(DOMAIN_NAMES), args.episodes, args.seed, args.max_steps)

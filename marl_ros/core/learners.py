@@ -1,7 +1,7 @@
 """Linear multi-action learners with the relationship regularizer of the paper (Eq. 8-11).
 
 N sub-actions; sub-action i has `Q_i(s, a_i) = theta_i . phi_i(s, a_i)` with
-`phi_i(s, a_i) = phi(s) (x) e_{a_i}` (see `marl_ros.features`). `theta` is the paper's d x N
+`phi_i(s, a_i) = phi(s) (x) e_{a_i}` (see `marl_ros.core.features`). `theta` is the paper's d x N
 Theta (d = F * A, A the largest sub-action size); internally it is kept as an (F, A, N) array so
 that a TD step touches only the block of the chosen index. `omega` is the N x N relationship.
 Initially Theta = 0 and Omega = I/N.
@@ -37,7 +37,7 @@ index), so the random stream does not depend on the values of Q.
 
 Randomness: a learner's only randomness is its own generator, `learner_rng(seed)` =
 `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))` (stream 0 of the seed; see
-`marl_ros.agent` for the whole seeding protocol).
+`marl_ros.core.agent` for the whole seeding protocol).
 
 Numerical safety: inputs are checked to be finite; an update whose TD error is not finite is
 rejected (Theta and Omega are left unchanged and `n_rejected` counts it), so NaN never enters
@@ -56,8 +56,8 @@ import numpy as np
 import scipy.linalg
 from threadpoolctl import threadpool_limits
 
-from marl_ros import omega as om
-from marl_ros.params import ParamSpec, validate_all
+from marl_ros.core import omega as om
+from marl_ros.core.params import ParamSpec, validate_all
 
 ALGOS = ("gtd", "gq", "lspi", "lstdq")
 METHODS = ("mar", "independent", "plain")
@@ -864,7 +864,7 @@ class LSPI(Learner):
         return self.lambda2_eff == 0.0 or self.method == "independent"
 
     def objective(self, batch: Transitions) -> float:
-        """Eq. 8 (with the eps smoothing of `marl_ros.omega`) at the current Theta and Omega,
+        """Eq. 8 (with the eps smoothing of `marl_ros.core.omega`) at the current Theta and Omega,
         for the greedy policy of the current Theta."""
         batch = self.check_batch(batch)
         t = len(batch)

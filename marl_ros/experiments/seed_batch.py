@@ -11,7 +11,7 @@ Why it is the same computation:
   numpy operations as `GTD.update` to the whole stack (a stacked matmul gives each slice the
   same BLAS call as the 2-D product; element-wise operations are exact per element);
 - the random draws are made per seed, from the seed's own generators, in the order of the
-  per-seed protocol (`marl_ros.agent`): the next action before the update, then the first
+  per-seed protocol (`marl_ros.core.agent`): the next action before the update, then the first
   action of a new episode;
 - domains and features stay per seed (they are Python objects with their own generators);
 - evaluation (`evaluate_greedy_lanes`) runs one lane per seed through `evaluate_greedy`'s
@@ -31,17 +31,17 @@ from typing import Any
 import numpy as np
 from scipy.linalg.lapack import dsyev
 
-from marl_ros import omega as om
-from marl_ros.agent import evaluation_rng, evaluation_seed
-from marl_ros.experiment import SeedRun, build_agent, evaluation_points, make_env
-from marl_ros.features import Features
-from marl_ros.learners import (
+from marl_ros.core import omega as om
+from marl_ros.core.agent import evaluation_rng, evaluation_seed
+from marl_ros.core.features import Features
+from marl_ros.core.learners import (
     AUTO_EXPLICIT_LIMIT,
     GTD,
     LegalMasks,
     epsilon_greedy_arrays,
     greedy_values,
 )
+from marl_ros.experiments.experiment import SeedRun, build_agent, evaluation_points, make_env
 
 
 def batchable(cfg: Mapping[str, Any]) -> bool:
@@ -254,7 +254,8 @@ def evaluate_greedy_lanes(
     episodes: int,
     max_steps: int | None = None,
 ) -> list[tuple[float, float]]:
-    """`marl_ros.experiment.evaluate_greedy` of each Theta in `thetas` (S, d, N) on its own
+    """`marl_ros.experiments.experiment.evaluate_greedy` of each Theta in `thetas` (S, d, N) on
+    its own
     evaluation domain `envs[s]` for run seed `seeds[s]`, all lanes stepped together: per lane
     (mean return, mean length), the same numbers as one `evaluate_greedy` per seed."""
     thetas = np.asarray(thetas, dtype=float)

@@ -5,8 +5,9 @@ progress.
     marl-ros launch --domain pst --sims 2 --mode realtime --rate-hz 50 --steps 2000
     marl-ros launch --domain helicopter --episodes 5 --record run.mcap --out runs/heli
 
-Each sim runs `python -m sim_nodes.node DOMAIN --ros-args ...` (namespace `/sim<k>` when there
-are several, seed `seed + k`), the learner `python -m marl_ros.learner_node --ros-args ...`
+Each sim runs `python -m marl_ros.ros.sim_node DOMAIN --ros-args ...` (namespace `/sim<k>` when
+there
+are several, seed `seed + k`), the learner `python -m marl_ros.ros.learner_node --ros-args ...`
 serving them all, and with `--record` the MCAP recorder `python -m marl_ros.recording.recorder`
 on every topic of the run. The recorder starts first (until it subscribes), then the learner
 and the sims together: the sims hold their first observation until the learner and the recorder
@@ -36,7 +37,7 @@ from collections import deque
 from pathlib import Path
 from typing import IO, Any
 
-from marl_ros import procs
+from marl_ros.ros import procs
 
 DOMAINS = ("gridworld", "pst", "helicopter")
 STOP_TIMEOUT = 15.0
@@ -85,10 +86,10 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
     """The parameter file content (by fully qualified node name) and the sim namespaces."""
     import yaml
 
-    from marl_ros.cli import UserError
-    from marl_ros.experiment import default_config
-    from marl_ros.learners import ALGOS, METHODS, learner_params
-    from sim_nodes import DOMAINS as DOMAIN_CLASSES
+    from marl_ros.core.learners import ALGOS, METHODS, learner_params
+    from marl_ros.errors import UserError
+    from marl_ros.experiments.experiment import default_config
+    from marl_ros.sims import DOMAINS as DOMAIN_CLASSES
 
     if args.algo not in ALGOS:
         raise UserError(f"--algo must be one of {', '.join(ALGOS)}, got {args.algo!r}")
@@ -146,7 +147,7 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
 
 def run_topics(domain: str, namespaces: list[str]) -> list[str]:
     """Every topic of a run (for the recorder), resolved."""
-    from marl_ros import interface as ifc
+    from marl_ros.ros import interface as ifc
 
     names = []
     for spec in ifc.TOPICS:
@@ -170,7 +171,7 @@ class _Monitor:
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
 
-        from marl_ros import interface as ifc
+        from marl_ros.ros import interface as ifc
 
         self.rclpy, self.ifc = rclpy, ifc
         self.context = rclpy.Context()
@@ -226,7 +227,7 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 def launch_command(args: argparse.Namespace) -> int:
     import yaml
 
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     out = Path(args.out or f"runs/launch-{args.domain}-{time.strftime('%Y%m%d-%H%M%S')}")
     if args.params_file and not Path(args.params_file).is_file():
@@ -275,12 +276,12 @@ def launch_command(args: argparse.Namespace) -> int:
                 raise UserError(f"{err}; see {logs / 'recorder.log'}") from None
         # The sims hold their first observation until the learner (and the recorder) listen,
         # the learner holds until this process (and the recorder) listen to its episodes.
-        learner = start("learner", procs.python_cmd("marl_ros.learner_node", "--ros-args",
+        learner = start("learner", procs.python_cmd("marl_ros.ros.learner_node", "--ros-args",
                                                     *param_args))
         for k, ns in enumerate(namespaces):
             remap = ["-r", f"__ns:={ns}"] if ns else []
             start(f"sim{k}" if ns else "sim", procs.python_cmd(
-                "sim_nodes.node", args.domain, "--ros-args", *remap, *param_args))
+                "marl_ros.ros.sim_node", args.domain, "--ros-args", *remap, *param_args))
         if not args.quiet:
             from tqdm import tqdm
 

@@ -9,7 +9,8 @@ Runs Fig. 1(a) GridWorld/LSPI, 1(b) PST/GTD, 1(c) helicopter/GTD (every method o
 the same seeds), records the helicopter positions visited in 1(c)'s training (Fig. 2), the sum of
 |Omega| over learning in all three (Fig. 3), and a lambda2 x step-size sensitivity sweep. Every
 hyper-parameter comes from `marl_ros/configs/paper.yaml` (or `--config FILE`). Each run is one
-`marl_ros.experiment.run_seed` (its training, seeding and greedy evaluation protocol); the runs
+`marl_ros.experiments.experiment.run_seed` (its training, seeding and greedy evaluation
+protocol); the runs
 are spread over `--jobs` processes, longest first, or over a Ray cluster with `--ray-address`.
 
 Writes to `--out`: per figure the CSV behind it and a PNG (mean with a 95 % confidence band),
@@ -38,8 +39,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from marl_ros import stats
-from marl_ros.experiment import (
+from marl_ros.core.learners import METHODS
+from marl_ros.experiments import stats
+from marl_ros.experiments.experiment import (
     BATCH_SEEDS,
     DOMAIN_NAMES,
     MIN_BATCH_SEEDS,
@@ -50,9 +52,8 @@ from marl_ros.experiment import (
     package_versions,
     run_seed_group,
 )
-from marl_ros.learners import METHODS
-from marl_ros.plots import METHOD_LABELS, plot_band, pyplot, read_curves, save_figure
-from marl_ros.seed_batch import batchable
+from marl_ros.experiments.plots import METHOD_LABELS, plot_band, pyplot, read_curves, save_figure
+from marl_ros.experiments.seed_batch import batchable
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
 PARTS = (*FIGURES, "fig2", "fig3", "sweep")
@@ -102,7 +103,8 @@ def load_paper(path: str | Path | None = None, quick: bool = False) -> dict[str,
 
 def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
                   **changes: Any) -> dict[str, Any]:
-    """The flat run configuration (`marl_ros.experiment.run_seed`'s) of figure `fig`, taken
+    """The flat run configuration (`marl_ros.experiments.experiment.run_seed`'s) of figure
+    `fig`, taken
     from paper.yaml alone; `changes` may replace `run` or `hyper` entries (the sweep's)."""
     spec = paper["figures"][fig]
     if spec.get("domain") not in DOMAIN_NAMES:
@@ -133,7 +135,8 @@ def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
 @dataclass(frozen=True)
 class Task:
     """Training runs of one method and configuration for some seeds: `group` is a figure name or
-    a sweep cell id. The seeds of a `gtd` task run as one seed batch (`marl_ros.seed_batch`,
+    a sweep cell id. The seeds of a `gtd` task run as one seed batch
+    (`marl_ros.experiments.seed_batch`,
     the same numbers as one run per seed); other learners run one seed after another."""
 
     group: str
@@ -278,7 +281,7 @@ def execute(
 
 def _execute_ray(order: Sequence[Task], address: str,
                  done: Callable[[Task, dict[str, Any]], None]) -> None:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     try:
         import ray
@@ -617,7 +620,7 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
         f"for {run_info['runs']} training runs on {run_info['backend']}; host: "
         f"{run_info['host']}"
         + (f"; gtd seeds run {run_info['batch_seeds']} at a time as one seed batch "
-           "(`marl_ros.seed_batch`, the same numbers as one seed at a time)"
+           "(`marl_ros.experiments.seed_batch`, the same numbers as one seed at a time)"
            if run_info.get("batch_seeds", 1) > 1 else "")
         + (f"; the figures' training, one task after another, would take {train_s / 60:.1f} "
            "min (sum of the tasks' wall times)" if train_s else "") + ".", "",
@@ -891,7 +894,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     if args.jobs < 1:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")

@@ -6,7 +6,7 @@ line (a plain venv with the ROS 2 wheels).
     marl-ros topic echo omega                # the latest Omega (transient local) as a matrix
     marl-ros topic hz /sim1/observation --duration 5
 
-Topics of the contract (`marl_ros.interface`) are subscribed with their own QoS; other topics
+Topics of the contract (`marl_ros.ros.interface`) are subscribed with their own QoS; other topics
 with a QoS compatible with what their publishers offer. Float64MultiArray messages in the record
 layout are shown field by field with their element names; other messages as YAML-like text.
 """
@@ -111,7 +111,7 @@ def _resolve(topic: str) -> str:
 
 
 def _message_class(type_name: str) -> type:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     try:
         package, kind, name = type_name.split("/")
@@ -126,7 +126,7 @@ def _qos_for(graph: _Graph, topic: str) -> Any:
     publisher offers it (what `ros2 topic echo` does)."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from marl_ros import interface
+    from marl_ros.ros import interface
 
     spec = interface.topic_spec(topic)
     if spec is not None:
@@ -144,7 +144,7 @@ def _qos_for(graph: _Graph, topic: str) -> Any:
 
 
 def _find(graph: _Graph, topic: str, timeout: float) -> tuple[str, type]:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     name = _resolve(topic)
     types = graph.wait_for_topic(name, timeout)
@@ -185,8 +185,8 @@ def list_command(args: argparse.Namespace) -> int:
 
 
 def echo_command(args: argparse.Namespace) -> int:
-    from marl_ros import interface
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
+    from marl_ros.ros import interface
 
     limit = 1 if args.once else args.count
     if limit is not None and limit < 1:
@@ -240,7 +240,7 @@ def _plain(msg: Any, indent: str = "") -> str:
 
 
 def hz_command(args: argparse.Namespace) -> int:
-    from marl_ros.cli import UserError
+    from marl_ros.errors import UserError
 
     if args.window < 2:
         raise UserError(f"--window must be >= 2, got {args.window}")

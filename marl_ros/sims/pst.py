@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter, Substitution, physics_field
+from marl_ros.sims.domain import Domain, Parameter, Substitution, physics_field
 
 BASE, REFUEL, COMMS, SURVEIL = 0, 1, 2, 3
 RETREAT, LOITER, ADVANCE = 0, 1, 2

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from sim_nodes.domain import Domain, Parameter, physics_field
+from marl_ros.sims.domain import Domain, Parameter, physics_field
 
 DT = 0.01
 SUBSTEPS = 10

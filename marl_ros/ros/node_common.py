@@ -2,7 +2,7 @@
 refusal naming the parameter and its range), the executor, and `run_node`, the body of every
 executable's `main()` (init, spin, clean shutdown on SIGINT/SIGTERM, exit status).
 
-Parameters are described by `marl_ros.params.ParamSpec` (type, default, range, meaning), as the
+Parameters are described by `marl_ros.core.params.ParamSpec` (type, default, range, meaning), as the
 domains and the learners describe theirs; `NodeParam` is that for the nodes' own knobs.
 """
 
@@ -19,7 +19,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 
-from marl_ros.params import ParamSpec
+from marl_ros.core.params import ParamSpec
 
 _INT64_MAX = 2**63 - 1
 

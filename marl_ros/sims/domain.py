@@ -23,7 +23,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from marl_ros.params import ParamSpec, validate_all
+from marl_ros.core.params import ParamSpec, validate_all
 
 DEFAULT_SEED = 0
 

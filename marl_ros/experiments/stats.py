@@ -12,7 +12,7 @@ Definitions (used by `marl-ros reproduce` and stated in its results.md):
   returns. Undefined (None) when the curve does not improve (R_end <= R_0);
 - speed-up of A over B: steps_B / steps_A (> 1: A gets there sooner).
 
-Confidence intervals of means are Student-t (`marl_ros.plots.mean_ci`).
+Confidence intervals of means are Student-t (`marl_ros.experiments.plots.mean_ci`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from marl_ros.plots import mean_ci
+from marl_ros.experiments.plots import mean_ci
 
 __all__ = [
     "mean_ci", "steps_to_fraction", "steps_to_level", "paired_tests", "speedup_bootstrap",

@@ -20,7 +20,7 @@ run). For run seed `seed`:
 - training domain: the first episode calls `env.reset(seed=seed)`, every later episode
   `env.reset()`, continuing the domain's generator;
 - learner: `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))`, stream 0 of the seed
-  (`marl_ros.learners.learner_rng`); all of training's randomness (exploration, tie-breaks) is
+  (`marl_ros.core.learners.learner_rng`); all of training's randomness (exploration, tie-breaks) is
   drawn from it, inside `begin_episode` / `step` only;
 - evaluation (runner only): a separate copy of the domain reset with `evaluation_seed(seed)` =
   the first 32-bit word of `SeedSequence(seed, spawn_key=(1,))` at the start of every
@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from marl_ros.features import Features, make_features
-from marl_ros.learners import Learner, Transitions, make_learner
+from marl_ros.core.features import Features, make_features
+from marl_ros.core.learners import Learner, Transitions, make_learner
 
 CHECKPOINT_FORMAT = "marl_ros.agent/1"
 EVAL_DOMAIN_STREAM = 1

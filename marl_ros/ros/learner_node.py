@@ -1,9 +1,10 @@
-"""The learner node: a thin adapter between the topics of `marl_ros.interface` and an `Agent`
-(`marl_ros.agent`), running any learner of `marl_ros.learners` (default: relationship-regularized
+"""The learner node: a thin adapter between the topics of `marl_ros.ros.interface` and an `Agent`
+(`marl_ros.core.agent`), running any learner of `marl_ros.core.learners` (default:
+relationship-regularized
 `gtd`, method `mar`).
 
     ros2 run marl_ros learner --ros-args -p algo:=gtd -p alpha:=0.1 -p checkpoint:=run.npz
-    python -m marl_ros.learner_node --ros-args -p sims:="['/sim0', '/sim1']"
+    python -m marl_ros.ros.learner_node --ros-args -p sims:="['/sim0', '/sim1']"
 
 It learns the number of sub-actions, their sizes and the state length from the first
 observation, so it drives any simulator that speaks the topics (msg_docs/). The features and the
@@ -16,7 +17,7 @@ Streams: `sims` lists the namespaces of the sims it serves ('' = its own namespa
 and all of them share one learner: experience is pooled into one Theta and one Omega. With one
 lockstep sim the sequence of calls is exactly the in-process runner's (`Agent.begin_episode` on
 the first observation of an episode, `Agent.step` on each next one), so Theta, Omega and the
-returns are bit-identical to `marl_ros.experiment.run_seed` with the same seeds.
+returns are bit-identical to `marl_ros.experiments.experiment.run_seed` with the same seeds.
 
 Which observation is acted on (per stream, lockstep): the next step of the current episode, the
 first step of a new episode, any step of a sim session it has not seen yet (a restarted sim, or
@@ -47,12 +48,12 @@ import numpy as np
 import rclpy
 from rclpy.duration import Duration
 
-from marl_ros import interface as ifc
-from marl_ros.agent import Agent, make_agent
-from marl_ros.features import FEATURE_NAMES, Features, domain_features
-from marl_ros.learners import ALGOS, learner_params
-from marl_ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
-from marl_ros.procs import wait_for
+from marl_ros.core.agent import Agent, make_agent
+from marl_ros.core.features import FEATURE_NAMES, Features, domain_features
+from marl_ros.core.learners import ALGOS, learner_params
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+from marl_ros.ros.procs import wait_for
 
 FALLBACK_GAMMA = 0.9
 MAX_SESSIONS_PER_STREAM = 4

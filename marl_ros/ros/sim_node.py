@@ -1,0 +1,339 @@
+"""The simulator node: one `SimNode` for every domain, a thin adapter between the topics of
+`marl_ros.ros.interface` and a domain of `marl_ros.sims` (which knows nothing of ROS).
+
+    ros2 run marl_ros gridworld_sim --ros-args -p seed:=3 -p noise:=0.2 -r __ns:=/sim1
+    python -m marl_ros.ros.sim_node pst --ros-args -p mode:=realtime -p rate_hz:=20.0
+
+Stepping:
+
+- `lockstep` (default): the sim steps only when the command for its current (session, episode,
+  step) arrives, so a run is exactly the in-process loop. Without an answer for
+  `resend_timeout` seconds (or when a new subscriber appears) it re-sends its current
+  observation; nothing depends on which node starts first.
+- `wait_for_subscribers` (default 0) holds the first observation until that many subscribers
+  are matched (a learner and a recorder: the recording then starts with the run).
+- `realtime`: a timer steps the domain at `rate_hz` with the newest command it has received
+  (held until a newer one comes); until the first command arrives it only re-publishes the
+  first observation. Every tick publishes exactly one observation: the tick after an episode
+  ended resets the domain (no step) and publishes the new episode's first observation.
+
+Seeding as the in-process runner (`marl_ros.core.agent`): the first episode calls
+`reset(seed=seed)`, later ones `reset()`. When an episode ends (terminal, or truncated at the
+domain's cap) the sim publishes the final observation, resets and publishes the new episode's
+first observation (in lockstep at once, in realtime at the next tick).
+
+Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
+or unknown step ids) are counted, logged once per kind and never applied. An index that is in
+range but illegal in the current state is replaced by the domain's documented rule (PST: LOITER
+if legal, else RETREAT), flagged in the observation's `substituted` field and counted.
+"""
+
+from __future__ import annotations
+
+import secrets
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from rclpy.duration import Duration
+
+from marl_ros.ros import interface as ifc
+from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+from marl_ros.sims import DOMAINS, make_domain
+
+SIM_PARAMS = (
+    NodeParam("seed", int, 0, "run seed: the first episode calls reset(seed=seed)", 0,
+              2**32 - 1),
+    NodeParam("mode", str, "lockstep", "lockstep: step when the command arrives; realtime: "
+              "step on a timer at rate_hz holding the last command",
+              choices=("lockstep", "realtime")),
+    NodeParam("rate_hz", float, 10.0, "steps per second in realtime mode", 0.0, 1000.0,
+              low_open=True),
+    NodeParam("resend_timeout", float, 0.5, "seconds without an answer before the current "
+              "observation is sent again (lockstep)", 0.0, 60.0, low_open=True),
+    NodeParam("wait_for_subscribers", int, 0, "hold the first observation until the "
+              "observation topic has this many subscribers (e.g. 2: learner and recorder)", 0,
+              1000),
+)
+
+
+class SimNode(ManagedNode):
+    """Publishes one observation per step of a domain and steps on commands."""
+
+    def __init__(self, domain_name: str, **kwargs: Any) -> None:
+        if domain_name not in DOMAINS:
+            raise ValueError(f"unknown domain {domain_name!r}; valid: {', '.join(DOMAINS)}")
+        super().__init__(f"{domain_name}_sim", **kwargs)
+        cls = DOMAINS[domain_name]
+        domain_params = declare(self, cls.PARAMETERS)
+        p = declare(self, SIM_PARAMS)
+        try:
+            self.env = make_domain(domain_name, **domain_params)
+        except ValueError as err:
+            raise ParameterError(str(err)) from None
+        self.seed: int = p["seed"]
+        self.mode: str = p["mode"]
+        self.rate_hz: float = p["rate_hz"]
+        self.resend_timeout: float = p["resend_timeout"]
+        self.wait_for_subscribers: int = p["wait_for_subscribers"]
+        self._holding = self.wait_for_subscribers > 0
+        self._first_sent = False
+        env = self.env
+        self.names = tuple(env.sub_action_names)
+        self.sizes = tuple(env.sub_action_sizes)
+        self.spec = ifc.ObservationSpec(tuple(env.state_labels), self.names, self.sizes,
+                                        tuple(tuple(c) for c in env.sub_action_choices))
+        self.encoder = ifc.ObservationEncoder(self.spec)
+        self.decoder = ifc.CommandDecoder(self.names, self.sizes)
+        # Differs on every start, so a learner tells a restarted sim from a stale message.
+        self.session = secrets.randbits(48)
+        self.rejections = ifc.Rejections()
+        self.substitutions = 0
+        self.helicopter = domain_name == "helicopter"
+
+        self.obs_pub = self.create_publisher(ifc.Float64MultiArray, ifc.OBSERVATION,
+                                             ifc.STEP_QOS)
+        self.info_pub = self.create_publisher(ifc.String, ifc.SIM_INFO, ifc.LATCHED_QOS)
+        if self.helicopter:
+            self.pose_pub = self.create_publisher(ifc.PoseStamped, ifc.POSE, ifc.STREAM_QOS)
+            self.controls_pub = self.create_publisher(ifc.Float64MultiArray, ifc.CONTROLS,
+                                                      ifc.STREAM_QOS)
+            self.wrench_pub = self.create_publisher(ifc.WrenchStamped, ifc.CONTROLS_WRENCH,
+                                                    ifc.STREAM_QOS)
+        # raw: commands arrive serialized and are decoded by the contract's fast path
+        self.cmd_sub = self.create_subscription(ifc.Float64MultiArray, ifc.COMMAND,
+                                                self._on_command, ifc.STEP_QOS, raw=True)
+        self.info_pub.publish(ifc.encode_sim_info(self._info()))
+
+        self.episode = 0
+        self.step = 0
+        self.steps_total = 0
+        self._last_applied: tuple[int, int] | None = None
+        self._held: list[int] | None = None
+        self._held_key: tuple[int, int] | None = None
+        self._reset_due = False
+        self._current: bytes | None = None  # the current observation, serialized
+        self._published_at = 0.0
+        self._subscribers = 0
+        self._begin_episode(self.env.reset(seed=self.seed))
+        if self.mode == "lockstep":
+            self.create_timer(min(0.05, self.resend_timeout / 2), self._check_resend)
+        else:
+            self.create_timer(1.0 / self.rate_hz, self._tick)
+        self.get_logger().info(
+            f"{domain_name} sim, {self.mode}"
+            f"{f' at {self.rate_hz:g} Hz' if self.mode == 'realtime' else ''}, seed "
+            f"{self.seed}, session {self.session}: {self.spec.describe()}; parameters "
+            f"{env.params}")
+
+    def _info(self) -> dict[str, Any]:
+        env = self.env
+        info = {
+            "domain": env.name, "session": self.session, "params": env.params,
+            "gamma": env.gamma, "episode_cap": env.episode_cap,
+            "state_labels": list(env.state_labels),
+            "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
+            "sub_action_choices": [list(c) for c in env.sub_action_choices],
+            "mode": self.mode, "rate_hz": self.rate_hz, "seed": self.seed,
+            "resend_timeout": self.resend_timeout,
+        }
+        for key in ("rows", "cols", "n_uavs"):
+            if hasattr(env, key):
+                info[key] = int(getattr(env, key))
+        if self.helicopter:
+            info["control_names"] = list(env.control_names)
+            info["levels"] = [list(lv) for lv in env.levels]
+        return info
+
+    # ----- publishing ---------------------------------------------------------------------
+
+    def _publish(self, state: np.ndarray, rewards: np.ndarray | None, terminal: bool,
+                 truncated: bool, substituted: list[int]) -> None:
+        msg = self.encoder.serialize(self.session, self.episode, self.step, terminal,
+                                     truncated, state, rewards, self.env.valid_mask(),
+                                     substituted)
+        self._current = msg
+        self._published_at = time.monotonic()
+        if not self._holding:
+            self.obs_pub.publish(msg)
+
+    def _begin_episode(self, state: np.ndarray) -> None:
+        self.step = 0
+        self._publish(state, None, False, False, [])
+        if self.helicopter:
+            self._publish_pose()
+
+    def _publish_pose(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.pose_pub.publish(ifc.encode_pose(self.env.world_position, self.env.quaternion,
+                                              stamp))
+
+    def _advance(self, actions: list[int]) -> None:
+        """One domain step with `actions`, its observation, and the next episode if it
+        ended."""
+        answered = (self.episode, self.step)
+        result = self.env.step(actions)
+        self.step += 1
+        self.steps_total += 1
+        self._last_applied = answered
+        substituted = [s.sub_action for s in result.substituted]
+        if substituted:
+            self.substitutions += 1
+            if self.substitutions == 1:
+                what = ", ".join(f"{s.name} {s.requested} -> {s.applied}"
+                                 for s in result.substituted)
+                self.get_logger().warning(
+                    f"illegal index replaced by the domain's rule ({what}); flagged in the "
+                    "observation's 'substituted' field, further ones are only counted")
+        self._publish(result.state, result.rewards, result.terminal, result.truncated,
+                      substituted)
+        if self.helicopter:
+            stamp = self.get_clock().now().to_msg()
+            controls = self.env.controls
+            self.controls_pub.publish(ifc.encode_controls(self.session, *answered, controls))
+            self.wrench_pub.publish(ifc.encode_controls_wrench(controls, stamp))
+            self._publish_pose()
+        if result.terminal or result.truncated:
+            self.episode += 1
+            if self.mode == "lockstep":
+                self._begin_episode(self.env.reset())
+            else:  # realtime: the next tick resets, so every tick publishes one observation
+                self._reset_due = True
+
+    # ----- commands -----------------------------------------------------------------------
+
+    def _reject(self, kind: str, reason: str, warn: bool = True) -> None:
+        if self.rejections.add(kind):
+            log = self.get_logger().warning if warn else self.get_logger().info
+            log(f"rejected command ({kind}): {reason}; further '{kind}' rejections are only "
+                "counted")
+
+    def _on_command(self, msg: bytes) -> None:
+        if self._holding:  # a command for the held first observation (see _release)
+            self.rejections.add("early")
+            return
+        try:
+            cmd = self.decoder.decode(msg)
+        except ifc.MalformedMessage as err:
+            self._reject(err.kind, err.reason)
+            return
+        if cmd.session != self.session:
+            self._reject("session", f"command for session {cmd.session}, this sim is session "
+                                    f"{self.session} (a stale command from before a restart, "
+                                    "or meant for another sim)")
+            return
+        ids = (cmd.episode, cmd.step)
+        if self.mode == "lockstep":
+            if ids == (self.episode, self.step):
+                self._advance(cmd.actions)
+            elif ids == self._last_applied:
+                self.rejections.add("duplicate")  # our re-send crossed the answer: harmless
+            else:
+                self._reject_ids(ids)
+            return
+        # realtime: hold the newest command answering this episode
+        if cmd.episode == self.episode and cmd.step <= self.step and (
+            self._held_key is None or ids >= self._held_key
+        ):
+            self._held = cmd.actions
+            self._held_key = ids
+        elif ids < (self.episode, self.step):
+            self._reject("late", f"command for episode {cmd.episode} step {cmd.step} arrived "
+                                 "after a newer one or after its episode ended", warn=False)
+        else:
+            self._reject_ids(ids)
+
+    def _reject_ids(self, ids: tuple[int, int]) -> None:
+        current = (self.episode, self.step)
+        kind = "stale" if ids < current else "unknown-step"
+        self._reject(kind, f"command for episode {ids[0]} step {ids[1]}, the sim is at "
+                           f"episode {current[0]} step {current[1]}")
+
+    # ----- timers -------------------------------------------------------------------------
+
+    def _release(self) -> bool:
+        """False while the start is held for `wait_for_subscribers`: until that many
+        subscribers are matched, then until they have acknowledged the first observation (a
+        subscriber may be matched here before it knows this publisher; the acknowledgement
+        proves it receives). Commands that arrive meanwhile are dropped; the observation is
+        sent again at the release, and the learner answers it again."""
+        if not self._holding:
+            return True
+        if not self._first_sent:
+            if self.obs_pub.get_subscription_count() < self.wait_for_subscribers:
+                return False
+            self._first_sent = True
+            self.obs_pub.publish(self._current)
+        if not self.obs_pub.wait_for_all_acked(Duration(seconds=0)):
+            return False
+        self._holding = False
+        self.get_logger().info(f"{self.wait_for_subscribers} subscribers receive: starting")
+        self._published_at = time.monotonic()
+        self.obs_pub.publish(self._current)
+        return True
+
+    def _check_resend(self) -> None:
+        if not self._release():
+            return
+        subscribers = self.obs_pub.get_subscription_count()
+        new_subscriber = subscribers > self._subscribers
+        self._subscribers = subscribers
+        if self._current is not None and (
+            new_subscriber or time.monotonic() - self._published_at >= self.resend_timeout
+        ):
+            self._published_at = time.monotonic()
+            self.obs_pub.publish(self._current)
+
+    def _tick(self) -> None:
+        if not self._release():
+            return
+        if self._reset_due:
+            self._reset_due = False
+            self._begin_episode(self.env.reset())
+            return
+        if self._held is None:  # nobody has commanded yet: show the first observation
+            if self._current is not None:
+                self.obs_pub.publish(self._current)
+            return
+        self._advance(self._held)
+
+    def finish(self) -> None:
+        counts = self.rejections.summary()
+        self.get_logger().info(
+            f"stopped after {self.steps_total} steps in episode {self.episode}; rejected "
+            f"commands: {counts}; substituted illegal indices: {self.substitutions}")
+
+
+def main(domain: str, args: list[str] | None = None) -> int:
+    """Run the sim node of `domain` (ROS arguments from `args` or sys.argv)."""
+    return run_node(lambda: SimNode(domain), args, prog=f"{domain}_sim")
+
+
+def main_gridworld() -> int:
+    return main("gridworld")
+
+
+def main_pst() -> int:
+    return main("pst")
+
+
+def main_helicopter() -> int:
+    return main("helicopter")
+
+
+def main_cli() -> int:
+    """`python -m marl_ros.ros.sim_node DOMAIN [--ros-args ...]`: the domain from the command
+    line."""
+    from marl_ros.ros.node_common import non_ros_args
+
+    rest = non_ros_args()
+    if len(rest) != 1 or rest[0] not in DOMAINS:
+        print(f"usage: python -m marl_ros.ros.sim_node {{{','.join(DOMAINS)}}} [--ros-args ...]",
+              file=sys.stderr)
+        return 2
+    return main(rest[0])
+
+
+if __name__ == "__main__":
+    sys.exit(main_cli())
