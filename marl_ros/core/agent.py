@@ -91,10 +91,6 @@ class Agent:
     def in_episode(self) -> bool:
         return self._actions is not None
 
-    @property
-    def pending_action(self) -> np.ndarray | None:
-        return None if self._actions is None else self._actions.copy()
-
     def begin_episode(self, state: Any, masks: Any = None) -> np.ndarray:
         """Start an episode in `state` (legal indices `masks`, e.g. `env.valid_mask()`) and
         return the first composite action. An unfinished episode is dropped without learning."""
@@ -160,16 +156,6 @@ class Agent:
                 f"state must be {self.features.state_dim} finite numbers, got {s!r}"
             )
         return self.features(s)
-
-    def greedy_action(
-        self, state: Any, masks: Any = None, rng: np.random.Generator | None = None
-    ) -> np.ndarray:
-        """The greedy composite action in `state` with ties broken by `rng` (never the learner's
-        generator: evaluation must not consume training randomness)."""
-        rng = rng if rng is not None else np.random.default_rng(0)
-        return self.learner.act(
-            self._phi_of(state), self.learner.legal_array(masks), greedy=True, rng=rng
-        )
 
     # ----- offline ----------------------------------------------------------------------------
 

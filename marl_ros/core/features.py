@@ -66,17 +66,6 @@ class Features:
         """What `make_features(**spec)` needs to rebuild these features (JSON-serializable)."""
         return {"name": self.name, **self.params}
 
-    def check_state(self, state: Any) -> np.ndarray:
-        s = np.asarray(state, dtype=float)
-        if s.shape != (self.state_dim,):
-            raise ValueError(
-                f"{self.name} features expect a state vector of length {self.state_dim}, "
-                f"got shape {s.shape}"
-            )
-        if not np.all(np.isfinite(s)):
-            raise ValueError(f"{self.name} features: the state has NaN or infinite entries")
-        return s
-
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
         return f"{type(self).__name__}({args}) [n_features={self.n_features}]"

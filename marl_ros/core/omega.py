@@ -166,13 +166,6 @@ def omega_from_theta(
     return relationship(theta, eps, floor).omega
 
 
-def omega_inverse(omega: np.ndarray, floor: float = DEFAULT_FLOOR) -> np.ndarray:
-    """Omega^-1 of a given symmetric PSD Omega, its eigenvalues floored at `floor` first."""
-    omega = np.asarray(omega, dtype=float)
-    s, v = np.linalg.eigh(_symmetric(omega))
-    return _symmetric((v / np.maximum(s, floor)) @ v.T)
-
-
 def regularizer_objective(
     theta: np.ndarray, rel: Relationship, lambda1: float, lambda2: float, eps: float = DEFAULT_EPS
 ) -> float:

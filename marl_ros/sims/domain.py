@@ -108,10 +108,6 @@ class Domain:
     # ----- parameters -------------------------------------------------------------------------
 
     @classmethod
-    def parameter_names(cls) -> tuple[str, ...]:
-        return tuple(p.name for p in cls.PARAMETERS)
-
-    @classmethod
     def validate_params(cls, params: Mapping[str, Any]) -> dict[str, Any]:
         """All parameters with defaults filled in, each validated; unknown names are refused
         with the list of valid ones."""

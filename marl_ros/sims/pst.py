@@ -18,7 +18,6 @@ FULL_FUEL = 10
 SURVEIL_REWARD = 20.0
 CRASH_REWARD = -50.0
 FUEL_BURN_REWARD = -1.0
-LOCATION_NAMES = ("BASE", "REFUEL", "COMMS", "SURVEIL")
 MAX_UAVS = 16
 
 
@@ -190,11 +189,3 @@ class PST(Domain):
         self._loc, self._fuel, self._act, self._sens = new_loc, new_fuel, new_act, new_sens
         return self._vector(), rewards, terminal, float(reward), tuple(substituted)
 
-    def describe_state(self) -> str:
-        """The current state in words, e.g. for a demo: one line per UAV."""
-        return "; ".join(
-            f"{self.sub_action_names[i]} at {LOCATION_NAMES[self._loc[i]]}, fuel {self._fuel[i]}"
-            f", actuator {'ok' if self._act[i] else 'FAILED'}"
-            f", sensor {'ok' if self._sens[i] else 'FAILED'}"
-            for i in range(self.n_uavs)
-        )
