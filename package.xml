@@ -23,6 +23,8 @@
   <exec_depend>python3-tqdm</exec_depend>
   <!-- mcap and mcap-ros2-support (with zstandard and lz4) and threadpoolctl have no rosdep
        key in rosdistro; they are installed from PyPI by requirements.txt (`make venv`). -->
+  <!-- Optional, for the Gymnasium and PettingZoo adapters (marl_ros.gym, `pip install
+       'marl_ros[gym]'`): gymnasium and pettingzoo, from PyPI (requirements.txt pins them). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

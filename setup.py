@@ -25,7 +25,8 @@ setup(
     description="Multi-action RL with learned sub-action relationships, as a ROS 2 service.",
     license="Apache-2.0",
     python_requires=">=3.10",
-    extras_require={"ray": ["ray[default]"]},
+    extras_require={"ray": ["ray[default]"],
+                    "gym": ["gymnasium>=1.0,<2", "pettingzoo>=1.24,<2"]},
     entry_points={
         "console_scripts": [
             "marl-ros = marl_ros.cli:main",
