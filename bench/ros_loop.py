@@ -40,7 +40,7 @@ def _messages(domain: str) -> tuple[bytes, bytes, int, int]:
     them, and the byte offsets of their step id (where the ping-pong keeps its sequence)."""
     import numpy as np
 
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
     from marl_ros.sims import make_domain
 
     env = make_domain(domain)
@@ -64,7 +64,7 @@ def _run_role(role: str, domain: str, trips: int, warmup: int, variant: str) -> 
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
 
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
     from marl_ros.ros.node_common import make_executor, spin_until
 
     rclpy.init()
@@ -165,7 +165,7 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
 
     total = warmup + steps
     samples: list[tuple[float, float]] = []

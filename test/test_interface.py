@@ -12,11 +12,12 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, render, topics
+from marl_ros.ros.records import MalformedMessage
 from marl_ros.sims import make_domain
 
-GRID = ifc.ObservationSpec(("row", "col"), ("vertical", "horizontal"), (3, 3),
-                           (("up", "stay", "down"), ("left", "stay", "right")))
+GRID = messages.ObservationSpec(("row", "col"), ("vertical", "horizontal"), (3, 3),
+                                (("up", "stay", "down"), ("left", "stay", "right")))
 ALL_LEGAL = [np.ones(3, bool), np.ones(3, bool)]
 
 
@@ -39,12 +40,12 @@ def raw_msg(labels_sizes: list[tuple[str, int, int]], data: list[float],
 
 
 def grid_layout() -> list[tuple[str, int, int]]:
-    msg = ifc.ObservationEncoder(GRID).encode(**grid_obs())
+    msg = messages.ObservationEncoder(GRID).encode(**grid_obs())
     return [(d.label, d.size, d.stride) for d in msg.layout.dim]
 
 
 def grid_data() -> list[float]:
-    msg = ifc.ObservationEncoder(GRID).encode(**grid_obs())
+    msg = messages.ObservationEncoder(GRID).encode(**grid_obs())
     return list(msg.data)
 
 
@@ -52,12 +53,12 @@ def grid_data() -> list[float]:
 
 
 def test_observation_round_trip_as_message_and_as_serialized_bytes():
-    enc = ifc.ObservationEncoder(GRID)
+    enc = messages.ObservationEncoder(GRID)
     msg = enc.encode(**grid_obs())
     raw = enc.serialize(**grid_obs())
     assert raw == serialize_message(msg)  # the fast path writes exactly what rclpy would
     for form in (msg, raw, raw):  # the second raw decode takes the cached-prefix path
-        obs = ifc.decode_observation(form, GRID)
+        obs = messages.decode_observation(form, GRID)
         assert obs.key == (77, 2, 5) and not obs.terminal and not obs.truncated
         assert obs.state.tolist() == [5.0, 1.0]
         assert obs.rewards.tolist() == [-0.0005, -0.0005]
@@ -69,23 +70,23 @@ def test_observation_round_trip_as_message_and_as_serialized_bytes():
 
 
 def test_observation_layout_labels_describe_every_field():
-    msg = ifc.ObservationEncoder(GRID).encode(**grid_obs())
+    msg = messages.ObservationEncoder(GRID).encode(**grid_obs())
     labels = [d.label for d in msg.layout.dim]
     assert labels == ["header[session,episode,step,terminal,truncated]", "state[row,col]",
                       "reward[vertical,horizontal]", "substituted[vertical,horizontal]",
                       "mask.vertical[up,stay,down]", "mask.horizontal[left,stay,right]"]
     assert all(d.stride == d.size for d in msg.layout.dim)
     assert sum(d.size for d in msg.layout.dim) == len(msg.data)
-    text = ifc.describe_multiarray(msg)
+    text = render.describe_multiarray(msg)
     assert "header: session=77  episode=2  step=5  terminal=0  truncated=0" in text
     assert "state: row=5  col=1" in text
     assert "mask.horizontal: left=legal  stay=legal  right=legal" in text
 
 
 def test_repeated_mask_patterns_decode_to_the_same_read_only_arrays():
-    enc = ifc.ObservationEncoder(GRID)
-    a = ifc.decode_observation(enc.serialize(**grid_obs(step=1)), GRID)
-    b = ifc.decode_observation(enc.serialize(**grid_obs(step=2)), GRID)
+    enc = messages.ObservationEncoder(GRID)
+    a = messages.decode_observation(enc.serialize(**grid_obs(step=1)), GRID)
+    b = messages.decode_observation(enc.serialize(**grid_obs(step=2)), GRID)
     assert all(x is y for x, y in zip(a.masks, b.masks, strict=True))
     assert not a.masks[0].flags.writeable
 
@@ -94,15 +95,15 @@ def test_every_domain_observation_round_trips():
     for name, params in (("gridworld", {}), ("pst", {"n_uavs": 4}),
                          ("helicopter", {"heading": True})):
         env = make_domain(name, **params)
-        spec = ifc.ObservationSpec(tuple(env.state_labels), tuple(env.sub_action_names),
-                                   tuple(env.sub_action_sizes),
-                                   tuple(tuple(c) for c in env.sub_action_choices))
-        enc = ifc.ObservationEncoder(spec)
+        spec = messages.ObservationSpec(tuple(env.state_labels), tuple(env.sub_action_names),
+                                        tuple(env.sub_action_sizes),
+                                        tuple(tuple(c) for c in env.sub_action_choices))
+        enc = messages.ObservationEncoder(spec)
         state = env.reset(seed=1)
         result = env.step([0] * env.n_sub_actions)
         raw = enc.serialize(1, 0, 1, result.terminal, result.truncated, result.state,
                             result.rewards, env.valid_mask())
-        obs = ifc.decode_observation(raw, spec)
+        obs = messages.decode_observation(raw, spec)
         assert obs.state.tolist() == result.state.tolist() and obs.state.shape == state.shape
         assert obs.rewards.tolist() == result.rewards.tolist()
         assert [m.tolist() for m in obs.masks] == [m.tolist() for m in env.valid_mask()]
@@ -114,25 +115,25 @@ def test_every_domain_observation_round_trips():
        st.floats(-1e9, 1e9))
 def test_observation_round_trip_property(sizes, dim, session, episode, step, terminal, value):
     names = tuple(f"a{i}" for i in range(len(sizes)))
-    spec = ifc.ObservationSpec(tuple(f"s{k}" for k in range(dim)), names, tuple(sizes))
+    spec = messages.ObservationSpec(tuple(f"s{k}" for k in range(dim)), names, tuple(sizes))
     rng = np.random.default_rng(len(sizes) * 100 + dim)
     masks = [rng.random(s) < 0.5 for s in sizes]
     for m in masks:
         m[rng.integers(len(m))] = True
     state = np.full(dim, value)
     rewards = rng.normal(size=len(sizes))
-    raw = ifc.ObservationEncoder(spec).serialize(session, episode, step, terminal, False,
-                                                 state, rewards, masks)
-    obs = ifc.decode_observation(raw)
+    raw = messages.ObservationEncoder(spec).serialize(session, episode, step, terminal, False,
+                                                      state, rewards, masks)
+    obs = messages.decode_observation(raw)
     assert obs.key == (session, episode, step) and obs.terminal == terminal
     assert obs.state.tolist() == state.tolist() and obs.rewards.tolist() == rewards.tolist()
     assert [m.tolist() for m in obs.masks] == [m.tolist() for m in masks]
     assert obs.spec.sub_action_sizes == tuple(sizes)
 
 
-def _bad(msg: object, expected: ifc.ObservationSpec | None = GRID) -> ifc.MalformedMessage:
-    with pytest.raises(ifc.MalformedMessage) as info:
-        ifc.decode_observation(msg, expected)
+def _bad(msg: object, expected: messages.ObservationSpec | None = GRID) -> MalformedMessage:
+    with pytest.raises(MalformedMessage) as info:
+        messages.decode_observation(msg, expected)
     assert info.value.reason  # a reason for people
     return info.value
 
@@ -160,11 +161,11 @@ def test_malformed_observation_layouts_are_named():
 
 
 def test_observation_with_another_shape_is_refused_against_the_stream():
-    three = ifc.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
-    msg = ifc.ObservationEncoder(three).encode(1, 0, 0, False, False, np.zeros(2), None,
-                                               [np.ones(3, bool)] * 3)
+    three = messages.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
+    msg = messages.ObservationEncoder(three).encode(1, 0, 0, False, False, np.zeros(2), None,
+                                                    [np.ones(3, bool)] * 3)
     assert "shape changed" in _bad(msg).reason
-    assert ifc.decode_observation(msg, None).spec.n_sub_actions == 3
+    assert messages.decode_observation(msg, None).spec.n_sub_actions == 3
 
 
 @pytest.mark.parametrize("index, value, kind", [
@@ -193,21 +194,21 @@ NAMES, SIZES = ("vertical", "horizontal"), (3, 3)
 
 
 def test_command_round_trip():
-    enc = ifc.CommandEncoder(NAMES)
+    enc = messages.CommandEncoder(NAMES)
     msg = enc.encode(9, 3, 4, [0, 2])
     raw = enc.serialize(9, 3, 4, np.array([0, 2]))
     assert raw == serialize_message(msg)
     for form in (msg, raw, raw):
-        cmd = ifc.decode_command(form, NAMES, SIZES)
+        cmd = messages.decode_command(form, NAMES, SIZES)
         assert (cmd.key, cmd.actions) == ((9, 3, 4), [0, 2])
     assert [d.label for d in msg.layout.dim] == ["header[session,episode,step]",
                                                  "action[vertical,horizontal]"]
-    assert "action: vertical=0  horizontal=2" in ifc.describe_multiarray(msg)
+    assert "action: vertical=0  horizontal=2" in render.describe_multiarray(msg)
 
 
 def test_command_without_element_names_is_accepted():
     msg = raw_msg([("header", 3, 3), ("action", 2, 2)], [1, 0, 0, 2, 1])
-    assert ifc.decode_command(msg, NAMES, SIZES).actions == [2, 1]
+    assert messages.decode_command(msg, NAMES, SIZES).actions == [2, 1]
 
 
 @pytest.mark.parametrize("data, kind, words", [
@@ -221,8 +222,8 @@ def test_command_without_element_names_is_accepted():
 def test_malformed_command_values_are_named(data, kind, words):
     msg = raw_msg([("header[session,episode,step]", 3, 3), ("action[vertical,horizontal]", 2, 2)],
                   data)
-    with pytest.raises(ifc.MalformedMessage) as info:
-        ifc.decode_command(msg, NAMES, SIZES)
+    with pytest.raises(MalformedMessage) as info:
+        messages.decode_command(msg, NAMES, SIZES)
     assert info.value.kind == kind and words in info.value.reason
 
 
@@ -240,8 +241,8 @@ def test_malformed_command_layouts_are_named():
          "layout", "must be header, action"),
     ]
     for msg, kind, words in cases:
-        with pytest.raises(ifc.MalformedMessage) as info:
-            ifc.decode_command(msg, NAMES, SIZES)
+        with pytest.raises(MalformedMessage) as info:
+            messages.decode_command(msg, NAMES, SIZES)
         assert info.value.kind == kind and words in info.value.reason, info.value.reason
 
 
@@ -250,65 +251,66 @@ def test_malformed_command_layouts_are_named():
 
 def test_omega_is_a_proper_2d_array():
     omega = np.array([[0.6, 0.1], [0.1, 0.4]])
-    msg = ifc.encode_omega(omega, NAMES)
+    msg = messages.encode_omega(omega, NAMES)
     d0, d1 = msg.layout.dim
     assert (d0.label, d0.size, d0.stride) == ("row[vertical,horizontal]", 2, 4)
     assert (d1.label, d1.size, d1.stride) == ("col[vertical,horizontal]", 2, 2)
-    back, names = ifc.decode_omega(deserialize_message(serialize_message(msg),
-                                                       Float64MultiArray))
+    back, names = messages.decode_omega(deserialize_message(serialize_message(msg),
+                                                            Float64MultiArray))
     assert back.tolist() == omega.tolist() and names == NAMES
-    text = ifc.describe_multiarray(msg)
+    text = render.describe_multiarray(msg)
     assert text.splitlines()[1].split() == ["vertical:", "0.6", "0.1"]
 
 
 def test_malformed_omega_is_refused():
-    good = ifc.encode_omega(np.eye(2) / 2, NAMES)
-    bad_sym = ifc.encode_omega(np.array([[0.5, 0.2], [0.0, 0.5]]), NAMES)
-    nan = ifc.encode_omega(np.array([[0.5, math.nan], [math.nan, 0.5]]), NAMES)
+    good = messages.encode_omega(np.eye(2) / 2, NAMES)
+    bad_sym = messages.encode_omega(np.array([[0.5, 0.2], [0.0, 0.5]]), NAMES)
+    nan = messages.encode_omega(np.array([[0.5, math.nan], [math.nan, 0.5]]), NAMES)
     flat = raw_msg([("omega", 4, 4)], [0.5, 0, 0, 0.5])
     strides = raw_msg([("row", 2, 2), ("col", 2, 2)], [0.5, 0, 0, 0.5])
     short = raw_msg([("row", 2, 4), ("col", 2, 2)], [0.5, 0, 0])
-    assert ifc.decode_omega(good)[0].tolist() == [[0.5, 0.0], [0.0, 0.5]]
+    assert messages.decode_omega(good)[0].tolist() == [[0.5, 0.0], [0.0, 0.5]]
     for msg, kind in ((bad_sym, "value"), (nan, "non-finite"), (flat, "layout"),
                       (strides, "layout"), (short, "length")):
-        with pytest.raises(ifc.MalformedMessage) as info:
-            ifc.decode_omega(msg)
+        with pytest.raises(MalformedMessage) as info:
+            messages.decode_omega(msg)
         assert info.value.kind == kind
 
 
 def test_stats_and_episode_records_round_trip():
-    values = {k: float(i) for i, k in enumerate(ifc.STATS_FIELDS)}
+    values = {k: float(i) for i, k in enumerate(messages.STATS_FIELDS)}
     values["last_return"] = math.nan
-    back = ifc.decode_stats(ifc.encode_stats(values))
-    assert set(back) == set(ifc.STATS_FIELDS) and math.isnan(back["last_return"])
-    assert back["steps"] == 0.0 and back["streams"] == len(ifc.STATS_FIELDS) - 1
-    ep = {k: float(i) for i, k in enumerate(ifc.EPISODE_FIELDS)}
-    assert ifc.decode_episode(ifc.encode_episode(ep)) == ep
-    with pytest.raises(ifc.MalformedMessage):
-        ifc.decode_stats(ifc.encode_episode(ep))
+    back = messages.decode_stats(messages.encode_stats(values))
+    assert set(back) == set(messages.STATS_FIELDS) and math.isnan(back["last_return"])
+    assert back["steps"] == 0.0 and back["streams"] == len(messages.STATS_FIELDS) - 1
+    ep = {k: float(i) for i, k in enumerate(messages.EPISODE_FIELDS)}
+    assert messages.decode_episode(messages.encode_episode(ep)) == ep
+    with pytest.raises(MalformedMessage):
+        messages.decode_stats(messages.encode_episode(ep))
 
 
 def test_sim_info_requires_its_keys():
     info = {"domain": "gridworld", "session": 1, "gamma": 0.9, "episode_cap": 1000,
             "state_labels": ["row", "col"], "sub_action_names": list(NAMES),
             "sub_action_sizes": list(SIZES)}
-    assert ifc.decode_sim_info(ifc.encode_sim_info(info)) == info
+    assert messages.decode_sim_info(messages.encode_sim_info(info)) == info
     for text, words in (("{", "not JSON"), ("[]", "JSON object"), ('{"domain": "x"}', "lacks"),
-                        (ifc.encode_sim_info(dict(info, gamma=2.0)).data, "gamma")):
-        with pytest.raises(ifc.MalformedMessage) as err:
-            ifc.decode_sim_info(String(data=text))
+                        (messages.encode_sim_info(dict(info, gamma=2.0)).data, "gamma")):
+        with pytest.raises(MalformedMessage) as err:
+            messages.decode_sim_info(String(data=text))
         assert words in err.value.reason
 
 
 def test_controls_and_pose():
-    key, controls = ifc.decode_controls(ifc.encode_controls(4, 1, 7, [0.05, -0.2, 0.0, 0.3]))
+    key, controls = messages.decode_controls(
+        messages.encode_controls(4, 1, 7, [0.05, -0.2, 0.0, 0.3]))
     assert key == (4, 1, 7) and controls.tolist() == [0.05, -0.2, 0.0, 0.3]
-    wrench = ifc.encode_controls_wrench([0.05, -0.2, 0.0, 0.3], _stamp())
+    wrench = messages.encode_controls_wrench([0.05, -0.2, 0.0, 0.3], _stamp())
     assert (wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.force.z) == \
         (0.05, -0.2, 0.3)
-    pose = ifc.encode_pose([1.0, 2.0, -3.0], [1.0, 0.0, 0.0, 0.0], _stamp())
-    assert pose.header.frame_id == ifc.POSE_FRAME and pose.pose.position.z == -3.0
-    assert "position:" in ifc.message_to_text(pose)
+    pose = messages.encode_pose([1.0, 2.0, -3.0], [1.0, 0.0, 0.0, 0.0], _stamp())
+    assert pose.header.frame_id == messages.POSE_FRAME and pose.pose.position.z == -3.0
+    assert "position:" in render.message_to_text(pose)
 
 
 def _stamp() -> object:
@@ -321,43 +323,36 @@ def _stamp() -> object:
 
 
 def test_topic_names_are_relative_and_specs_resolve_in_any_namespace():
-    assert all(not t.name.startswith("/") for t in ifc.TOPICS)
-    assert len({t.name for t in ifc.TOPICS}) == len(ifc.TOPICS)
-    assert ifc.topic_spec("/sim3/observation") is ifc.TOPIC_BY_NAME[ifc.OBSERVATION]
-    assert ifc.topic_spec("omega").qos.durability == ifc.LATCHED_QOS.durability
-    assert ifc.topic_spec("/chatter") is None
-    assert ifc.namespaced("", "command") == "command"
-    assert ifc.namespaced("/sim1", "command") == "/sim1/command"
-    assert ifc.namespaced("sim1/", "command") == "sim1/command"
-    assert ifc.namespaced("/", "command") == "/command"
-
-
-def test_rejections_count_per_kind_and_say_when_a_kind_is_new():
-    r = ifc.Rejections()
-    assert r.add("stale") and not r.add("stale") and r.add("layout")
-    assert r.total == 3 and r.summary() == "layout: 1, stale: 2"
-    assert ifc.Rejections().summary() == "none"
+    assert all(not t.name.startswith("/") for t in topics.TOPICS)
+    assert len({t.name for t in topics.TOPICS}) == len(topics.TOPICS)
+    assert topics.topic_spec("/sim3/observation") is topics.TOPIC_BY_NAME[topics.OBSERVATION]
+    assert topics.topic_spec("omega").qos.durability == topics.LATCHED_QOS.durability
+    assert topics.topic_spec("/chatter") is None
+    assert topics.namespaced("", "command") == "command"
+    assert topics.namespaced("/sim1", "command") == "/sim1/command"
+    assert topics.namespaced("sim1/", "command") == "sim1/command"
+    assert topics.namespaced("/", "command") == "/command"
 
 
 def test_describe_shows_layouts_that_break_the_convention():
-    text = ifc.describe_multiarray(raw_msg([("a", 2, 3)], [1, 2]))
+    text = render.describe_multiarray(raw_msg([("a", 2, 3)], [1, 2]))
     assert "not a record layout" in text and "data: [1, 2]" in text
 
 
 def test_command_decoder_fast_path_checks_the_values_like_decode_command():
-    enc = ifc.CommandEncoder(NAMES)
-    decoder = ifc.CommandDecoder(NAMES, SIZES)
+    enc = messages.CommandEncoder(NAMES)
+    decoder = messages.CommandDecoder(NAMES, SIZES)
     first = decoder.decode(enc.serialize(9, 3, 4, [0, 2]))  # learns the layout
     again = decoder.decode(enc.serialize(9, 3, 5, [1, 1]))  # fast path
     assert (first.key, first.actions, again.key, again.actions) == \
         ((9, 3, 4), [0, 2], (9, 3, 5), [1, 1])
     for values, kind in (([0, 3], "index"), ([0.5, 0], "index"), ([math.nan, 0], "non-finite")):
-        with pytest.raises(ifc.MalformedMessage) as info:
+        with pytest.raises(MalformedMessage) as info:
             decoder.decode(enc.serialize(9, 3, 6, values))
         assert info.value.kind == kind
-    with pytest.raises(ifc.MalformedMessage) as info:  # another layout: the full checks
+    with pytest.raises(MalformedMessage) as info:  # another layout: the full checks
         decoder.decode(serialize_message(raw_msg([("header", 3, 3), ("action", 3, 3)],
                                                  [1, 0, 0, 0, 0, 0])))
     assert info.value.kind == "length"
-    with pytest.raises(ifc.MalformedMessage):
+    with pytest.raises(MalformedMessage):
         decoder.decode(enc.serialize(-1, 3, 6, [0, 0]))

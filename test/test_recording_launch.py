@@ -13,7 +13,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import contract as ifc
 from marl_ros.ros.launch import run_topics
 from marl_ros.ros.procs import python_cmd, spawn, stop
 

@@ -20,7 +20,7 @@ from marl_ros.recording.mcap_io import RecordingWriter, open_recording
 from marl_ros.recording.offline import evaluate_model, learn_offline, model_meta, read_transitions
 from marl_ros.recording.pattern import pattern_message
 from marl_ros.recording.plot import plot_recording, read_series
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import contract as ifc
 from marl_ros.ros.procs import DomainLease, stop, wait_for
 
 LEARNER = "marl_ros.ros.learner_node"

@@ -23,11 +23,12 @@ from ros_helpers import (
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
 from marl_ros.core.agent import Agent
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, topics
 from marl_ros.ros.procs import kill, stop
+from marl_ros.ros.records import MalformedMessage
 
 NAMES = ("vertical", "horizontal")
-GRID = ifc.ObservationSpec(("row", "col"), NAMES, (3, 3))
+GRID = messages.ObservationSpec(("row", "col"), NAMES, (3, 3))
 FAR = 10**6  # a step id no episode reaches
 
 
@@ -44,11 +45,11 @@ def _command(*values: float) -> Float64MultiArray:
                    list(values))
 
 
-def bad_commands(obs: ifc.Observation | None) -> list[Float64MultiArray]:
+def bad_commands(obs: messages.Observation | None) -> list[Float64MultiArray]:
     """One command of every malformed kind (those needing ids use the latest observation)."""
     out = [
         _record([("foo", 3), ("bar", 2)], [0, 0, 0, 0, 0]),  # layout
-        ifc.CommandEncoder(("a", "b", "c")).encode(1, 0, 0, [0, 0, 0]),  # length
+        messages.CommandEncoder(("a", "b", "c")).encode(1, 0, 0, [0, 0, 0]),  # length
         _command(1, 0, 0, math.nan, 0),  # non-finite
         _command(1, 0, 0, 0, math.inf),
     ]
@@ -77,16 +78,16 @@ def bad_observations(real: Float64MultiArray | None) -> list[Float64MultiArray]:
         data[index] = value
         return _record(labels, data)
 
-    three = ifc.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
+    three = messages.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
     out = [
         _record([("state", 2), ("header", 5)], good[:7]),  # layout
         _record(labels, good[:-1]),  # length
         edited(5, math.nan),  # non-finite state
         edited(7, -math.inf),  # non-finite reward
         edited(3, 0.5),  # terminal flag not 0/1
-        ifc.ObservationEncoder(three).encode(int(good[0]), int(good[1]), int(good[2]) + 1,
-                                             False, False, good[5:7], None,
-                                             [[True] * 3] * 3),  # another shape
+        messages.ObservationEncoder(three).encode(int(good[0]), int(good[1]), int(good[2]) + 1,
+                                                  False, False, good[5:7], None,
+                                                  [[True] * 3] * 3),  # another shape
     ]
     empty = list(good)
     empty[11:14] = [0.0, 0.0, 0.0]  # mask.vertical allows nothing
@@ -106,16 +107,16 @@ class Garbage:
         self.latest: Float64MultiArray | None = None
         node = probe.node
         node.create_subscription(Float64MultiArray, "/observation", self._keep_real,
-                                 ifc.STEP_QOS)
-        self.cmd_pub = node.create_publisher(Float64MultiArray, "/command", ifc.STEP_QOS)
-        self.obs_pub = node.create_publisher(Float64MultiArray, "/observation", ifc.STEP_QOS)
-        self.info_pub = node.create_publisher(String, "/sim_info", ifc.LATCHED_QOS)
+                                 topics.STEP_QOS)
+        self.cmd_pub = node.create_publisher(Float64MultiArray, "/command", topics.STEP_QOS)
+        self.obs_pub = node.create_publisher(Float64MultiArray, "/observation", topics.STEP_QOS)
+        self.info_pub = node.create_publisher(String, "/sim_info", topics.LATCHED_QOS)
 
     def _keep_real(self, msg: Float64MultiArray) -> None:  # not our own forgeries
         try:
-            if ifc.decode_observation(msg, GRID).step < FAR:
+            if messages.decode_observation(msg, GRID).step < FAR:
                 self.latest = msg
-        except ifc.MalformedMessage:
+        except MalformedMessage:
             pass
 
     def learning(self) -> bool:
@@ -128,7 +129,8 @@ class Garbage:
         rounds = 0
         while learner.poll() is None:
             real = self.latest
-            for msg in bad_commands(ifc.decode_observation(real) if real is not None else None):
+            obs = messages.decode_observation(real) if real is not None else None
+            for msg in bad_commands(obs):
                 self.cmd_pub.publish(msg)
             for msg in bad_observations(real):
                 self.obs_pub.publish(msg)
@@ -146,7 +148,7 @@ def test_malformed_input_to_every_subscriber_is_counted_and_never_applied(nodes,
     garbage = Garbage(probe)
     garbage.info_pub.publish(String(data="not json"))
     probe.node.create_subscription(Float64MultiArray, "/episodes", lambda _m: None,
-                                   ifc.HISTORY_QOS)
+                                   topics.HISTORY_QOS)
     # Both hold until the probe receives (it listens to /observation and /episodes).
     sim = start_sim(nodes, "gridworld", f"seed:={seed}", "wait_for_subscribers:=2")
     learner = start_learner(nodes, f"max_steps:={steps}", f"seed:={seed}",
@@ -185,7 +187,7 @@ def test_garbage_from_before_the_start_never_deadlocks_lockstep(nodes, probe, tm
     # Both nodes hold until the probe is connected (it listens to /observation and /episodes),
     # so the garbage surely comes from before the first step.
     probe.node.create_subscription(Float64MultiArray, "/episodes", lambda _m: None,
-                                   ifc.HISTORY_QOS)
+                                   topics.HISTORY_QOS)
     sim = start_sim(nodes, "gridworld", "seed:=5", "wait_for_subscribers:=2")
     learner = start_learner(nodes, "max_steps:=1000", f"checkpoint:={checkpoint}",
                             "wait_for_subscribers:=1")

@@ -13,7 +13,7 @@ from ros_helpers import in_process_run, marl_ros_cli, same_arrays, stopped_steps
 
 from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages
 
 STEPS = 3000
 
@@ -55,11 +55,11 @@ def _check_recording(path: Path, returns: list[float]) -> None:
     for msg in recording.messages():
         topics.add(msg.topic)
         if msg.topic == "/observation":
-            keys.add(ifc.decode_observation(msg.data).key[1:])
+            keys.add(messages.decode_observation(msg.data).key[1:])
         elif msg.topic == "/command":
-            commands.add(ifc.decode_command(msg.data, ("vertical", "horizontal"), (3, 3)).key)
+            commands.add(messages.decode_command(msg.data, ("vertical", "horizontal"), (3, 3)).key)
         elif msg.topic == "/episodes":
-            episodes.append(ifc.decode_episode(msg.data)["return"])
+            episodes.append(messages.decode_episode(msg.data)["return"])
     assert {"/observation", "/command", "/sim_info", "/omega", "/omega_abs_sum",
             "/learner_stats", "/episodes"} <= topics
     assert (0, 0) in keys and len(commands) == STEPS

@@ -9,8 +9,9 @@ import signal
 import subprocess
 
 from ros_helpers import LEARNER, SIM
+from std_msgs.msg import String
 
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, topics
 from marl_ros.ros.procs import python_cmd, spawn, stop
 
 REFUSALS = [
@@ -64,9 +65,9 @@ def test_an_installed_executable_runs_with_parameters_and_a_remapped_namespace(
                  "-r", "__ns:=/installed"], env=env)
     try:
         infos: list[dict] = []
-        probe.node.create_subscription(ifc.String, "/installed/sim_info",
-                                       lambda m: infos.append(ifc.decode_sim_info(m)),
-                                       ifc.LATCHED_QOS)
+        probe.node.create_subscription(String, "/installed/sim_info",
+                                       lambda m: infos.append(messages.decode_sim_info(m)),
+                                       topics.LATCHED_QOS)
         probe.wait_for(lambda: infos, 30, "sim_info of the installed sim in /installed")
         info = infos[0]
         assert info["seed"] == 5 and info["params"]["noise"] == 0.0

@@ -13,11 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from geometry_msgs.msg import WrenchStamped
 from recording_helpers import Processes
 from ros_helpers import Probe, marl_ros_cli, start_learner, start_sim, stopped_steps
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from marl_ros.core.agent import Agent
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, topics
 from marl_ros.ros.procs import DomainLease, stop
 
 RATE = 40.0
@@ -125,16 +127,16 @@ def test_learner_and_helicopter_outputs_decode(live):
 
     try:
         node = probe.node
-        node.create_subscription(ifc.Float64MultiArray, "/learner_stats",
-                                 keep("stats", ifc.decode_stats), ifc.STREAM_QOS)
-        node.create_subscription(ifc.Float64MultiArray, "/controls",
-                                 keep("controls", ifc.decode_controls), ifc.STREAM_QOS)
-        node.create_subscription(ifc.WrenchStamped, "/controls_wrench",
-                                 keep("wrench", lambda m: m), ifc.STREAM_QOS)
-        node.create_subscription(ifc.String, "/sim_info", keep("info", ifc.decode_sim_info),
-                                 ifc.LATCHED_QOS)
-        node.create_subscription(ifc.Float64, "/omega_abs_sum", keep("omega_sum", lambda m: m),
-                                 ifc.LATCHED_QOS)
+        node.create_subscription(Float64MultiArray, "/learner_stats",
+                                 keep("stats", messages.decode_stats), topics.STREAM_QOS)
+        node.create_subscription(Float64MultiArray, "/controls",
+                                 keep("controls", messages.decode_controls), topics.STREAM_QOS)
+        node.create_subscription(WrenchStamped, "/controls_wrench",
+                                 keep("wrench", lambda m: m), topics.STREAM_QOS)
+        node.create_subscription(String, "/sim_info", keep("info", messages.decode_sim_info),
+                                 topics.LATCHED_QOS)
+        node.create_subscription(Float64, "/omega_abs_sum", keep("omega_sum", lambda m: m),
+                                 topics.LATCHED_QOS)
         probe.wait_for(lambda: len(got) == 5, 20, "every learner and helicopter topic")
     finally:
         probe.close()

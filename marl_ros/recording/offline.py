@@ -68,7 +68,7 @@ class LoggedTransitions:
 
 def _stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
     """Per sim namespace, its observation / command / sim_info topics present in the file."""
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
 
     streams: dict[str, dict[str, str]] = {}
     for topic in recording.topics:
@@ -83,7 +83,7 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
     RecordingError when it has no observations, no commands or no complete transition."""
     from rclpy.serialization import deserialize_message
 
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
 
     streams = _stream_topics(recording)
     if not streams:

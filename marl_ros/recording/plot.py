@@ -46,7 +46,7 @@ def read_series(recording: Recording) -> RunSeries:
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
 
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
 
     by_kind: dict[str, list[str]] = {}
     for topic in recording.topics:

@@ -117,7 +117,7 @@ class Recorder(ManagedNode):
 
     def _subscribe_contract_topics(self) -> None:
         from marl_ros.recording.qos import profile_to_dict
-        from marl_ros.ros import interface
+        from marl_ros.ros import contract as interface
 
         for topic in sorted(self._topics):
             spec = interface.topic_spec(topic)

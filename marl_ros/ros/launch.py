@@ -147,7 +147,7 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
 
 def run_topics(domain: str, namespaces: list[str]) -> list[str]:
     """Every topic of a run (for the recorder), resolved."""
-    from marl_ros.ros import interface as ifc
+    from marl_ros.ros import contract as ifc
 
     names = []
     for spec in ifc.TOPICS:
@@ -171,7 +171,7 @@ class _Monitor:
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
 
-        from marl_ros.ros import interface as ifc
+        from marl_ros.ros import contract as ifc
 
         self.rclpy, self.ifc = rclpy, ifc
         self.context = rclpy.Context()

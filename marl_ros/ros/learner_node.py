@@ -1,7 +1,6 @@
-"""The learner node: a thin adapter between the topics of `marl_ros.ros.interface` and an `Agent`
-(`marl_ros.core.agent`), running any learner of `marl_ros.core.learners` (default:
-relationship-regularized
-`gtd`, method `mar`).
+"""The learner node: a thin adapter between the topics of the contract (`marl_ros.ros.topics`,
+`marl_ros.ros.messages`) and an `Agent` (`marl_ros.core.agent`), running any learner of
+`marl_ros.core.learners` (default: relationship-regularized `gtd`, method `mar`).
 
     ros2 run marl_ros learner --ros-args -p algo:=gtd -p alpha:=0.1 -p checkpoint:=run.npz
     python -m marl_ros.ros.learner_node --ros-args -p sims:="['/sim0', '/sim1']"
@@ -19,7 +18,8 @@ lockstep sim the sequence of calls is exactly the in-process runner's (`Agent.be
 the first observation of an episode, `Agent.step` on each next one), so Theta, Omega and the
 returns are bit-identical to `marl_ros.experiments.experiment.run_seed` with the same seeds.
 
-Which observation is acted on (per stream, lockstep): the next step of the current episode, the
+Which observation is acted on (per stream, lockstep; decided by
+`marl_ros.ros.acceptance.StreamAcceptance`): the next step of the current episode, the
 first step of a new episode, any step of a sim session it has not seen yet (a restarted sim, or
 this learner restarted from a checkpoint: it joins the running episode without learning from the
 gap). The same observation again (the sim re-sent it) gets the same command again. Anything else
@@ -41,24 +41,31 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
 from rclpy.duration import Duration
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from marl_ros.core.agent import Agent, make_agent
 from marl_ros.core.features import FEATURE_NAMES, Features, domain_features
 from marl_ros.core.learners import ALGOS, learner_params
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, topics
+from marl_ros.ros.acceptance import (
+    DEFAULT_RESEND_TIMEOUT,
+    Act,
+    Rejections,
+    SessionState,
+    StreamAcceptance,
+)
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.ros.procs import wait_for
+from marl_ros.ros.records import MalformedMessage
 
 FALLBACK_GAMMA = 0.9
-MAX_SESSIONS_PER_STREAM = 4
 FINAL_ACK_TIMEOUT = 3.0  # s to let late subscribers get the last messages at the end
-DEFAULT_RESEND_TIMEOUT = 0.5  # a sim's re-send period when its sim_info does not say
 RECENT_RETURNS = 10
 
 LEARNER_PARAMS = (
@@ -100,29 +107,32 @@ LEARNER_PARAMS = (
 
 @dataclass
 class Session:
-    """One sim session on one stream: its Agent and the last observation answered."""
+    """What the node keeps for one sim session (the payload of its `SessionState`): the
+    session's Agent and the last command sent."""
 
     agent: Agent
-    key: tuple[int, int] | None = None  # (episode, step) last acted on
     last_command: bytes | None = None  # serialized, re-sent if the sim re-sends
-    acted_at: float = 0.0  # monotonic time of the last observation acted on
-    rejected_key: tuple[int, int] | None = None  # last (episode, step) refused
-    rejected_last: float = 0.0  # when its latest copy came
-    rejected_spaced: int = 0  # copies that came like a sim's re-sends (spaced in time)
 
 
 @dataclass
 class Stream:
+    """One served sim namespace: its command publisher, its sim_info, and the acceptance of
+    its observations (per sim session)."""
+
     index: int
     namespace: str
     command_pub: Any
+    acceptance: StreamAcceptance[Session]
     info: dict[str, Any] | None = None
     first_seen: float | None = None
     steps: int = 0  # learning steps from this stream
     waiting: bytes | None = None  # latest observation, held while the learner waits to start
     info_checked: Any = None  # the observation spec last found to fit `info`
-    sessions: collections.OrderedDict[int, Session] = field(
-        default_factory=collections.OrderedDict)
+
+    @property
+    def label(self) -> str:
+        """The namespace for log lines."""
+        return repr(self.namespace or "own namespace")
 
 
 class LearnerNode(ManagedNode):
@@ -144,10 +154,10 @@ class LearnerNode(ManagedNode):
         self.mode = p["mode"]
         self._holding = p["wait_for_all_sims"] or p["wait_for_subscribers"] > 0
         self._probe_sent = False
-        self.rejections = ifc.Rejections()
+        self.rejections = Rejections()
         self.agent_template: Agent | None = None  # learner + features, once known
-        self.spec: ifc.ObservationSpec | None = None
-        self.command_encoder: ifc.CommandEncoder | None = None
+        self.spec: messages.ObservationSpec | None = None
+        self.command_encoder: messages.CommandEncoder | None = None
         self.total_steps = 0
         self.total_episodes = 0
         self.last_return = math.nan
@@ -172,27 +182,18 @@ class LearnerNode(ManagedNode):
                 f"resumed from {p['resume_from']}: {cfg['algo']}/{cfg['method']}, "
                 f"{self.total_steps} steps, {self.total_episodes} episodes")
 
-        self.omega_pub = self.create_publisher(ifc.Float64MultiArray, ifc.OMEGA, ifc.LATCHED_QOS)
-        self.omega_sum_pub = self.create_publisher(ifc.Float64, ifc.OMEGA_ABS_SUM,
-                                                   ifc.LATCHED_QOS)
-        self.stats_pub = self.create_publisher(ifc.Float64MultiArray, ifc.LEARNER_STATS,
-                                               ifc.STREAM_QOS)
-        self.episodes_pub = self.create_publisher(ifc.Float64MultiArray, ifc.EPISODES,
-                                                  ifc.HISTORY_QOS)
+        self.omega_pub = self.create_publisher(Float64MultiArray, topics.OMEGA,
+                                               topics.LATCHED_QOS)
+        self.omega_sum_pub = self.create_publisher(Float64, topics.OMEGA_ABS_SUM,
+                                                   topics.LATCHED_QOS)
+        self.stats_pub = self.create_publisher(Float64MultiArray, topics.LEARNER_STATS,
+                                               topics.STREAM_QOS)
+        self.episodes_pub = self.create_publisher(Float64MultiArray, topics.EPISODES,
+                                                  topics.HISTORY_QOS)
         namespaces = p["sims"] or [""]
         if len(set(namespaces)) != len(namespaces):
             raise ParameterError(f"parameter 'sims' lists a namespace twice: {namespaces}")
-        self.streams: list[Stream] = []
-        for k, ns in enumerate(namespaces):
-            stream = Stream(k, ns, self.create_publisher(
-                ifc.Float64MultiArray, ifc.namespaced(ns, ifc.COMMAND), ifc.STEP_QOS))
-            self.create_subscription(
-                ifc.Float64MultiArray, ifc.namespaced(ns, ifc.OBSERVATION),
-                lambda msg, s=stream: self._on_observation(s, msg), ifc.STEP_QOS, raw=True)
-            self.create_subscription(
-                ifc.String, ifc.namespaced(ns, ifc.SIM_INFO),
-                lambda msg, s=stream: self._on_info(s, msg), ifc.INFO_READER_QOS)
-            self.streams.append(stream)
+        self.streams = [self._serve(k, ns) for k, ns in enumerate(namespaces)]
         self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
         if self._holding:
             self._start_timer = self.create_timer(0.05, self._check_start)
@@ -203,6 +204,22 @@ class LearnerNode(ManagedNode):
             f"{', '.join(repr(s) for s in namespaces)}; checkpoint "
             f"{p['checkpoint'] or '(none)'}")
 
+    def _serve(self, index: int, namespace: str) -> Stream:
+        """The stream of the sim in `namespace`: its command publisher and subscriptions."""
+        stream = Stream(
+            index, namespace,
+            self.create_publisher(Float64MultiArray, topics.namespaced(namespace, topics.COMMAND),
+                                  topics.STEP_QOS),
+            StreamAcceptance(lambda: Session(Agent(self.learner, self.features)),
+                             realtime=self.mode == "realtime"))
+        self.create_subscription(
+            Float64MultiArray, topics.namespaced(namespace, topics.OBSERVATION),
+            lambda msg: self._on_observation(stream, msg), topics.STEP_QOS, raw=True)
+        self.create_subscription(
+            String, topics.namespaced(namespace, topics.SIM_INFO),
+            lambda msg: self._on_info(stream, msg), topics.INFO_READER_QOS)
+        return stream
+
     # ----- building the learner -------------------------------------------------------------
 
     def _adopt(self, learner: Any, features: Features) -> None:
@@ -210,7 +227,7 @@ class LearnerNode(ManagedNode):
         self.features = features
         self.agent_template = Agent(learner, features)
 
-    def _create_learner(self, stream: Stream, obs: ifc.Observation) -> bool:
+    def _create_learner(self, stream: Stream, obs: messages.Observation) -> bool:
         """Build features and learner from the first observation (and sim_info); False while
         still waiting for sim_info."""
         p = self.p
@@ -223,7 +240,7 @@ class LearnerNode(ManagedNode):
             if now - stream.first_seen < p["info_timeout"]:
                 return False  # the sim re-sends its observation; sim_info is latched
             self.get_logger().warning(
-                f"no sim_info from {stream.namespace or 'own namespace'!r} after "
+                f"no sim_info from {stream.label} after "
                 f"{p['info_timeout']:g} s: using rbf features and gamma {FALLBACK_GAMMA}")
         gamma = p["gamma"] if p["gamma"] >= 0 else (
             float(info["gamma"]) if info is not None else FALLBACK_GAMMA)
@@ -244,7 +261,7 @@ class LearnerNode(ManagedNode):
         self._publish_omega()
         return True
 
-    def _features(self, spec: ifc.ObservationSpec, info: dict[str, Any] | None) -> Features:
+    def _features(self, spec: messages.ObservationSpec, info: dict[str, Any] | None) -> Features:
         """The state features (`features.domain_features`, as the in-process runner builds
         them), with the domain facts taken from the observations and sim_info."""
         name = self.p["features"]
@@ -264,22 +281,25 @@ class LearnerNode(ManagedNode):
     def _reject(self, kind: str, reason: str, stream: Stream) -> None:
         if self.rejections.add(kind):
             self.get_logger().warning(
-                f"rejected observation on {stream.namespace or 'own namespace'!r} ({kind}): "
-                f"{reason}; further '{kind}' rejections are only counted")
+                f"rejected observation on {stream.label} ({kind}): {reason}; further "
+                f"'{kind}' rejections are only counted")
 
     def _on_info(self, stream: Stream, msg: Any) -> None:
         try:
-            stream.info = ifc.decode_sim_info(msg)
+            stream.info = messages.decode_sim_info(msg)
             stream.info_checked = None
-        except ifc.MalformedMessage as err:
+        except MalformedMessage as err:
             self._reject("sim_info-" + err.kind, err.reason, stream)
+            return
+        stream.acceptance.resend_timeout = float(
+            stream.info.get("resend_timeout", DEFAULT_RESEND_TIMEOUT))
 
     def _on_observation(self, stream: Stream, msg: Any) -> None:
         if self.stop_reason is not None:
             return
         try:
-            obs = ifc.decode_observation(msg)
-        except ifc.MalformedMessage as err:
+            obs = messages.decode_observation(msg)
+        except MalformedMessage as err:
             self._reject(err.kind, err.reason, stream)
             return
         if not self._fits_info(stream, obs.spec):
@@ -290,60 +310,26 @@ class LearnerNode(ManagedNode):
             return
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
             return
-        session = stream.sessions.get(obs.session)
-        if session is None:
-            session = Session(Agent(self.learner, self.features))
-            stream.sessions[obs.session] = session
-            while len(stream.sessions) > MAX_SESSIONS_PER_STREAM:
-                stream.sessions.popitem(last=False)
-            if len(stream.sessions) > 1:
-                self.get_logger().info(
-                    f"new sim session {obs.session} on {stream.namespace or 'own namespace'!r} "
-                    f"(a restarted sim): joining at episode {obs.episode} step {obs.step}")
+        state, restarted = stream.acceptance.session(obs.session)
+        if restarted:
+            self.get_logger().info(
+                f"new sim session {obs.session} on {stream.label} (a restarted sim): joining "
+                f"at episode {obs.episode} step {obs.step}")
+        verdict = stream.acceptance.decide(state, obs.episode, obs.step, time.monotonic())
+        if verdict.act is Act.STEP:
+            self._step(stream, state, obs)
+        elif verdict.act is Act.BEGIN:
+            if verdict.kind and self.rejections.add(verdict.kind):  # a re-join
+                self.get_logger().warning(
+                    f"re-joining {stream.label} at episode {obs.episode} step {obs.step}: "
+                    f"{verdict.reason}")
+            self._begin(stream, state, obs)
+        elif verdict.act is Act.RESEND:
+            last_command = state.payload.last_command
+            if last_command is not None:  # the sim re-sent: answer again, learn nothing
+                stream.command_pub.publish(last_command)
         else:
-            stream.sessions.move_to_end(obs.session)
-        key = (obs.episode, obs.step)
-        last = session.key
-        agent = session.agent
-        if last is None:
-            self._begin(stream, session, obs)
-        elif key == last:
-            if session.last_command is not None:  # the sim re-sent: answer again, learn nothing
-                stream.command_pub.publish(session.last_command)
-        elif (obs.episode == last[0] and agent.in_episode
-              and (obs.step == last[1] + 1 or (self.mode == "realtime" and obs.step > last[1]))):
-            self._step(stream, session, obs)
-        elif obs.episode > last[0] and (obs.step == 0 or self.mode == "realtime"):
-            self._begin(stream, session, obs)
-        else:
-            if self._resent_while_stuck(stream, session, key):
-                # The sim keeps re-sending this observation and nothing else comes: our place
-                # in its stream is wrong (e.g. we joined at a forged message). Join here.
-                if self.rejections.add("rejoin"):
-                    self.get_logger().warning(
-                        f"re-joining {stream.namespace or 'own namespace'!r} at episode "
-                        f"{obs.episode} step {obs.step}: the sim keeps re-sending it")
-                self._begin(stream, session, obs)
-                return
-            kind = "stale" if key < last else "unknown-step"
-            self._reject(kind, f"observation for episode {obs.episode} step {obs.step}, last "
-                               f"acted on episode {last[0]} step {last[1]}", stream)
-
-    def _resent_while_stuck(self, stream: Stream, session: Session,
-                            key: tuple[int, int]) -> bool:
-        """True when a refused observation arrives the way a sim re-sends an unanswered one
-        (the same ids again, each time at least 0.4 resend_timeout after the previous copy,
-        twice) while nothing has been acted on for resend_timeout. A flood of copies, as
-        garbage comes, never qualifies."""
-        now = time.monotonic()
-        timeout = float((stream.info or {}).get("resend_timeout", DEFAULT_RESEND_TIMEOUT))
-        if key != session.rejected_key:
-            session.rejected_key, session.rejected_last, session.rejected_spaced = key, now, 0
-            return False
-        if now - session.rejected_last >= 0.4 * timeout:
-            session.rejected_spaced += 1
-        session.rejected_last = now
-        return session.rejected_spaced >= 2 and now - session.acted_at >= timeout
+            self._reject(verdict.kind, verdict.reason, stream)
 
     def _try_start(self) -> None:
         """End the hold of wait_for_all_sims / wait_for_subscribers when both are met, and act
@@ -371,7 +357,7 @@ class LearnerNode(ManagedNode):
             if held is not None:
                 self._on_observation(s, held)
 
-    def _fits_info(self, stream: Stream, spec: ifc.ObservationSpec) -> bool:
+    def _fits_info(self, stream: Stream, spec: messages.ObservationSpec) -> bool:
         """An observation must have the shape its sim announced in sim_info (if it did)."""
         info = stream.info
         if info is None or stream.info_checked is spec:
@@ -385,7 +371,7 @@ class LearnerNode(ManagedNode):
         stream.info_checked = spec
         return True
 
-    def _shape_ok(self, stream: Stream, obs: ifc.Observation) -> bool:
+    def _shape_ok(self, stream: Stream, obs: messages.Observation) -> bool:
         """Learn the shape from the first observation; a later one of another shape is refused,
         unless nothing has been learned yet (then the learner is rebuilt for it: a malformed
         first message cannot lock out the real sim)."""
@@ -402,12 +388,12 @@ class LearnerNode(ManagedNode):
                 f"learner for {obs.spec.describe()}")
             self.agent_template = None
             for s in self.streams:
-                s.sessions.clear()
+                s.acceptance.clear()
         if self.agent_template is None and not self._create_learner(stream, obs):
             return False
         return self._accept_spec(obs.spec, stream)
 
-    def _accept_spec(self, spec: ifc.ObservationSpec, stream: Stream) -> bool:
+    def _accept_spec(self, spec: messages.ObservationSpec, stream: Stream) -> bool:
         learner = self.learner
         if (spec.sub_action_sizes != tuple(learner.sub_action_sizes)
                 or spec.state_dim != self.features.state_dim):
@@ -416,34 +402,35 @@ class LearnerNode(ManagedNode):
                                    f"state of {self.features.state_dim})", stream)
             return False
         self.spec = spec
-        self.command_encoder = ifc.CommandEncoder(spec.sub_action_names)
+        self.command_encoder = messages.CommandEncoder(spec.sub_action_names)
         return True
 
-    def _send(self, stream: Stream, session: Session, obs: ifc.Observation,
+    def _send(self, stream: Stream, state: SessionState[Session], obs: messages.Observation,
               actions: np.ndarray) -> None:
         msg = self.command_encoder.serialize(obs.session, obs.episode, obs.step, actions)
-        session.last_command = msg
+        state.payload.last_command = msg
         stream.command_pub.publish(msg)
 
-    def _begin(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
+    def _begin(self, stream: Stream, state: SessionState[Session],
+               obs: messages.Observation) -> None:
         try:
-            actions = session.agent.begin_episode(obs.state, obs.masks)
+            actions = state.payload.agent.begin_episode(obs.state, obs.masks)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
-        session.key = (obs.episode, obs.step)
-        session.acted_at = time.monotonic()
-        self._send(stream, session, obs, actions)
+        stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(), in_episode=True)
+        self._send(stream, state, obs, actions)
 
-    def _step(self, stream: Stream, session: Session, obs: ifc.Observation) -> None:
-        agent = session.agent
+    def _step(self, stream: Stream, state: SessionState[Session],
+              obs: messages.Observation) -> None:
+        agent = state.payload.agent
         steps = self.total_steps + 1
         last = bool(self.p["max_steps"]) and steps >= self.p["max_steps"]
 
         def send_early(actions: np.ndarray) -> None:
             # The sim steps while this node learns; the update still finishes before the next
             # observation is handled (one executor thread), so results are unchanged.
-            self._send(stream, session, obs, actions)
+            self._send(stream, state, obs, actions)
 
         try:
             actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks,
@@ -451,8 +438,8 @@ class LearnerNode(ManagedNode):
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
-        session.key = (obs.episode, obs.step)
-        session.acted_at = time.monotonic()
+        stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(),
+                                in_episode=actions is not None)
         self.total_steps = steps
         stream.steps += 1
         td = self.learner.last_td_error.tolist()
@@ -470,11 +457,12 @@ class LearnerNode(ManagedNode):
         elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
             self.stop("max_episodes")
 
-    def _episode_ended(self, stream: Stream, obs: ifc.Observation, agent: Agent) -> None:
+    def _episode_ended(self, stream: Stream, obs: messages.Observation,
+                       agent: Agent) -> None:
         self.total_episodes += 1
         self.last_return = float(agent.last_episode_return)
         self.recent_returns.append(self.last_return)
-        self.episodes_pub.publish(ifc.encode_episode({
+        self.episodes_pub.publish(messages.encode_episode({
             "stream": stream.index, "session": obs.session, "episode": obs.episode,
             "length": agent.last_episode_steps, "return": self.last_return,
             "steps": self.total_steps,
@@ -486,10 +474,11 @@ class LearnerNode(ManagedNode):
         omega = self.learner.omega
         names = (self.spec.sub_action_names if self.spec is not None
                  else tuple(f"a{i}" for i in range(omega.shape[0])))
-        self.omega_pub.publish(ifc.encode_omega(omega, names))
-        self.omega_sum_pub.publish(ifc.Float64(data=float(np.abs(omega).sum())))
+        self.omega_pub.publish(messages.encode_omega(omega, names))
+        self.omega_sum_pub.publish(Float64(data=float(np.abs(omega).sum())))
 
     def stats(self) -> dict[str, float]:
+        """The learner_stats values (STATS_FIELDS); rates and TD error since the last call."""
         now = time.monotonic()
         dt = now - self._stats_time
         rate = (self.total_steps - self._stats_steps) / dt if dt > 0 else 0.0
@@ -504,7 +493,7 @@ class LearnerNode(ManagedNode):
             "mean_return": (float(np.mean(self.recent_returns)) if self.recent_returns
                             else math.nan),
             "omega_abs_sum": omega_sum, "rejected": self.rejections.total,
-            "streams": sum(1 for s in self.streams if s.sessions),
+            "streams": sum(1 for s in self.streams if s.acceptance.sessions),
         }
 
     def _check_start(self) -> None:
@@ -513,7 +502,7 @@ class LearnerNode(ManagedNode):
             self._start_timer.cancel()
 
     def _publish_stats(self) -> None:
-        self.stats_pub.publish(ifc.encode_stats(self.stats()))
+        self.stats_pub.publish(messages.encode_stats(self.stats()))
 
     def _save(self) -> str | None:
         path = self.p["checkpoint"]
@@ -527,6 +516,8 @@ class LearnerNode(ManagedNode):
         return path
 
     def finish(self) -> None:
+        """The last Omega and stats (acknowledged, within a bound), the final checkpoint, and
+        the summary log line."""
         if self.agent_template is not None:
             self._publish_omega()
             self._publish_stats()
@@ -540,7 +531,7 @@ class LearnerNode(ManagedNode):
                 pass
         path = self._save()
         theta_ok = self.agent_template is None or bool(np.all(np.isfinite(self.learner.theta)))
-        per_stream = ", ".join(f"{s.namespace or 'own namespace'!r} {s.steps}"
+        per_stream = ", ".join(f"{s.label} {s.steps}"
                                for s in self.streams)
         self.get_logger().info(
             f"stopped ({self.stop_reason}) after {self.total_steps} steps in total (by this "

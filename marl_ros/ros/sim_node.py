@@ -1,5 +1,7 @@
-"""The simulator node: one `SimNode` for every domain, a thin adapter between the topics of
-`marl_ros.ros.interface` and a domain of `marl_ros.sims` (which knows nothing of ROS).
+"""The simulator nodes: a thin adapter between the topics of the contract
+(`marl_ros.ros.topics`, `marl_ros.ros.messages`) and a domain of `marl_ros.sims` (which knows
+nothing of ROS). `SimNode` does the stepping for every domain; one subclass per domain adds what
+that domain tells besides (`HelicopterSimNode`: pose, controls and their wrench view).
 
     ros2 run marl_ros gridworld_sim --ros-args -p seed:=3 -p noise:=0.2 -r __ns:=/sim1
     python -m marl_ros.ros.sim_node pst --ros-args -p mode:=realtime -p rate_hz:=20.0
@@ -23,7 +25,8 @@ domain's cap) the sim publishes the final observation, resets and publishes the 
 first observation (in lockstep at once, in realtime at the next tick).
 
 Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
-or unknown step ids) are counted, logged once per kind and never applied. An index that is in
+or unknown step ids: `marl_ros.ros.acceptance.CommandAcceptance` decides) are counted, logged
+once per kind and never applied. An index that is in
 range but illegal in the current state is replaced by the domain's documented rule (PST: LOITER
 if legal, else RETREAT), flagged in the observation's `substituted` field and counted.
 """
@@ -33,13 +36,17 @@ from __future__ import annotations
 import secrets
 import sys
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.duration import Duration
+from std_msgs.msg import Float64MultiArray, String
 
-from marl_ros.ros import interface as ifc
+from marl_ros.ros import messages, topics
+from marl_ros.ros.acceptance import Act, CommandAcceptance, Rejections, Verdict
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+from marl_ros.ros.records import MalformedMessage
 from marl_ros.sims import DOMAINS, make_domain
 
 SIM_PARAMS = (
@@ -59,14 +66,16 @@ SIM_PARAMS = (
 
 
 class SimNode(ManagedNode):
-    """Publishes one observation per step of a domain and steps on commands."""
+    """Publishes one observation per step of its domain (`DOMAIN`) and steps on commands.
+    Subclasses add their domain's sim_info facts (`_info_extras`) and extra topics
+    (`_create_publishers`, `_published_reset`, `_published_step`)."""
 
-    def __init__(self, domain_name: str, **kwargs: Any) -> None:
-        if domain_name not in DOMAINS:
-            raise ValueError(f"unknown domain {domain_name!r}; valid: {', '.join(DOMAINS)}")
+    DOMAIN: ClassVar[str]
+
+    def __init__(self, **kwargs: Any) -> None:
+        domain_name = self.DOMAIN
         super().__init__(f"{domain_name}_sim", **kwargs)
-        cls = DOMAINS[domain_name]
-        domain_params = declare(self, cls.PARAMETERS)
+        domain_params = declare(self, DOMAINS[domain_name].PARAMETERS)
         p = declare(self, SIM_PARAMS)
         try:
             self.env = make_domain(domain_name, **domain_params)
@@ -82,36 +91,26 @@ class SimNode(ManagedNode):
         env = self.env
         self.names = tuple(env.sub_action_names)
         self.sizes = tuple(env.sub_action_sizes)
-        self.spec = ifc.ObservationSpec(tuple(env.state_labels), self.names, self.sizes,
-                                        tuple(tuple(c) for c in env.sub_action_choices))
-        self.encoder = ifc.ObservationEncoder(self.spec)
-        self.decoder = ifc.CommandDecoder(self.names, self.sizes)
+        self.spec = messages.ObservationSpec(tuple(env.state_labels), self.names, self.sizes,
+                                             tuple(tuple(c) for c in env.sub_action_choices))
+        self.encoder = messages.ObservationEncoder(self.spec)
+        self.decoder = messages.CommandDecoder(self.names, self.sizes)
         # Differs on every start, so a learner tells a restarted sim from a stale message.
         self.session = secrets.randbits(48)
-        self.rejections = ifc.Rejections()
+        self.acceptance = CommandAcceptance(self.session, realtime=self.mode == "realtime")
+        self.rejections = Rejections()
         self.substitutions = 0
-        self.helicopter = domain_name == "helicopter"
 
-        self.obs_pub = self.create_publisher(ifc.Float64MultiArray, ifc.OBSERVATION,
-                                             ifc.STEP_QOS)
-        self.info_pub = self.create_publisher(ifc.String, ifc.SIM_INFO, ifc.LATCHED_QOS)
-        if self.helicopter:
-            self.pose_pub = self.create_publisher(ifc.PoseStamped, ifc.POSE, ifc.STREAM_QOS)
-            self.controls_pub = self.create_publisher(ifc.Float64MultiArray, ifc.CONTROLS,
-                                                      ifc.STREAM_QOS)
-            self.wrench_pub = self.create_publisher(ifc.WrenchStamped, ifc.CONTROLS_WRENCH,
-                                                    ifc.STREAM_QOS)
+        self.obs_pub = self.create_publisher(Float64MultiArray, topics.OBSERVATION,
+                                             topics.STEP_QOS)
+        self.info_pub = self.create_publisher(String, topics.SIM_INFO, topics.LATCHED_QOS)
+        self._create_publishers()
         # raw: commands arrive serialized and are decoded by the contract's fast path
-        self.cmd_sub = self.create_subscription(ifc.Float64MultiArray, ifc.COMMAND,
-                                                self._on_command, ifc.STEP_QOS, raw=True)
-        self.info_pub.publish(ifc.encode_sim_info(self._info()))
+        self.cmd_sub = self.create_subscription(Float64MultiArray, topics.COMMAND,
+                                                self._on_command, topics.STEP_QOS, raw=True)
+        self.info_pub.publish(messages.encode_sim_info(self._info()))
 
-        self.episode = 0
-        self.step = 0
         self.steps_total = 0
-        self._last_applied: tuple[int, int] | None = None
-        self._held: list[int] | None = None
-        self._held_key: tuple[int, int] | None = None
         self._reset_due = False
         self._current: bytes | None = None  # the current observation, serialized
         self._published_at = 0.0
@@ -129,28 +128,37 @@ class SimNode(ManagedNode):
 
     def _info(self) -> dict[str, Any]:
         env = self.env
-        info = {
+        return {
             "domain": env.name, "session": self.session, "params": env.params,
             "gamma": env.gamma, "episode_cap": env.episode_cap,
             "state_labels": list(env.state_labels),
             "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
             "sub_action_choices": [list(c) for c in env.sub_action_choices],
             "mode": self.mode, "rate_hz": self.rate_hz, "seed": self.seed,
-            "resend_timeout": self.resend_timeout,
+            "resend_timeout": self.resend_timeout, **self._info_extras(),
         }
-        for key in ("rows", "cols", "n_uavs"):
-            if hasattr(env, key):
-                info[key] = int(getattr(env, key))
-        if self.helicopter:
-            info["control_names"] = list(env.control_names)
-            info["levels"] = [list(lv) for lv in env.levels]
-        return info
+
+    # ----- what a domain adds ---------------------------------------------------------------
+
+    def _info_extras(self) -> dict[str, Any]:
+        """The domain's own facts for sim_info (what a learner builds its features from)."""
+        return {}
+
+    def _create_publishers(self) -> None:
+        """Publishers of the domain's own topics."""
+
+    def _published_reset(self) -> None:
+        """The domain's own messages after a reset (the observation is out)."""
+
+    def _published_step(self, answered: tuple[int, int]) -> None:
+        """The domain's own messages after the step answering (episode, step) `answered`."""
 
     # ----- publishing ---------------------------------------------------------------------
 
     def _publish(self, state: np.ndarray, rewards: np.ndarray | None, terminal: bool,
                  truncated: bool, substituted: list[int]) -> None:
-        msg = self.encoder.serialize(self.session, self.episode, self.step, terminal,
+        position = self.acceptance
+        msg = self.encoder.serialize(self.session, position.episode, position.step, terminal,
                                      truncated, state, rewards, self.env.valid_mask(),
                                      substituted)
         self._current = msg
@@ -159,24 +167,16 @@ class SimNode(ManagedNode):
             self.obs_pub.publish(msg)
 
     def _begin_episode(self, state: np.ndarray) -> None:
-        self.step = 0
+        self.acceptance.begin_episode()
         self._publish(state, None, False, False, [])
-        if self.helicopter:
-            self._publish_pose()
-
-    def _publish_pose(self) -> None:
-        stamp = self.get_clock().now().to_msg()
-        self.pose_pub.publish(ifc.encode_pose(self.env.world_position, self.env.quaternion,
-                                              stamp))
+        self._published_reset()
 
     def _advance(self, actions: list[int]) -> None:
         """One domain step with `actions`, its observation, and the next episode if it
         ended."""
-        answered = (self.episode, self.step)
         result = self.env.step(actions)
-        self.step += 1
+        answered = self.acceptance.stepped()
         self.steps_total += 1
-        self._last_applied = answered
         substituted = [s.sub_action for s in result.substituted]
         if substituted:
             self.substitutions += 1
@@ -188,14 +188,9 @@ class SimNode(ManagedNode):
                     "observation's 'substituted' field, further ones are only counted")
         self._publish(result.state, result.rewards, result.terminal, result.truncated,
                       substituted)
-        if self.helicopter:
-            stamp = self.get_clock().now().to_msg()
-            controls = self.env.controls
-            self.controls_pub.publish(ifc.encode_controls(self.session, *answered, controls))
-            self.wrench_pub.publish(ifc.encode_controls_wrench(controls, stamp))
-            self._publish_pose()
+        self._published_step(answered)
         if result.terminal or result.truncated:
-            self.episode += 1
+            self.acceptance.end_episode()
             if self.mode == "lockstep":
                 self._begin_episode(self.env.reset())
             else:  # realtime: the next tick resets, so every tick publishes one observation
@@ -203,11 +198,12 @@ class SimNode(ManagedNode):
 
     # ----- commands -----------------------------------------------------------------------
 
-    def _reject(self, kind: str, reason: str, warn: bool = True) -> None:
-        if self.rejections.add(kind):
-            log = self.get_logger().warning if warn else self.get_logger().info
-            log(f"rejected command ({kind}): {reason}; further '{kind}' rejections are only "
-                "counted")
+    def _reject(self, verdict: Verdict) -> None:
+        kind = verdict.kind
+        if self.rejections.add(kind) and verdict.log is not None:
+            log = self.get_logger().info if verdict.log == "info" else self.get_logger().warning
+            log(f"rejected command ({kind}): {verdict.reason}; further '{kind}' rejections are "
+                "only counted")
 
     def _on_command(self, msg: bytes) -> None:
         if self._holding:  # a command for the held first observation (see _release)
@@ -215,40 +211,15 @@ class SimNode(ManagedNode):
             return
         try:
             cmd = self.decoder.decode(msg)
-        except ifc.MalformedMessage as err:
-            self._reject(err.kind, err.reason)
+        except MalformedMessage as err:
+            self._reject(Verdict(Act.REJECT, err.kind, err.reason))
             return
-        if cmd.session != self.session:
-            self._reject("session", f"command for session {cmd.session}, this sim is session "
-                                    f"{self.session} (a stale command from before a restart, "
-                                    "or meant for another sim)")
-            return
-        ids = (cmd.episode, cmd.step)
-        if self.mode == "lockstep":
-            if ids == (self.episode, self.step):
-                self._advance(cmd.actions)
-            elif ids == self._last_applied:
-                self.rejections.add("duplicate")  # our re-send crossed the answer: harmless
-            else:
-                self._reject_ids(ids)
-            return
-        # realtime: hold the newest command answering this episode
-        if cmd.episode == self.episode and cmd.step <= self.step and (
-            self._held_key is None or ids >= self._held_key
-        ):
-            self._held = cmd.actions
-            self._held_key = ids
-        elif ids < (self.episode, self.step):
-            self._reject("late", f"command for episode {cmd.episode} step {cmd.step} arrived "
-                                 "after a newer one or after its episode ended", warn=False)
-        else:
-            self._reject_ids(ids)
-
-    def _reject_ids(self, ids: tuple[int, int]) -> None:
-        current = (self.episode, self.step)
-        kind = "stale" if ids < current else "unknown-step"
-        self._reject(kind, f"command for episode {ids[0]} step {ids[1]}, the sim is at "
-                           f"episode {current[0]} step {current[1]}")
+        verdict = self.acceptance.decide(cmd.session, cmd.episode, cmd.step, cmd.actions)
+        if verdict.act is Act.ADVANCE:
+            self._advance(cmd.actions)
+        elif verdict.act is Act.REJECT:
+            self._reject(verdict)
+        # Act.HOLD: the realtime tick applies the held command
 
     # ----- timers -------------------------------------------------------------------------
 
@@ -292,33 +263,98 @@ class SimNode(ManagedNode):
             self._reset_due = False
             self._begin_episode(self.env.reset())
             return
-        if self._held is None:  # nobody has commanded yet: show the first observation
+        held = self.acceptance.held
+        if held is None:  # nobody has commanded yet: show the first observation
             if self._current is not None:
                 self.obs_pub.publish(self._current)
             return
-        self._advance(self._held)
+        self._advance(held)
 
     def finish(self) -> None:
+        """The summary log line: steps, rejected commands, substituted indices."""
         counts = self.rejections.summary()
         self.get_logger().info(
-            f"stopped after {self.steps_total} steps in episode {self.episode}; rejected "
+            f"stopped after {self.steps_total} steps in episode {self.acceptance.episode}; "
+            "rejected "
             f"commands: {counts}; substituted illegal indices: {self.substitutions}")
+
+
+class GridworldSimNode(SimNode):
+    """The GridWorld sim: sim_info tells the map's size (the learner's grid features)."""
+
+    DOMAIN = "gridworld"
+
+    def _info_extras(self) -> dict[str, Any]:
+        return {"rows": int(self.env.rows), "cols": int(self.env.cols)}
+
+
+class PstSimNode(SimNode):
+    """The PST sim: sim_info tells the number of UAVs."""
+
+    DOMAIN = "pst"
+
+    def _info_extras(self) -> dict[str, Any]:
+        return {"n_uavs": int(self.env.n_uavs)}
+
+
+class HelicopterSimNode(SimNode):
+    """The helicopter sim: also publishes its pose (after every step and reset), the physical
+    controls applied for each command and their wrench view; sim_info tells the control names
+    and the levels each sub-action index stands for."""
+
+    DOMAIN = "helicopter"
+
+    def _info_extras(self) -> dict[str, Any]:
+        return {"control_names": list(self.env.control_names),
+                "levels": [list(lv) for lv in self.env.levels]}
+
+    def _create_publishers(self) -> None:
+        self.pose_pub = self.create_publisher(PoseStamped, topics.POSE, topics.STREAM_QOS)
+        self.controls_pub = self.create_publisher(Float64MultiArray, topics.CONTROLS,
+                                                  topics.STREAM_QOS)
+        self.wrench_pub = self.create_publisher(WrenchStamped, topics.CONTROLS_WRENCH,
+                                                topics.STREAM_QOS)
+
+    def _published_reset(self) -> None:
+        self._publish_pose()
+
+    def _published_step(self, answered: tuple[int, int]) -> None:
+        stamp = self.get_clock().now().to_msg()
+        controls = self.env.controls
+        self.controls_pub.publish(messages.encode_controls(self.session, *answered, controls))
+        self.wrench_pub.publish(messages.encode_controls_wrench(controls, stamp))
+        self._publish_pose()
+
+    def _publish_pose(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.pose_pub.publish(messages.encode_pose(self.env.world_position, self.env.quaternion,
+                                                   stamp))
+
+
+#: the sim node of every domain
+SIM_NODES: dict[str, type[SimNode]] = {
+    cls.DOMAIN: cls for cls in (GridworldSimNode, PstSimNode, HelicopterSimNode)}
 
 
 def main(domain: str, args: list[str] | None = None) -> int:
     """Run the sim node of `domain` (ROS arguments from `args` or sys.argv)."""
-    return run_node(lambda: SimNode(domain), args, prog=f"{domain}_sim")
+    if domain not in SIM_NODES:
+        raise ValueError(f"unknown domain {domain!r}; valid: {', '.join(SIM_NODES)}")
+    return run_node(SIM_NODES[domain], args, prog=f"{domain}_sim")
 
 
 def main_gridworld() -> int:
+    """The `gridworld_sim` executable."""
     return main("gridworld")
 
 
 def main_pst() -> int:
+    """The `pst_sim` executable."""
     return main("pst")
 
 
 def main_helicopter() -> int:
+    """The `helicopter_sim` executable."""
     return main("helicopter")
 
 

@@ -6,9 +6,10 @@ line (a plain venv with the ROS 2 wheels).
     marl-ros topic echo omega                # the latest Omega (transient local) as a matrix
     marl-ros topic hz /sim1/observation --duration 5
 
-Topics of the contract (`marl_ros.ros.interface`) are subscribed with their own QoS; other topics
+Topics of the contract (`marl_ros.ros.topics`) are subscribed with their own QoS; other topics
 with a QoS compatible with what their publishers offer. Float64MultiArray messages in the record
-layout are shown field by field with their element names; other messages as YAML-like text.
+layout are shown field by field with their element names; other messages as YAML-like text
+(`marl_ros.ros.render`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ GRAPH_TIMEOUT = 5.0
 
 
 def add_parser(subparsers: Any) -> None:
+    """Add `topic list|echo|hz` to the marl-ros command line."""
     p = subparsers.add_parser(
         "topic", help="list, echo and measure the rate of live ROS topics (no ros2 CLI needed)",
         description=(__doc__ or "").split("\n\n")[0],
@@ -126,9 +128,9 @@ def _qos_for(graph: _Graph, topic: str) -> Any:
     publisher offers it (what `ros2 topic echo` does)."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from marl_ros.ros import interface
+    from marl_ros.ros.topics import topic_spec
 
-    spec = interface.topic_spec(topic)
+    spec = topic_spec(topic)
     if spec is not None:
         return spec.qos
     offers = graph.node.get_publishers_info_by_topic(topic)
@@ -160,6 +162,7 @@ def _find(graph: _Graph, topic: str, timeout: float) -> tuple[str, type]:
 
 
 def list_command(args: argparse.Namespace) -> int:
+    """`marl-ros topic list`: every topic with its types, once discovery is stable."""
     graph = _Graph()
     try:
         own = {"/rosout", "/parameter_events"}
@@ -185,8 +188,9 @@ def list_command(args: argparse.Namespace) -> int:
 
 
 def echo_command(args: argparse.Namespace) -> int:
+    """`marl-ros topic echo`: print a topic's messages as readable text."""
     from marl_ros.errors import UserError
-    from marl_ros.ros import interface
+    from marl_ros.ros.render import message_to_text
 
     limit = 1 if args.once else args.count
     if limit is not None and limit < 1:
@@ -200,7 +204,7 @@ def echo_command(args: argparse.Namespace) -> int:
         def show(msg: Any) -> None:
             if limit is not None and printed[0] >= limit:
                 return
-            text = (interface.message_to_text(msg) if not args.raw or not hasattr(
+            text = (message_to_text(msg) if not args.raw or not hasattr(
                 msg, "get_fields_and_field_types") else _plain(msg))
             print(text, "---", sep="\n", flush=True)
             printed[0] += 1
@@ -240,6 +244,7 @@ def _plain(msg: Any, indent: str = "") -> str:
 
 
 def hz_command(args: argparse.Namespace) -> int:
+    """`marl-ros topic hz`: the rate a topic's messages arrive at."""
     from marl_ros.errors import UserError
 
     if args.window < 2:
