@@ -1,5 +1,5 @@
 """Steps per second of the three simulators, and the helicopter against the straightforward
-port of RLPy's model (bench/reference_helicopter.py), measured side by side in one run.
+port of RLPy's model (test/oracles/reference_helicopter.py), measured side by side in one run.
 
     .venv/bin/python bench/simulators.py [--steps N] [--repeats K]
 
@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reference_helicopter import ReferenceHelicopter  # noqa: E402
+# the speed reference is the oracle the tests check the helicopter against (test/oracles/)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+from oracles.reference_helicopter import ReferenceHelicopter  # noqa: E402
 
 from marl_ros.sims import make_domain  # noqa: E402
 

@@ -5,19 +5,15 @@ from __future__ import annotations
 
 import itertools
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles.reference_helicopter import ReferenceHelicopter
 
 from marl_ros.sims import make_domain
 from marl_ros.sims.helicopter import MIN_QW, terminal_reason
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from reference_helicopter import ReferenceHelicopter  # noqa: E402
 
 # the spec's terminal cost per remaining step
 CRASH_COST = (

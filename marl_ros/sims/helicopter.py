@@ -7,7 +7,7 @@ Speed: a control step is ten Euler sub-steps on 3- and 4-vectors, where numpy's 
 would dominate, so the integration is plain scalar float math: one rotation matrix per sub-step
 replaces the two quaternion sandwich products (`W(v, q) = R(q)^T v`, `B(v, q) = R(q) v`, with R in
 the homogeneous form that equals the sandwich also for a not-quite-unit q). It agrees with the
-straightforward port (bench/reference_helicopter.py) to rounding, well within 1e-9.
+straightforward port (test/oracles/reference_helicopter.py) to rounding, well within 1e-9.
 
 The control coefficients are the domain spec's [33.04, -33.32, 70.54, -42.15], as in the current
 RLPy; an older RLPy release had -33.04 for the aileron.

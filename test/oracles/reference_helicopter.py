@@ -1,8 +1,8 @@
 """A straightforward port of RLPy's HelicopterHover step (numpy arrays, quaternion products in
-plain Python as in RLPy's `transformations` module), kept as the speed reference for
-bench/simulators.py and as the oracle that test/test_helicopter.py checks marl_ros.sims.helicopter
-against. Controls are given directly as the physical vector
-[aileron, elevator, rudder, collective], which is how RLPy's composite actions are applied.
+plain Python as in RLPy's `transformations` module): the oracle that test/test_helicopter.py
+checks marl_ros.sims.helicopter against, and the speed reference of bench/simulators.py.
+Controls are given directly as the physical vector [aileron, elevator, rudder, collective],
+which is how RLPy's composite actions are applied.
 """
 
 from __future__ import annotations
