@@ -1,0 +1,390 @@
+"""The GTD learner, compiled: epsilon-greedy acting with masks (`learners.epsilon_greedy_arrays`,
+the definition its plain-Python twin is tested against), the update of Eq. 10 with the explicit
+or implicit regularizer step and the SARSA or greedy target (`GTD.update`), Eq. 11 with the eps
+shift and the eigenvalue floor (`omega.relationship_unchecked`, its scaled fallback and
+`floored_weights`), and the regularizer step's refresh (`GTD._refresh_step`).
+
+Every product goes through `native` (numpy's and scipy's own routines with numpy's arguments),
+every element-wise expression keeps the reference's order, and Omega's eigenvectors are kept
+column-major, as `marl_ros.core.td.TDState` keeps them (the layout decides how numpy calls gemm).
+`pack(learner)` copies a `GTD` learner's `td_state` into arrays, `unpack(state, learner)` writes
+the result back (after which the learner continues in Python exactly as if it had done the steps
+itself).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from marl_ros.core import omega as om
+from marl_ros.core import td as ref
+from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
+from marl_ros.core.fast.native import gram, mat_mat, numpy_sum, syev, syevd, vec_mat
+
+AUTO, EXPLICIT, IMPLICIT = 0, 1, 2
+UPDATES, REJECTED, OMEGA_UPDATES = 0, 1, 2  # GTDState.counters
+
+
+class GTDParams(NamedTuple):
+    """The learner's fixed parameters (see `GTD`)."""
+
+    n: int
+    a: int
+    f: int
+    epsilon: float
+    alpha: float
+    gamma: float
+    lambda1: float
+    lambda2: float  # lambda2_eff: 0 for method plain
+    omega_eps: float
+    omega_floor: float
+    learns_omega: bool  # method mar
+    scalar_step: bool  # the step is a scalar (plain, independent, lambda2 = 0)
+    sarsa: bool
+    omega_every: int
+    step_setting: int  # AUTO, EXPLICIT, IMPLICIT
+    auto_limit: float
+    safe_low: float
+    safe_high: float
+    eps_cap: float
+    keep: np.ndarray  # (d, N) 0/1, or (0, 0) when every entry is a parameter
+    padding: np.ndarray  # (N, A) bool
+    perturb_at: int  # debug: after this update, scale Theta's largest entry (-1: never)
+    perturb_rel: float
+
+
+class GTDState(NamedTuple):
+    """What changes: Theta, Omega = V diag(w) V^T, the regularizer step, the counters."""
+
+    theta: np.ndarray  # (d, N)
+    vectors: np.ndarray  # (N * N,): V column-major (V^T row by row)
+    weights: np.ndarray  # (N,)
+    step_matrix: np.ndarray  # (N, N)
+    step_scalar: np.ndarray  # (1,)
+    explicit: np.ndarray  # bool (1,): the regularizer step in use is explicit
+    counters: np.ndarray  # int64 [UPDATES, REJECTED, OMEGA_UPDATES]
+    last_td: np.ndarray  # (N,)
+
+
+class GTDWork(NamedTuple):
+    """Work arrays (no allocation per step)."""
+
+    q: np.ndarray  # (A * N,): Q of the state just acted in, index a * N + i
+    q_sa: np.ndarray  # (A * N,)
+    u: np.ndarray  # (N * (A + 1),)
+    delta: np.ndarray  # (N,)
+    mixed: np.ndarray  # (d, N)
+    gram: np.ndarray  # (N, N)
+    eig_values: np.ndarray  # (N,)
+    eig_vectors: np.ndarray  # (N * N,)
+    lapack_work: np.ndarray  # (3N - 1,)
+    lapack_ints: np.ndarray  # int32 (3,)
+    lapack_chars: np.ndarray  # uint8 b"VU"
+    spectral: np.ndarray  # (N * N,): V diag(factors), column-major
+    root: np.ndarray  # (N,)
+    m: np.ndarray  # (N,)
+
+
+def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
+         ) -> tuple[GTDParams, GTDState, GTDWork]:
+    """The compiled learner equal to a `GTD` learner: its parameters, a copy of its state and
+    work arrays. `perturb_*`: a debug hook for the tests (see `_plant`)."""
+    if type(learner) is not ref.GTD:
+        raise TypeError(f"the compiled learner is gtd, not {learner!r}")
+    tp, ts = learner.td_params, learner.td_state
+    n, a, f = tp.n_sub_actions, tp.n_indices, tp.n_features
+    scalar = tp.step_scalar is not None
+    params = GTDParams(
+        n, a, f, learner.epsilon, tp.alpha, tp.gamma, tp.lambda1, tp.lambda2, tp.omega_eps,
+        tp.omega_floor, tp.learns_omega, scalar, tp.sarsa, tp.omega_every,
+        {"auto": AUTO, "explicit": EXPLICIT, "implicit": IMPLICIT}[tp.step_setting],
+        ref.AUTO_EXPLICIT_LIMIT, om.SAFE_LOW, om.SAFE_HIGH, om._EPS_CAP,
+        np.zeros((0, 0)) if tp.keep is None else tp.keep.copy(), learner.padding_legal.copy(),
+        int(perturb_at), float(perturb_rel))
+    state = GTDState(
+        ts.theta[0].copy(), ts.vectors_t[0].reshape(-1).copy(), ts.weights[0].copy(),
+        ts.step_matrices[0].copy(), np.array([tp.step_scalar if scalar else 1.0]),
+        ts.explicit[:1].copy(),
+        np.array([ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0]], np.int64),
+        ts.last_td_error[0].copy())
+    k = a * n
+    work = GTDWork(np.empty(k), np.empty(k), np.empty(n * (a + 1)), np.empty(n),
+                   np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
+                   np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
+                   np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
+                   np.empty(n))
+    return params, state, work
+
+
+def relationship(state: GTDState) -> om.Relationship:
+    """Omega of a compiled learner as the learner's `_rel` gives it (V column-major)."""
+    n = state.weights.shape[0]
+    return om.Relationship(state.vectors.reshape(n, n).T.copy(order="K"), state.weights.copy())
+
+
+def unpack(state: GTDState, learner: ref.GTD) -> ref.GTD:
+    """Write a compiled learner's state into the `GTD` learner it was packed from."""
+    ts = learner.td_state
+    ts.theta[0] = state.theta
+    ts.vectors_t[0] = state.vectors.reshape(ts.vectors_t[0].shape)
+    ts.weights[0] = state.weights
+    ts.step_matrices[0] = state.step_matrix
+    ts.explicit[0] = state.explicit[0]
+    ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0] = state.counters
+    ts.last_td_error[0] = state.last_td
+    return learner
+
+
+# ----- acting ---------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def choose(q, legal, epsilon, u, n, a, actions):
+    """`learners.epsilon_greedy_arrays` for one state: q (A * N,) index a * N + i, legal
+    (N, A), uniforms u (N * (A + 1),); the composite action into `actions`."""
+    for i in range(n):
+        explore = epsilon > 0.0 and u[i] < epsilon
+        top = -np.inf
+        undefined = False  # a NaN among the masked values: np.max is NaN, no candidate
+        if not explore:
+            for j in range(a):
+                value = q[j * n + i] if legal[i, j] else -np.inf
+                if math.isnan(value):
+                    undefined = True
+                elif value > top:
+                    top = value
+        best, best_key = 0, -2.0
+        for j in range(a):
+            if explore:
+                candidate = legal[i, j]
+            else:
+                value = q[j * n + i] if legal[i, j] else -np.inf
+                candidate = not undefined and value == top
+            key = u[n + i * a + j] if candidate else -1.0
+            if key > best_key:
+                best, best_key = j, key
+        actions[i] = best
+
+
+@njit(cache=True)
+def act(p, theta, phi, legal, epsilon, rng, q, u, actions):
+    """`Learner.act`: Q = phi @ Theta into `q`, N * (A + 1) uniforms, epsilon-greedy."""
+    vec_mat(phi, theta.reshape((p.f, p.a * p.n)), q)
+    for k in range(u.shape[0]):
+        u[k] = rng.random()
+    choose(q, legal, epsilon, u, p.n, p.a, actions)
+
+
+@njit(cache=True)
+def legal_indices(p, legal):
+    """`learners.legal_array` after the domain filled `legal`: padding indices removed, a
+    sub-action without a legal index gets all of its indices."""
+    for i in range(p.n):
+        some = False
+        for j in range(p.a):
+            legal[i, j] = legal[i, j] and p.padding[i, j]
+            some = some or legal[i, j]
+        if not some:
+            for j in range(p.a):
+                legal[i, j] = p.padding[i, j]
+
+
+@njit(cache=True)
+def greedy_value(q, legal, i, n, a):
+    """`learners.greedy_values` for sub-action i: the masked value np.argmax picks (the first
+    NaN, else the first largest)."""
+    best = q[i] if legal[i, 0] else -np.inf
+    for j in range(1, a):
+        if math.isnan(best):
+            break
+        value = q[j * n + i] if legal[i, j] else -np.inf
+        if math.isnan(value) or value > best:
+            best = value
+    return best
+
+
+# ----- the update (Eq. 10) ----------------------------------------------------------------------
+
+
+@njit(cache=True)
+def regularize(p, st, w):
+    """`GTD._regularize`: Theta <- Theta R (a scalar, or the N x N step matrix)."""
+    if p.scalar_step:
+        if st.step_scalar[0] != 1.0:
+            st.theta[:, :] *= st.step_scalar[0]
+        return
+    d = st.theta.shape[0]
+    mat_mat(st.theta, False, st.step_matrix, False, w.mixed, d, p.n, p.n)
+    st.theta[:, :] = w.mixed
+    if p.keep.shape[0]:  # mixing columns must not fill padding entries
+        st.theta[:, :] *= p.keep
+
+
+@njit(cache=True)
+def update(p, st, w, phi, actions, rewards, next_actions, legal, terminal):
+    """`GTD.update` from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the act in s' just
+    computed it with the same Theta) unless `terminal`."""
+    n = p.n
+    vec_mat(phi, st.theta.reshape((p.f, p.a * n)), w.q_sa)
+    delta = w.delta
+    finite = True
+    for i in range(n):
+        q_sa = w.q_sa[actions[i] * n + i]
+        if terminal:
+            delta[i] = rewards[i] - q_sa
+        else:
+            if p.sarsa:
+                target = w.q[next_actions[i] * n + i]
+            else:
+                target = greedy_value(w.q, legal, i, n, p.a)
+            delta[i] = rewards[i] + p.gamma * target - q_sa
+        finite = finite and math.isfinite(p.alpha * delta[i])
+    if not finite:
+        st.counters[REJECTED] += 1
+        return
+    st.last_td[:] = delta
+    explicit = st.explicit[0]
+    if explicit:  # Eq. 10 with the old Theta in both terms
+        regularize(p, st, w)
+    t3 = st.theta.reshape((p.f, p.a, n))
+    for i in range(n):  # the TD part touches one block per column
+        step = p.alpha * delta[i]
+        a_i = actions[i]
+        for k in range(p.f):
+            t3[k, a_i, i] += step * phi[k]
+    if not explicit:  # proximal step after the TD part
+        regularize(p, st, w)
+    st.counters[UPDATES] += 1
+    if st.counters[UPDATES] == p.perturb_at:
+        _plant(st.theta, p.perturb_rel)
+    if p.learns_omega and st.counters[UPDATES] % p.omega_every == 0:
+        update_omega(p, st, w)
+        refresh_step(p, st, w)
+
+
+@njit(cache=True)
+def _plant(theta, relative):
+    """Debug hook: scale Theta's largest entry by (1 + relative)."""
+    flat = theta.reshape(-1)
+    k = np.argmax(np.abs(flat))
+    flat[k] *= 1.0 + relative
+
+
+# ----- Omega (Eq. 11) and the regularizer step ----------------------------------------------
+
+
+@njit(cache=True)
+def update_omega(p, st, w):
+    """`Learner._update_omega` = `omega.relationship_unchecked(Theta, eps, floor)`."""
+    n = p.n
+    gram(st.theta, w.gram)
+    info = syev(w.gram, w.eig_values, w.eig_vectors, w.lapack_work, w.lapack_ints,
+                w.lapack_chars)
+    top = w.eig_values[n - 1]
+    if info != 0 or not p.safe_low < top < p.safe_high:
+        _update_omega_scaled(p, st, w)
+    else:
+        for k in range(n):
+            shifted = w.eig_values[k] + p.omega_eps
+            w.root[k] = math.sqrt(0.0 if 0.0 > shifted else shifted)  # Python's max(x, 0.0)
+        st.vectors[:] = w.eig_vectors
+        _floored_weights_list(w.root, p.omega_floor, st.weights)
+    st.counters[OMEGA_UPDATES] += 1
+
+
+@njit(cache=True)
+def _update_omega_scaled(p, st, w):
+    """`omega._relationship_scaled`: Theta near zero or huge, scaled by its largest entry."""
+    n = p.n
+    scale = np.abs(st.theta).max()
+    if scale == 0.0:  # identity_relationship
+        st.vectors[:] = np.eye(n).reshape(-1)
+        st.weights[:] = np.full(n, 1.0 / n)
+        return
+    w.mixed[:, :] = st.theta / scale
+    eps_scaled = p.omega_eps / scale / scale
+    if p.eps_cap < eps_scaled:  # Python's min(eps_scaled, cap)
+        eps_scaled = p.eps_cap
+    gram(w.mixed, w.gram)
+    for k in range(n):
+        w.gram[k, k] += eps_scaled
+    if syevd(w.gram, w.eig_values, w.eig_vectors) != 0:
+        raise ValueError("Eigenvalues did not converge")
+    n2 = w.eig_vectors.reshape((n, n))  # row-major, as eigh returns V: store it column-major
+    st.vectors[:] = n2.T.copy().reshape(-1)
+    top_inv = 1.0 / w.eig_values[n - 1]
+    for k in range(n):
+        x = w.eig_values[k] * top_inv
+        w.root[k] = math.sqrt(x if (x >= 0.0 or math.isnan(x)) else 0.0)  # np.maximum(x, 0.0)
+    _floored_weights(w.root, p.omega_floor, st.weights)
+
+
+@njit(cache=True)
+def _floored_weights_list(root, floor, out):
+    """`omega.floored_weights_list`: Python's left-to-right sum and min first."""
+    total = 0.0
+    for x in root:
+        total += x
+    smallest = root[0] / total
+    for k in range(root.shape[0]):
+        out[k] = root[k] / total
+        if out[k] < smallest:
+            smallest = out[k]
+    if not smallest >= floor:
+        _floored_weights(root, floor, out)
+
+
+@njit(cache=True)
+def _floored_weights(root, floor, out):
+    """`omega.floored_weights` (numpy's sums and NaN-propagating min)."""
+    n = root.shape[0]
+    w = root / numpy_sum(root)
+    if not np.isnan(w).any() and w.min() >= floor:
+        out[:] = w
+        return
+    if floor * n >= 1.0:
+        out[:] = np.full(n, 1.0 / n)
+        return
+    floored = np.zeros(n, dtype=np.bool_)
+    for _ in range(n):
+        free = ~floored
+        c = numpy_sum(root[free]) / (1.0 - floor * floored.sum())
+        w = np.where(floored, floor, root / c)
+        newly = free & (w < floor)
+        if not newly.any():
+            break
+        floored |= newly
+    w = np.where(floored, floor, w)
+    out[:] = w / numpy_sum(w)
+
+
+@njit(cache=True)
+def refresh_step(p, st, w):
+    """`GTD._refresh_step`: the step's mode (auto: explicit while alpha max(M) is small) and
+    R = I - alpha M or (I + alpha M)^-1 from Omega's eigendecomposition."""
+    n = p.n
+    top = 0.0
+    for k in range(n):
+        w.m[k] = p.lambda1 + p.lambda2 / st.weights[k]
+        if k == 0 or w.m[k] > top:  # Python's max: the first of equals
+            top = w.m[k]
+    if p.step_setting == AUTO:
+        explicit = p.alpha * top <= p.auto_limit
+    else:
+        explicit = p.step_setting == EXPLICIT
+    st.explicit[0] = explicit
+    for k in range(n):
+        w.m[k] = 1.0 - p.alpha * w.m[k] if explicit else 1.0 / (1.0 + p.alpha * w.m[k])
+    if p.scalar_step:
+        st.step_scalar[0] = w.m[0]
+        return
+    for j in range(n):  # V diag(factors), column-major like V (numpy keeps the layout)
+        for i in range(n):
+            w.spectral[j * n + i] = st.vectors[j * n + i] * w.m[j]
+    # (V diag(f)) @ V.T: the column-major left operand is passed as its transpose's buffer,
+    # V.T is row-major with V's buffer
+    mat_mat(w.spectral, True, st.vectors, False, st.step_matrix, n, n, n)

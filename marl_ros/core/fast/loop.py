@@ -1,0 +1,120 @@
+"""The whole-run kernels: training steps and greedy evaluation in compiled code, Python called
+only between segments (at evaluation points and progress reports).
+
+`train` is `marl_ros.core.agent.Agent.step` in the loop of the in-process runner
+(`run_seed`): step the domain, choose a' in s' with the current Theta (before the update), learn
+from (s, a, r, s', a'), and on the episode's end reset the domain and choose the first action of
+the next one. `evaluate` is `evaluate_greedy`: greedy episodes on the evaluation copy of the
+domain with its own generators (the caller passes them freshly made, as the protocol wants).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
+from marl_ros.core.fast.basis import phi_into
+from marl_ros.core.fast.gtd import act, legal_indices, update
+from marl_ros.core.fast.native import numpy_sum
+from marl_ros.core.fast.sims import sim_legal, sim_reset, sim_step
+
+# row of a record: the observation, the rewards, then these three
+RECORD_REWARD, RECORD_TERMINAL, RECORD_TRUNCATED = 0, 1, 2
+
+
+class Lane(NamedTuple):
+    """The agent's side of one run: current and next features and actions, the observation and
+    rewards of the last step, the legal indices, and the count of ended episodes."""
+
+    phi: np.ndarray  # (F,)
+    next_phi: np.ndarray  # (F,)
+    actions: np.ndarray  # int64 (N,)
+    next_actions: np.ndarray  # int64 (N,)
+    obs: np.ndarray  # (D,)
+    rewards: np.ndarray  # (N,)
+    legal: np.ndarray  # bool (N, A)
+    episodes: np.ndarray  # int64 (1,)
+
+
+def make_lane(n_features: int, n_sub_actions: int, n_indices: int, state_dim: int) -> Lane:
+    """Zeroed arrays for one run."""
+    n = n_sub_actions
+    return Lane(np.zeros(n_features), np.zeros(n_features), np.zeros(n, np.int64),
+                np.zeros(n, np.int64), np.zeros(state_dim), np.zeros(n),
+                np.zeros((n, n_indices), np.bool_), np.zeros(1, np.int64))
+
+
+@njit(cache=True)
+def _observe(sim_p, sim_s, basis, td_p, lane, phi):
+    """phi(s) and the legal indices of the current state."""
+    phi_into(basis, lane.obs, phi)
+    lane.legal[:, :] = False
+    sim_legal(sim_p, sim_s, lane.legal)
+    legal_indices(td_p, lane.legal)
+
+
+@njit(cache=True)
+def begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng):
+    """`env.reset()` then `Agent.begin_episode`: the first action of an episode."""
+    sim_reset(sim_p, sim_s, lane.obs)
+    _observe(sim_p, sim_s, basis, td_p, lane, lane.phi)
+    act(td_p, td_s.theta, lane.phi, lane.legal, td_p.epsilon, rng, work.q, work.u, lane.actions)
+
+
+@njit(cache=True)
+def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng,
+          record_every, records):
+    """Training steps first..last (inclusive); with record_every > 0, the steps that are its
+    multiples leave their observation, rewards, reward and flags in `records` (row
+    step // record_every - 1)."""
+    n_obs, n = lane.obs.shape[0], lane.rewards.shape[0]
+    for step in range(first, last + 1):
+        terminal, truncated, reward = sim_step(sim_p, sim_s, env_rng, lane.actions, lane.obs,
+                                               lane.rewards)
+        if record_every > 0 and step % record_every == 0:
+            row = records[step // record_every - 1]
+            row[:n_obs] = lane.obs
+            row[n_obs:n_obs + n] = lane.rewards
+            tail = row[n_obs + n:]
+            tail[RECORD_REWARD] = reward
+            tail[RECORD_TERMINAL] = 1.0 if terminal else 0.0
+            tail[RECORD_TRUNCATED] = 1.0 if truncated else 0.0
+        if terminal:
+            lane.next_phi[:] = 0.0
+            lane.legal[:, :] = td_p.padding
+        else:
+            _observe(sim_p, sim_s, basis, td_p, lane, lane.next_phi)
+            act(td_p, td_s.theta, lane.next_phi, lane.legal, td_p.epsilon, rng, work.q, work.u,
+                lane.next_actions)
+        update(td_p, td_s, work, lane.phi, lane.actions, lane.rewards, lane.next_actions,
+               lane.legal, terminal)
+        if terminal or truncated:
+            lane.episodes[0] += 1
+            begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng)
+        else:
+            lane.phi[:] = lane.next_phi
+            lane.actions[:] = lane.next_actions
+
+
+@njit(cache=True)
+def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, cap, returns,
+             lengths):
+    """`evaluate_greedy`: len(returns) greedy episodes of at most `cap` steps; per episode the
+    return (numpy's sum of each step's rewards, added up) and the length."""
+    for episode in range(returns.shape[0]):
+        sim_reset(sim_p, sim_s, lane.obs)
+        total, count = 0.0, 0
+        while True:
+            _observe(sim_p, sim_s, basis, td_p, lane, lane.phi)
+            act(td_p, theta, lane.phi, lane.legal, 0.0, ties_rng, work.q, work.u, lane.actions)
+            terminal, truncated, _ = sim_step(sim_p, sim_s, env_rng, lane.actions, lane.obs,
+                                              lane.rewards)
+            total += numpy_sum(lane.rewards)
+            count += 1
+            if terminal or truncated or count >= cap:
+                break
+        returns[episode] = total
+        lengths[episode] = count

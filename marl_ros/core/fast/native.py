@@ -1,0 +1,259 @@
+"""The numeric routines the Python path runs, bound for compiled code: numpy's own BLAS
+(`cblas_dgemv`, `cblas_dgemm`, `cblas_dsyrk`) and LAPACK (`dsyevd`, behind `np.linalg.eigh`),
+scipy's LAPACK `dsyev` (behind `scipy.linalg.lapack.dsyev`) and numpy's float64 `exp` loop.
+
+Why not plain loops: a sum of products depends on its order and on fused multiply-adds, and the
+BLAS kernels choose both per CPU (here OpenBLAS's SkylakeX kernels); numpy's float64 `exp` is its
+own AVX-512 code, which differs from the C library's `exp` in the last bit for about 5 % of
+arguments. So the compiled path calls the very functions numpy and scipy call, with the arguments
+they pass (numpy's `matmul` loop: `phi @ T` is a row-major transposed gemv, `A @ B` a row-major
+gemm, `T.T @ T` a syrk whose upper triangle is mirrored), and gets the same bits.
+
+The functions are found through the loaded extension modules (no paths), registered with LLVM
+under fixed names and declared as external functions, so cached compiled code links against them
+in every process. `check()` compares each binding with numpy and scipy on random data; the fast
+path is only used when it passes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import llvmlite.binding as llvm
+import numpy as np
+from numba import njit, types
+from numba.extending import get_cython_function_address
+
+from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
+
+ROW_MAJOR, NO_TRANS, TRANS, UPPER = 101, 111, 112, 121
+_DOUBLE = 12  # numpy's type number of float64
+
+_i32, _i64, _f64, _ptr = types.int32, types.int64, types.float64, types.uintp
+
+
+class NativeUnavailable(RuntimeError):
+    """The routines numpy and scipy use could not be bound (another BLAS build)."""
+
+
+def _symbol(lib: ctypes.CDLL, names: tuple[str, ...]) -> int:
+    for name in names:
+        try:
+            return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+        except AttributeError:
+            continue
+    raise NativeUnavailable(f"numpy's BLAS has none of {', '.join(names)} (an ILP64 "
+                            "scipy-openblas build is expected, as in numpy's wheels)")
+
+
+class _UFunc(ctypes.Structure):
+    """The head of numpy's PyUFuncObject (stable C API layout)."""
+
+    _fields_ = [("ob_refcnt", ctypes.c_ssize_t), ("ob_type", ctypes.c_void_p),
+                ("nin", ctypes.c_int), ("nout", ctypes.c_int), ("nargs", ctypes.c_int),
+                ("identity", ctypes.c_int), ("functions", ctypes.POINTER(ctypes.c_void_p)),
+                ("data", ctypes.POINTER(ctypes.c_void_p)), ("ntypes", ctypes.c_int),
+                ("reserved1", ctypes.c_int), ("name", ctypes.c_char_p),
+                ("types", ctypes.POINTER(ctypes.c_char))]
+
+
+def _exp_loop() -> int:
+    """numpy's inner loop for float64 exp: the first (d->d) loop, the one np.exp selects."""
+    head = _UFunc.from_address(id(np.exp))
+    for k in range(head.ntypes):
+        if ord(head.types[2 * k]) == _DOUBLE and ord(head.types[2 * k + 1]) == _DOUBLE:
+            if head.data[k]:
+                raise NativeUnavailable("numpy's float64 exp loop needs loop data")
+            return int(head.functions[k])
+    raise NativeUnavailable("numpy's exp has no float64 loop")
+
+
+def _register() -> None:
+    multiarray = ctypes.CDLL(np._core._multiarray_umath.__file__)
+    linalg = ctypes.CDLL(np.linalg._umath_linalg.__file__)
+    symbols = {
+        "marl_ros_fast_dgemv": _symbol(multiarray, ("scipy_cblas_dgemv64_", "cblas_dgemv64_")),
+        "marl_ros_fast_dgemm": _symbol(multiarray, ("scipy_cblas_dgemm64_", "cblas_dgemm64_")),
+        "marl_ros_fast_dsyrk": _symbol(multiarray, ("scipy_cblas_dsyrk64_", "cblas_dsyrk64_")),
+        "marl_ros_fast_dsyevd": _symbol(linalg, ("scipy_dsyevd_64_", "dsyevd_64_")),
+        "marl_ros_fast_dsyev": get_cython_function_address("scipy.linalg.cython_lapack", "dsyev"),
+        "marl_ros_fast_exp": _exp_loop(),
+    }
+    for name, address in symbols.items():
+        llvm.add_symbol(name, address)
+
+
+_register()
+
+_dgemv = types.ExternalFunction("marl_ros_fast_dgemv", types.void(
+    _i32, _i32, _i64, _i64, _f64, _ptr, _i64, _ptr, _i64, _f64, _ptr, _i64))
+_dgemm = types.ExternalFunction("marl_ros_fast_dgemm", types.void(
+    _i32, _i32, _i32, _i64, _i64, _i64, _f64, _ptr, _i64, _ptr, _i64, _f64, _ptr, _i64))
+_dsyrk = types.ExternalFunction("marl_ros_fast_dsyrk", types.void(
+    _i32, _i32, _i32, _i64, _i64, _f64, _ptr, _i64, _f64, _ptr, _i64))
+# Fortran LAPACK: every argument by reference (scipy's: 32-bit ints; numpy's: 64-bit ints)
+_dsyev = types.ExternalFunction("marl_ros_fast_dsyev", types.void(*([_ptr] * 9)))
+_dsyevd = types.ExternalFunction("marl_ros_fast_dsyevd", types.void(*([_ptr] * 11)))
+# numpy ufunc loop: (char **args, npy_intp *dimensions, npy_intp *steps, void *data)
+_exp = types.ExternalFunction("marl_ros_fast_exp", types.void(_ptr, _ptr, _ptr, _ptr))
+
+
+@njit(cache=True)
+def vec_mat(x, m, out):
+    """out = x @ m for x (F,) and a C-contiguous m (F, K), as numpy computes it."""
+    f, k = m.shape
+    _dgemv(ROW_MAJOR, TRANS, f, k, 1.0, m.ctypes.data, k, x.ctypes.data, 1, 0.0,
+           out.ctypes.data, 1)
+
+
+@njit(cache=True)
+def mat_mat(a, a_trans, b, b_trans, out, m, n, p):
+    """out (m, p) = A @ B as numpy's matmul does for C-contiguous operands (`*_trans` False) or
+    Fortran-ordered ones (True: the buffer holds the transpose row by row); buffers of any
+    shape with the right number of entries."""
+    lda = m if a_trans else n
+    ldb = n if b_trans else p
+    _dgemm(ROW_MAJOR, TRANS if a_trans else NO_TRANS, TRANS if b_trans else NO_TRANS, m, p, n,
+           1.0, a.ctypes.data, lda, b.ctypes.data, ldb, 0.0, out.ctypes.data, p)
+
+
+@njit(cache=True)
+def gram(theta, out):
+    """out (N, N) = theta.T @ theta for a C-contiguous theta (d, N), as numpy computes it."""
+    d, n = theta.shape
+    _dsyrk(ROW_MAJOR, UPPER, TRANS, n, d, 1.0, theta.ctypes.data, n, 0.0, out.ctypes.data, n)
+    for i in range(n):
+        for j in range(i + 1, n):
+            out[j, i] = out[i, j]
+
+
+@njit(cache=True)
+def syev(matrix, values, vectors, work, ints, chars):
+    """`scipy.linalg.lapack.dsyev(matrix)`: eigenvalues ascending into `values`, eigenvectors
+    into `vectors` (N * N, column-major as scipy returns them); returns LAPACK's info. Work
+    arrays: `work` (3N - 1 doubles, scipy's default lwork), `ints` (3 int32), `chars` b"VU"."""
+    n = matrix.shape[0]
+    for i in range(n):
+        for j in range(n):
+            vectors[j * n + i] = matrix[i, j]
+    ints[0] = n
+    ints[1] = work.shape[0]
+    base = ints.ctypes.data
+    _dsyev(chars.ctypes.data, chars.ctypes.data + 1, base, vectors.ctypes.data, base,
+           values.ctypes.data, work.ctypes.data, base + 4, base + 8)
+    return ints[2]
+
+
+@njit(cache=True)
+def syevd(matrix, values, vectors):
+    """`np.linalg.eigh(matrix)` (LAPACK dsyevd, lower triangle, workspace query first):
+    eigenvalues into `values`, eigenvectors into `vectors` (N * N, row-major as numpy returns
+    them); returns LAPACK's info (numpy raises LinAlgError when it is not 0)."""
+    n = matrix.shape[0]
+    a = np.empty(n * n)
+    for i in range(n):
+        for j in range(n):
+            a[j * n + i] = matrix[i, j]
+    ints = np.array([n, -1, -1, 0, 0])  # n, lwork, liwork, info, query's iwork size
+    chars = np.array([ord("V"), ord("L")], dtype=np.uint8)
+    query = np.zeros(1)
+    base = ints.ctypes.data
+    _dsyevd(chars.ctypes.data, chars.ctypes.data + 1, base, a.ctypes.data, base,
+            values.ctypes.data, query.ctypes.data, base + 8, base + 32, base + 16, base + 24)
+    work = np.empty(max(1, int(query[0])))
+    iwork = np.empty(max(1, ints[4]), dtype=np.int64)
+    ints[1] = work.shape[0]
+    ints[2] = iwork.shape[0]
+    _dsyevd(chars.ctypes.data, chars.ctypes.data + 1, base, a.ctypes.data, base,
+            values.ctypes.data, work.ctypes.data, base + 8, iwork.ctypes.data, base + 16,
+            base + 24)
+    for i in range(n):
+        for j in range(n):
+            vectors[i * n + j] = a[j * n + i]
+    return ints[3]
+
+
+@njit(cache=True)
+def exp_into(x, out, call):
+    """out[:] = np.exp(x) with numpy's loop, for contiguous float64 x and out of equal length;
+    `call` is an int64 work array of 5 entries."""
+    call[0] = x.ctypes.data
+    call[1] = out.ctypes.data
+    call[2] = x.shape[0]
+    call[3] = 8
+    call[4] = 8
+    base = call.ctypes.data
+    _exp(base, base + 16, base + 24, 0)
+
+
+@njit(cache=True)
+def numpy_sum(x):
+    """`x.sum()` for a short 1-D float64 array (n <= 128) in numpy's order: one pairwise block,
+    eight accumulators from 8 entries up."""
+    n = x.shape[0]
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += x[i]
+        return total
+    if n > 128:
+        raise ValueError("numpy_sum handles at most 128 entries")
+    r = x[:8].copy()
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += x[i + j]
+        i += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        total += x[i]
+        i += 1
+    return 0.0 + total
+
+
+def check(seed: int = 0) -> None:
+    """Raise NativeUnavailable unless every binding gives numpy's and scipy's exact bits."""
+    from scipy.linalg.lapack import dsyev
+
+    rng = np.random.default_rng(seed)
+    problems = []
+    for trial in range(40):
+        f, n, a = 5 + trial % 7 * 17, 2 + trial % 3, 3 + trial % 2
+        theta = rng.standard_normal((f * a, n)) * 10.0 ** rng.integers(-6, 6)
+        phi = rng.standard_normal(f) if trial % 2 else (rng.random(f) < 0.3) * 1.0
+        t2 = theta.reshape(f, a * n)
+        out = np.empty(a * n)
+        vec_mat(phi, t2, out)
+        problems += ["gemv"] * (not np.array_equal(out, phi @ t2))
+        g = np.empty((n, n))
+        gram(theta, g)
+        problems += ["syrk"] * (not np.array_equal(g, theta.T @ theta))
+        values, vectors, info = dsyev(g)
+        mine_w, mine_v = np.empty(n), np.empty(n * n)
+        mine_info = syev(g, mine_w, mine_v, np.empty(3 * n - 1), np.zeros(3, np.int32),
+                         np.array([ord("V"), ord("U")], np.uint8))
+        problems += ["dsyev"] * (not (np.array_equal(mine_w, values) and mine_info == info
+                                      and np.array_equal(mine_v, vectors.T.reshape(-1))))
+        values, vectors = np.linalg.eigh(g)
+        mine_info = syevd(g, mine_w, mine_v)
+        problems += ["dsyevd"] * (not (np.array_equal(mine_w, values) and mine_info == 0
+                                       and np.array_equal(mine_v, vectors.reshape(-1))))
+        w = vectors * rng.random(n)
+        for w_f in (False, True):
+            left = np.asfortranarray(w) if w_f else np.ascontiguousarray(w)
+            step = np.empty((n, n))
+            # a Fortran-ordered operand X is passed as the C-ordered buffer of X.T
+            mat_mat(left.T.copy() if w_f else left, w_f, vectors, True, step, n, n, n)
+            problems += ["gemm"] * (not np.array_equal(step, left @ vectors.T))
+        mixed = np.empty_like(theta)
+        mat_mat(theta, False, step, False, mixed, f * a, n, n)
+        problems += ["gemm"] * (not np.array_equal(mixed, theta @ step))
+        z = -0.5 * rng.standard_normal(f) ** 2 * 30.0
+        e = np.empty(f)
+        exp_into(z, e, np.zeros(5, np.int64))
+        problems += ["exp"] * (not np.array_equal(e, np.exp(z)))
+        s = rng.standard_normal(1 + trial % 20)
+        problems += ["sum"] * bool(numpy_sum(s) != s.sum())
+    if problems:
+        raise NativeUnavailable(
+            "compiled routines differ from numpy's: " + ", ".join(sorted(set(problems))))

@@ -1,0 +1,219 @@
+"""`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
+several tens of times faster. `fast_path_problem(cfg, ...)` says whether a run qualifies (the
+`gtd` learner on GridWorld, PST or the helicopter, at least 2 sub-actions, numba importable and
+its bindings equal to numpy's) and `run_seed_fast` runs it.
+
+The runner builds the same objects as `run_seed` (domains, agent: every parameter is validated
+there), packs them into the compiled tuples, and runs the compiled loop between the evaluation
+points (and progress reports), evaluating in compiled code too. At the end the learner gets the
+compiled state back, so `SeedRun.theta` and Omega are the learner's own. `on_step` is supported
+for steps that are multiples of `record_every` (e.g. the reproduction's recorded positions): the
+compiled loop records those steps and `on_step` sees them after each segment, in order.
+
+`MARL_ROS_FAST=0` in the environment turns the fast path off (the Python path runs).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from marl_ros.core.agent import evaluation_rng, evaluation_seed
+from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.sims import gridworld, helicopter, pst
+from marl_ros.sims.domain import StepResult
+
+FAST_DOMAINS = ("gridworld", "pst", "helicopter")
+
+
+def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0
+                      ) -> str | None:
+    """None when `run_seed_fast(cfg, ...)` can run this configuration, else why not."""
+    if os.environ.get("MARL_ROS_FAST", "1") == "0":
+        return "MARL_ROS_FAST=0"
+    if cfg.get("algo") != "gtd":
+        return f"the fast path runs gtd, not {cfg.get('algo')!r}"
+    if cfg.get("domain") not in FAST_DOMAINS:
+        return f"no compiled domain {cfg.get('domain')!r}"
+    if on_step is not None and record_every < 1:
+        return "on_step for every step needs the Python path"
+    if len(make_env(cfg).sub_action_sizes) < 2:
+        return "one sub-action: numpy's products take other BLAS routines"
+    from marl_ros.core.fast import unavailable_reason
+
+    return unavailable_reason()
+
+
+# ----- the domains, packed --------------------------------------------------------------------
+
+
+def pack_domain(env: Any) -> tuple[Any, Any]:
+    """(parameters, fresh state) of the compiled twin of a domain instance."""
+    from marl_ros.core.fast import sims
+
+    zeros = np.zeros
+    if isinstance(env, gridworld.GridWorld):
+        params = sims.GridWorldParams(
+            env.grid.astype(np.int64), env.start[0], env.start[1], float(env.params["noise"]),
+            gridworld.WALL, gridworld.GOAL, gridworld.PIT, gridworld.STEP_REWARD,
+            gridworld.GOAL_REWARD, gridworld.PIT_REWARD, env.episode_cap)
+        return params, sims.GridWorldState(zeros(2, np.int64), zeros(1, np.int64))
+    if isinstance(env, pst.PST):
+        # the transcription moves by `loc + a - 1`: the codes must be RLPy's
+        assert (pst.BASE, pst.REFUEL, pst.COMMS, pst.SURVEIL) == (0, 1, 2, 3)
+        assert (pst.RETREAT, pst.LOITER, pst.ADVANCE) == (0, 1, 2)
+        n = env.n_uavs
+        params = sims.PSTParams(
+            n, float(env.params["p_actuator_fail"]), float(env.params["p_sensor_fail"]),
+            pst.FULL_FUEL, pst.SURVEIL_REWARD, pst.CRASH_REWARD, pst.FUEL_BURN_REWARD,
+            np.array(pst._LEGAL, dtype=np.bool_), env.episode_cap)
+        state = sims.PSTState(zeros(n, np.int64), zeros(n, np.int64), zeros(n, np.int64),
+                              zeros(n, np.int64), zeros(1, np.int64), zeros(2 * n))
+        return params, state
+    if isinstance(env, helicopter.Helicopter):
+        h = helicopter
+        params = sims.HelicopterParams(
+            float(env.noise_level), np.array(env._gust_scale), np.array(env.levels),
+            np.array(env._control_of, np.int64), bool(env.heading), h.DT, h.SUBSTEPS,
+            h.GUST_MEMORY, np.array(h.DRAG_VEL), np.array(h.DRAG_ANG),
+            np.array(h.CONTROL_COEFFS), h.TAIL_ROTOR_SIDE_THRUST, h.GRAVITY, h.CONTROL_LIMIT,
+            np.array(h.STATE_LIMITS), h.MIN_QW, h.CRASH_COST_PER_STEP, h._EPS, env.episode_cap)
+        state = sims.HelicopterState(zeros(12), zeros(4), zeros(6), zeros(4), zeros(3),
+                                     zeros(2, np.int64), zeros(6))
+        return params, state
+    raise TypeError(f"no compiled domain for {env!r}")
+
+
+# ----- one run ---------------------------------------------------------------------------------
+
+
+class _Run:
+    """The compiled parts of one run and the Python bookkeeping around them."""
+
+    def __init__(self, cfg: Mapping[str, Any], method: str, seed: int,
+                 perturb: tuple[int, float] | None) -> None:
+        from marl_ros.core.fast import basis, gtd, loop
+
+        self.loop, self.gtd = loop, gtd
+        self.cfg, self.method, self.seed = cfg, method, int(seed)
+        env, eval_env = make_env(cfg), make_env(cfg)
+        self.agent = build_agent(cfg, method, seed, env)
+        learner = self.agent.learner
+        self.sim, self.train_state = pack_domain(env)
+        _, self.eval_state = pack_domain(eval_env)
+        self.basis = basis.pack_features(self.agent.features)
+        self.eval_basis = basis.pack_features(self.agent.features)
+        at, rel = perturb if perturb is not None else (-1, 0.0)
+        self.params, self.state, self.work = gtd.pack(learner, at, rel)
+        sizes = (learner.n_features, learner.n_sub_actions, learner.n_indices, env.state_dim)
+        self.lane, self.eval_lane = loop.make_lane(*sizes), loop.make_lane(*sizes)
+        episodes = int(cfg["eval_episodes"])
+        cap = cfg.get("eval_max_steps")
+        self.eval_cap = env.episode_cap if cap is None else min(int(cap), env.episode_cap)
+        self.returns, self.lengths = np.zeros(episodes), np.zeros(episodes, np.int64)
+        self.records: list[dict[str, Any]] = []
+        self.omegas: list[np.ndarray] = []
+
+    def evaluate(self, step: int) -> None:
+        """`evaluate_greedy` at a point, with freshly made evaluation generators."""
+        self.loop.evaluate(
+            self.sim, self.eval_state, self.eval_basis, self.params, self.state.theta,
+            self.work, self.eval_lane, np.random.default_rng(evaluation_seed(self.seed)),
+            evaluation_rng(self.seed), self.eval_cap, self.returns, self.lengths)
+        omega = self.gtd.relationship(self.state).omega
+        self.omegas.append(omega)
+        self.records.append({
+            "domain": self.cfg["domain"], "algo": self.cfg["algo"], "method": self.method,
+            "seed": self.seed, "step": step, "eval_return": float(np.mean(self.returns)),
+            "eval_length": float(np.mean(self.lengths)),
+            "omega_abs_sum": float(np.abs(omega).sum()),
+        })
+
+    def train(self, first: int, last: int, env_rng: np.random.Generator, record_every: int,
+              rows: np.ndarray) -> None:
+        """Training steps first..last in compiled code."""
+        self.loop.train(first, last, self.sim, self.train_state, self.basis, self.params,
+                        self.state, self.work, self.lane, env_rng, self.agent.learner.rng,
+                        record_every, rows)
+
+    def begin(self) -> None:
+        """The first episode's first action (a reset draws nothing from the domain's
+        generator)."""
+        self.loop.begin_episode(self.sim, self.train_state, self.basis, self.params,
+                                self.state, self.work, self.lane, self.agent.learner.rng)
+
+    def finish(self, total: int, wall: float) -> SeedRun:
+        """The learner gets the compiled state back; the run's `SeedRun`."""
+        learner = self.gtd.unpack(self.state, self.agent.learner)
+        self.agent.episodes = int(self.lane.episodes[0])
+        self.agent.total_steps = total
+        stats = {
+            "train_episodes": self.agent.episodes,
+            "rejected_updates": learner.n_rejected,
+            "omega_updates": learner.n_omega_updates,
+            "wall_time_s": wall,
+            "regularizer_step_at_end": learner.step_mode,
+        }
+        points = evaluation_points(total, int(self.cfg["eval_every"]))
+        return SeedRun(self.method, self.seed, self.records, np.asarray(points),
+                       np.stack(self.omegas), learner.theta, stats)
+
+
+def run_seed_fast(
+    cfg: Mapping[str, Any],
+    method: str,
+    seed: int,
+    progress: Callable[[int], None] | None = None,
+    on_step: Callable[[int, Any], None] | None = None,
+    record_every: int = 0,
+    perturb: tuple[int, float] | None = None,
+) -> SeedRun:
+    """`run_seed(cfg, method, seed, progress)` in compiled code (see the module docstring);
+    `on_step(step, StepResult)` sees the steps that are multiples of `record_every` (> 0).
+    `perturb=(k, rel)` (tests only) scales Theta's largest entry by 1 + rel after update k."""
+    problem = fast_path_problem(cfg, on_step, record_every)
+    if problem is not None:
+        raise ValueError(f"the fast path cannot run this configuration: {problem}")
+    run = _Run(cfg, method, seed, perturb)
+    total = int(cfg["steps"])
+    points = set(evaluation_points(total, int(cfg["eval_every"])))
+    report_every = max(1, total // 200)
+    stops = points | (set(range(report_every, total + 1, report_every)) if progress else set())
+    every = record_every if on_step is not None else 0
+    rows = np.zeros((total // every if every else 0, run.lane.obs.shape[0] + run.lane.rewards
+                     .shape[0] + 3))
+    run.evaluate(0)
+    started = time.perf_counter()
+    env_rng = np.random.default_rng(int(seed))  # `env.reset(seed=seed)`'s generator
+    run.begin()
+    done = 0
+    for stop in sorted(stops - {0}):
+        run.train(done + 1, stop, env_rng, every, rows)
+        if every:
+            _replay(on_step, rows, done, stop, every, run.lane.obs.shape[0])
+        done = stop
+        if stop in points:
+            run.evaluate(stop)
+        if progress is not None and stop % report_every == 0:
+            progress(report_every)
+    if progress is not None and total % report_every:
+        progress(total % report_every)
+    return run.finish(total, time.perf_counter() - started)
+
+
+def _replay(on_step: Callable[[int, Any], None], rows: np.ndarray, done: int, stop: int,
+            every: int, n_obs: int) -> None:
+    """`on_step` for the recorded steps in done+1..stop."""
+    from marl_ros.core.fast.loop import RECORD_REWARD, RECORD_TERMINAL, RECORD_TRUNCATED
+
+    for step in range(done + every - done % every, stop + 1, every):
+        row = rows[step // every - 1]
+        tail = row[-3:]
+        rewards = row[n_obs:-3].copy()
+        terminal = bool(tail[RECORD_TERMINAL])
+        on_step(step, StepResult(row[:n_obs].copy(), rewards, terminal,
+                                 bool(tail[RECORD_TRUNCATED]), float(tail[RECORD_REWARD])))
