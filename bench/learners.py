@@ -23,7 +23,8 @@ from threadpoolctl import threadpool_limits
 
 from marl_ros.core.features import sub_action_features
 from marl_ros.core.learners import Transitions, greedy_values
-from marl_ros.experiments.experiment import build_agent, resolve_config
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import build_agent
 from marl_ros.sims import make_domain
 
 HYPER = {"lambda1": 1e-3, "lambda2": 1e-3, "epsilon": 0.1}

@@ -13,8 +13,8 @@ import time
 
 from threadpoolctl import threadpool_limits
 
-from marl_ros.experiments.experiment import run_seed
-from marl_ros.experiments.reproduce import figure_config, load_paper
+from marl_ros.experiments.reproduce.plan import figure_config, load_paper
+from marl_ros.experiments.runs import run_seed
 from marl_ros.experiments.seed_batch import run_seeds
 
 

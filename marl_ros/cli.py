@@ -13,7 +13,7 @@ from marl_ros.errors import UserError
 COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.experiments.demo",
     "marl_ros.experiments.experiment",
-    "marl_ros.experiments.reproduce",
+    "marl_ros.experiments.reproduce.command",
     "marl_ros.recording.recorder",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",

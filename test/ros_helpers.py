@@ -113,7 +113,8 @@ def in_process_run(domain: str, seed: int, steps: int, hyper: dict[str, Any] | N
     """The in-process reference: the runner's parts (`make_env`, `build_agent`) and the seeding
     protocol of marl_ros.core.agent; returns the agent and the returns of finished episodes."""
     from marl_ros.core.agent import make_agent
-    from marl_ros.experiments.experiment import build_agent, features_for, make_env, resolve_config
+    from marl_ros.experiments.config import resolve_config
+    from marl_ros.experiments.runs import build_agent, features_for, make_env
 
     if from_config:
         cfg = resolve_config(domain, algo, run={"steps": steps})

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from marl_ros.core.agent import Agent, evaluation_rng, evaluation_seed
-from marl_ros.experiments.experiment import build_agent, evaluate_greedy, resolve_config, run_seed
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import build_agent, evaluate_greedy, run_seed
 from marl_ros.sims import make_domain
 
 

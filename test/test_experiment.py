@@ -13,8 +13,10 @@ import pytest
 
 from marl_ros.cli import main
 from marl_ros.core.features import make_features
-from marl_ros.experiments.experiment import evaluate_greedy, resolve_config, run_seed
+from marl_ros.errors import UserError
+from marl_ros.experiments.config import parse_sets, resolve_config, set_params
 from marl_ros.experiments.plots import CURVE_COLUMNS
+from marl_ros.experiments.runs import evaluate_greedy, run_seed
 
 SMALL = {
     "gridworld": ["--algo", "lspi", "--steps", "400", "--eval-every", "200", "--set",
@@ -140,3 +142,41 @@ def test_bad_yaml_config_is_refused(tmp_path: Path, capsys: pytest.CaptureFixtur
     code = main(["experiment", "--domain", "pst", "--out", str(tmp_path / "x"), "--config",
                  str(bad), "--quiet"])
     assert code == 2 and "not valid YAML" in capsys.readouterr().err
+
+
+def test_set_values_are_yaml_and_checked_against_the_learner() -> None:
+    sets = ["alpha=0.05", "regularizer_step=implicit", "omega_every=3", "alpha=0.25"]
+    assert parse_sets(sets, set_params("gtd")) == {
+        "alpha": 0.25, "regularizer_step": "implicit", "omega_every": 3}
+    assert parse_sets(["anything=[1, 2]"]) == {"anything": [1, 2]}  # no params: no checks
+    with pytest.raises(UserError, match=r"^--set omega_every=1.5: omega_every must be an "
+                                        r"integer in \[1, inf\), got 1.5$"):
+        parse_sets(["omega_every=1.5"], set_params("gtd"))
+    with pytest.raises(UserError, match="unknown key 'method'"):  # --method says that
+        parse_sets(["method=plain"], set_params("gtd"))
+
+
+SET_ERRORS = [
+    ("alpha=abc", "--set alpha=abc: alpha must be a number in (0, inf), got 'abc'"),
+    ("alpha", "--set needs KEY=VALUE, got 'alpha'"),
+    ("no_such_knob=1", "--set no_such_knob=1: unknown key 'no_such_knob'; valid: epsilon,"),
+    ("alpha=[1", "--set alpha=[1: '[1' is not a YAML value"),
+]
+
+
+@pytest.mark.parametrize("command", [
+    ["experiment", "--domain", "pst", "--quiet"],
+    ["launch", "--domain", "pst", "--quiet"],
+    ["learn-offline", "never-read.mcap"],
+])
+def test_every_command_reads_set_the_same_way(command: list[str], tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """experiment, launch and learn-offline share one --set parser: the same errors, before
+    anything runs or is written."""
+    out = tmp_path / "x"
+    for item, message in SET_ERRORS:
+        code = main([*command, "--algo", "gtd", "--out", str(out), "--set", "epsilon=0.2",
+                     "--set", item])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and err.count("\n") == 1, err
+    assert not out.exists()

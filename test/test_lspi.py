@@ -10,7 +10,8 @@ import pytest
 from marl_ros.core import omega as om
 from marl_ros.core.features import sub_action_features
 from marl_ros.core.learners import Transitions, make_learner, solve_theta_step
-from marl_ros.experiments.experiment import evaluate_greedy, resolve_config, run_seed
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import evaluate_greedy, run_seed
 
 F = 5
 SIZES = (3, 3, 3)

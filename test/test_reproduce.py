@@ -14,8 +14,9 @@ import pytest
 from scipy import stats as sps
 
 from marl_ros.experiments import stats
-from marl_ros.experiments.experiment import run_seed
-from marl_ros.experiments.reproduce import FIGURE_FILES, figure_config, fmt, fmt_p, load_paper
+from marl_ros.experiments.reproduce.plan import FIGURE_FILES, figure_config, load_paper
+from marl_ros.experiments.reproduce.report import fmt, fmt_p
+from marl_ros.experiments.runs import run_seed
 
 PNGS = ("fig1.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png", "fig1c_helicopter_gtd.png",
         "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png", "sweep.png")

@@ -12,8 +12,8 @@ from typing import Any
 from ros_helpers import LEARNER, SIM, same_arrays
 
 from marl_ros.core.agent import Agent
-from marl_ros.experiments.experiment import evaluate_greedy, run_seed
-from marl_ros.experiments.reproduce import figure_config, load_paper
+from marl_ros.experiments.reproduce.plan import figure_config, load_paper
+from marl_ros.experiments.runs import evaluate_greedy, run_seed
 
 SEED = 3
 RUN = {"steps": 900, "eval_every": 300, "eval_episodes": 3, "eval_max_steps": 200}

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marl_ros.experiments.experiment import evaluate_greedy, make_env, resolve_config, run_seed
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import evaluate_greedy, make_env, run_seed
 from marl_ros.experiments.seed_batch import SeedBatch, batchable, evaluate_greedy_lanes, run_seeds
 
 SEEDS = (0, 1, 5)
@@ -75,7 +76,7 @@ def test_evaluation_lanes_equal_evaluate_greedy() -> None:
     cfg = small("pst", 600)
     runs = [run_seed(cfg, "mar", s) for s in SEEDS]
     thetas = np.stack([r.theta for r in runs])
-    from marl_ros.experiments.experiment import features_for
+    from marl_ros.experiments.runs import features_for
 
     envs = [make_env(cfg) for _ in SEEDS]
     features = features_for(envs[0], cfg["features"])
@@ -102,7 +103,7 @@ def test_batch_refuses_what_it_cannot_run() -> None:
 
 @pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])
 def test_features_of_many_states_equal_row_by_row_bit_for_bit(domain: str) -> None:
-    from marl_ros.experiments.experiment import features_for
+    from marl_ros.experiments.runs import features_for
 
     cfg = resolve_config(domain, "gtd", run={"steps": 10, "eval_every": 5})
     env = make_env(cfg)

@@ -5,7 +5,6 @@ anything holding curve rows (dicts with the `curves.csv` columns) or a `curves.c
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -14,9 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from marl_ros.experiments.tables import read_csv
+
 CURVE_COLUMNS = (
     "domain", "algo", "method", "seed", "step", "eval_return", "eval_length", "omega_abs_sum",
 )
+SAMPLE_ALGOS = ("lspi", "lstdq")  # batch learners: their steps count samples collected
 METHOD_LABELS = {
     "mar": "with relationship (mar)",
     "independent": "ignoring it (Omega = I/N)",
@@ -51,8 +53,7 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]
 
 def read_curves(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """Rows of a curves.csv with numbers converted."""
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
+    rows: list[dict[str, Any]] = list(read_csv(path))
     for row in rows:
         row["seed"] = int(row["seed"])
         row["step"] = int(row["step"])
@@ -101,9 +102,14 @@ def plot_band(
     ax.legend(loc="best", fontsize="small")
 
 
+def xlabel(algo: str) -> str:
+    """What a learning curve's x axis counts for learner `algo` (batch learners: samples)."""
+    return "samples collected" if algo in SAMPLE_ALGOS else "training steps"
+
+
 def _xlabel(rows: Sequence[Mapping[str, Any]]) -> str:
     algos = {str(r.get("algo", "")) for r in rows}
-    return "samples collected" if algos <= {"lspi", "lstdq"} and algos else "training steps"
+    return "samples collected" if algos <= set(SAMPLE_ALGOS) and algos else "training steps"
 
 
 def _title(rows: Sequence[Mapping[str, Any]], what: str) -> str:

@@ -41,7 +41,7 @@ from marl_ros.core.learners import (
     epsilon_greedy_arrays,
     greedy_values,
 )
-from marl_ros.experiments.experiment import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
 
 
 def batchable(cfg: Mapping[str, Any]) -> bool:

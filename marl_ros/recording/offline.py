@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -180,18 +179,6 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
     )
 
 
-def _parse_sets(pairs: Iterable[str]) -> dict[str, Any]:
-    import yaml
-
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise UserError(f"--set wants KEY=VALUE, got {pair!r}")
-        out[key.strip()] = yaml.safe_load(value)
-    return out
-
-
 def learn_offline(
     path: str | os.PathLike[str],
     algo: str = "lspi",
@@ -204,7 +191,8 @@ def learn_offline(
 ) -> tuple[Path, LoggedTransitions, Any]:
     """Fit `algo`/`method` to the transitions of a recording and save the agent to `out`.
     Returns (model path, the transitions, the agent)."""
-    from marl_ros.experiments.experiment import build_agent, make_env, resolve_config
+    from marl_ros.experiments.config import resolve_config
+    from marl_ros.experiments.runs import build_agent, make_env
 
     if algo not in OFFLINE_ALGOS:
         raise UserError(f"--algo must be one of {', '.join(OFFLINE_ALGOS)}, got {algo!r}")
@@ -276,7 +264,7 @@ def evaluate_model(
 ) -> tuple[float, float, str]:
     """(mean return, mean length, domain) of the model's greedy policy on the simulator."""
     from marl_ros.core.agent import Agent
-    from marl_ros.experiments.experiment import evaluate_greedy
+    from marl_ros.experiments.runs import evaluate_greedy
 
     if not Path(path).is_file():
         raise UserError(f"{path}: no such model file")
@@ -302,9 +290,13 @@ def evaluate_model(
 
 
 def _learn(args: argparse.Namespace) -> int:
+    from marl_ros.experiments.config import parse_sets, set_params
+
+    # keys and values checked against the learner's parameters (a bad --algo: learn_offline's)
+    hyper = parse_sets(args.set or [], set_params(args.algo) if args.algo in OFFLINE_ALGOS
+                       else None)
     model, logged, agent = learn_offline(
-        args.file, args.algo, args.method, args.out, args.domain, args.seed,
-        _parse_sets(args.set or []), args.epochs)
+        args.file, args.algo, args.method, args.out, args.domain, args.seed, hyper, args.epochs)
     c = logged.counts
     print(f"{c['used']} of {len(logged)} transitions used, from {logged.episodes} episodes on "
           f"{', '.join(logged.streams)} ({c['observations']} observations, {c['commands']} "

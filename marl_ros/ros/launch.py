@@ -84,11 +84,9 @@ def _ros_value(value: Any, kind: type) -> Any:
 
 def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], list[str]]:
     """The parameter file content (by fully qualified node name) and the sim namespaces."""
-    import yaml
-
     from marl_ros.core.learners import ALGOS, METHODS, learner_params
     from marl_ros.errors import UserError
-    from marl_ros.experiments.experiment import default_config
+    from marl_ros.experiments.config import default_config, parse_sets, set_params
     from marl_ros.sims import DOMAINS as DOMAIN_CLASSES
 
     if args.algo not in ALGOS:
@@ -108,12 +106,7 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
     cfg = default_config(args.domain)
     kinds = {h.name: h.kind for h in learner_params(args.algo)}
     hyper = dict(cfg.get("learners", {}).get(args.algo, {}))
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or key.strip() not in kinds:
-            raise UserError(f"--set needs KEY=VALUE with KEY one of {', '.join(kinds)}; got "
-                            f"{item!r}")
-        hyper[key.strip()] = yaml.safe_load(value)
+    hyper.update(parse_sets(args.set, set_params(args.algo)))
     hyper["method"] = args.method
     features = dict(cfg.get("features") or {})
     feature_name = features.pop("name", "auto")

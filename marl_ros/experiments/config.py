@@ -1,0 +1,132 @@
+"""Run configurations: the shipped defaults per domain (`marl_ros/configs/<domain>.yaml`), a
+config file merged over them and `--set KEY=VALUE` over that, resolved into the flat run
+configuration that `marl_ros.experiments.runs.run_seed` takes; the one `--set` parser (used by
+`marl-ros experiment`, `launch` and `learn-offline`); the package versions behind a result."""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+import platform
+from collections.abc import Iterable, Mapping
+from importlib import metadata
+from typing import Any
+
+import yaml
+
+from marl_ros.core.learners import ALGOS, learner_params
+from marl_ros.core.params import ParamSpec
+from marl_ros.errors import UserError
+from marl_ros.sims import DOMAIN_NAMES
+
+RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds")
+
+
+def default_config(domain: str) -> dict[str, Any]:
+    """The shipped defaults for `domain` (marl_ros/configs/<domain>.yaml)."""
+    if domain not in DOMAIN_NAMES:
+        raise ValueError(f"unknown domain {domain!r}; valid: {', '.join(DOMAIN_NAMES)}")
+    text = (importlib.resources.files("marl_ros") / "configs" / f"{domain}.yaml").read_text()
+    return yaml.safe_load(text)
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge: values of `over` win; nested mappings are merged."""
+    out = copy.deepcopy(dict(base))
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def resolve_config(
+    domain: str,
+    algo: str | None = None,
+    file_config: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    run: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The flat run configuration `run_seed` takes: domain, domain_params, features, algo, hyper
+    (the learner's hyper-parameters), steps, eval_every, eval_episodes, eval_max_steps, seeds."""
+    cfg = default_config(domain)
+    if file_config:
+        cfg = merge(cfg, file_config)
+    algo = algo or cfg.get("default_algo", "gtd")
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
+    hyper = dict(cfg.get("learners", {}).get(algo, {}))
+    hyper.update(overrides or {})
+    run_cfg = dict(cfg.get("run", {}))
+    run_cfg.update({k: v for k, v in (run or {}).items() if v is not None})
+    out = {
+        "domain": domain,
+        "domain_params": dict(cfg.get("domain_params") or {}),
+        "features": dict(cfg.get("features") or {}),
+        "algo": algo,
+        "hyper": hyper,
+    }
+    for key in RUN_KEYS:
+        out[key] = run_cfg.get(key)
+    check_run_config(out)
+    return out
+
+
+def check_run_config(cfg: Mapping[str, Any]) -> None:
+    """ValueError naming the setting unless the run lengths are positive integers."""
+    for key in ("steps", "eval_every", "eval_episodes", "seeds"):
+        value = cfg.get(key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"'{key}' must be a positive integer, got {value!r}")
+    cap = cfg.get("eval_max_steps")
+    if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+        raise ValueError(f"'eval_max_steps' must be a positive integer or null, got {cap!r}")
+
+
+def set_params(algo: str) -> tuple[ParamSpec, ...]:
+    """The hyper-parameters of learner `algo` that `--set` may change: all but `method`, which
+    every command takes as its own option."""
+    return tuple(p for p in learner_params(algo) if p.name != "method")
+
+
+def parse_sets(
+    items: Iterable[str], params: Iterable[ParamSpec] | None = None
+) -> dict[str, Any]:
+    """`--set KEY=VALUE` items as {KEY: the VALUE read as YAML}, later items winning. With
+    `params` (e.g. `set_params(algo)`), KEY must be one of them and VALUE in its range. A
+    bad item is a UserError naming it, e.g. "--set alpha=abc: alpha must be a number in (0,
+    inf)". The values are returned as YAML read them (the learner converts them)."""
+    known = None if params is None else {p.name: p for p in params}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UserError(f"--set needs KEY=VALUE, got {item!r}")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise UserError(f"--set {item}: {text!r} is not a YAML value") from None
+        if known is not None:
+            if key not in known:
+                raise UserError(f"--set {item}: unknown key {key!r}; valid: "
+                                f"{', '.join(known)}")
+            try:
+                known[key].validate(value)
+            except ValueError:
+                raise UserError(f"--set {item}: {key} must be {known[key].range_text()}, "
+                                f"got {value!r}") from None
+        out[key] = value
+    return out
+
+
+def package_versions() -> dict[str, str]:
+    """Python's version and those of the packages behind a result (recorded with it)."""
+    out = {"python": platform.python_version()}
+    for name in ("marl_ros", "numpy", "scipy", "matplotlib", "pyyaml", "tqdm", "threadpoolctl"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out

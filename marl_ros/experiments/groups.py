@@ -1,0 +1,52 @@
+"""Seed groups: the runs of one method and configuration for several seeds, as one seed batch
+(`marl_ros.experiments.seed_batch`, gtd) or one seed after another (the same numbers either way),
+and what a group costs, so that the scheduler can start the longest first."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from marl_ros.experiments.runs import SeedRun, run_seed
+from marl_ros.experiments.seed_batch import batchable, run_seeds
+
+BATCH_SEEDS = 10  # seeds of one method run together as a seed batch (gtd)
+# Fewer seeds than this run one after another: a batch of 2 is slower than 2 single runs
+# (bench/seed_batch.py: 0.6x), 3-4 break even, 10 gain 1.5x.
+MIN_BATCH_SEEDS = 3
+# Rough seconds per training step (one core, one seed), to start the longest tasks first, and
+# how much faster a seed-step is in a seed batch.
+STEP_COST = {"gridworld": 6e-4, "pst": 1.2e-4, "helicopter": 1.0e-4}
+BATCH_SPEEDUP = 2.0
+Progress = Callable[[int], None]  # called with how many more training steps are done
+OnStep = Callable[[int, int, Any], None]  # (seed index, step, StepResult) of every step
+
+
+def runs_as_batch(cfg: Mapping[str, Any], n_seeds: int) -> bool:
+    """Whether a group of `n_seeds` seeds of this configuration runs as one seed batch."""
+    return batchable(cfg) and n_seeds >= MIN_BATCH_SEEDS
+
+
+def group_cost(cfg: Mapping[str, Any], method: str, n_seeds: int) -> float:
+    """Rough seconds a group of `n_seeds` runs takes on one core (for longest-first order)."""
+    base = STEP_COST.get(cfg["domain"], 1e-4) * int(cfg["steps"])
+    batched = BATCH_SPEEDUP if runs_as_batch(cfg, n_seeds) else 1.0
+    return base * (1.6 if method == "mar" else 1.0) * n_seeds / batched
+
+
+def run_seed_group(
+    cfg: Mapping[str, Any],
+    method: str,
+    seeds: Sequence[int],
+    progress: Progress | None = None,
+    on_step: OnStep | None = None,
+) -> list[SeedRun]:
+    """`run_seed` for each seed: as one seed batch for gtd and at least `MIN_BATCH_SEEDS` seeds
+    (`marl_ros.experiments.seed_batch.run_seeds`, the same numbers), else one after another.
+    `on_step(seed_index, step, StepResult)` sees every training step of every seed."""
+    if runs_as_batch(cfg, len(seeds)):
+        return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
+    return [run_seed(cfg, method, seed, progress=progress,
+                     on_step=None if on_step is None else functools.partial(on_step, k))
+            for k, seed in enumerate(seeds)]

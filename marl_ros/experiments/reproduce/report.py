@@ -1,0 +1,252 @@
+"""results.md, written from the CSVs and run.json of a results directory alone (so it can be
+written again with `marl-ros reproduce --report-only`): the run, the definitions, a summary table,
+a section per figure and the sweep's tables. Every number comes from
+`marl_ros.experiments.reproduce.analysis`."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from marl_ros.experiments.plots import read_curves, xlabel
+from marl_ros.experiments.reproduce.analysis import (
+    analyse_figure,
+    analyse_sweep,
+    omega_summary,
+    position_summary,
+)
+from marl_ros.experiments.reproduce.plan import (
+    FIGURE_FILES,
+    FIGURES,
+    OMEGA_CSV,
+    POSITIONS_CSV,
+    SWEEP_CELLS_CSV,
+    SWEEP_CSV,
+    load_paper,
+)
+
+
+def fmt(x: float | int | None) -> str:
+    """How results.md prints a number (the test formats its recomputed numbers the same way)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.4g}"
+
+
+def fmt_p(p: float) -> str:
+    """How results.md prints a p-value."""
+    return f"{p:.2g}" if p >= 1e-4 else f"{p:.1e}"
+
+
+def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Path:
+    """results.md (and sweep_cells.csv) from the CSVs and run.json in `out`."""
+    out = Path(out)
+    run_info = json.loads((out / "run.json").read_text())
+    if paper is None:
+        paper = load_paper(out / "paper.yaml", quick=bool(run_info.get("quick")))
+        paper["seeds"] = int(run_info["seeds"])
+    st = paper.get("statistics") or {}
+    f = float(st.get("fraction", 0.9))
+    parts = run_info["parts"]
+    analyses = {fig: analyse_figure(read_curves(out / f"{FIGURE_FILES[fig]}.csv"), st)
+                for fig in FIGURES if fig in parts}
+    lines = ["# Results: the paper's experiments with many seeds", ""]
+    lines += _run_lines(run_info) + _definition_lines(f)
+    if analyses:
+        lines += _summary_lines(paper, analyses, f)
+    for fig, a in analyses.items():
+        lines += _figure_lines(paper["figures"][fig], fig, a, f)
+    if "fig2" in parts:
+        lines += _position_lines(paper, out)
+    if "fig3" in parts:
+        lines += _omega_lines(out)
+    if "sweep" in parts:
+        lines += _sweep_lines(paper, out)
+    path = out / "results.md"
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path
+
+
+def _run_lines(run_info: Mapping[str, Any]) -> list[str]:
+    """The command, wall time, host, configuration and versions of the run."""
+    train_s = sum((run_info.get("train_time_s") or {}).values())
+    return [
+        f"Command: `{run_info['command']}`", "",
+        f"Wall time: {run_info['wall_time_s'] / 60:.1f} min ({run_info['wall_time_s']:.0f} s) "
+        f"for {run_info['runs']} training runs on {run_info['backend']}; host: "
+        f"{run_info['host']}"
+        + (f"; gtd seeds run {run_info['batch_seeds']} at a time as one seed batch "
+           "(`marl_ros.experiments.seed_batch`, the same numbers as one seed at a time)"
+           if run_info.get("batch_seeds", 1) > 1 else "")
+        + (f"; the figures' training, one task after another, would take {train_s / 60:.1f} "
+           "min (sum of the tasks' wall times)" if train_s else "") + ".", "",
+        "Configuration: `marl_ros/configs/paper.yaml` (inside the package, so an installed "
+        "`marl-ros` finds it; copied here as `paper.yaml`"
+        + (", with its `quick` section applied" if run_info.get("quick") else "")
+        + "). The resolved parameters of every run, learner defaults included, are in "
+        "`parameters.json`.", "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in run_info["versions"].items()) + ".", "",
+    ]
+
+
+def _definition_lines(f: float) -> list[str]:
+    """What the curves, final return, steps to a fraction, speed-up and tests mean."""
+    return [
+        "## Definitions", "",
+        "- Curves: greedy evaluation (epsilon 0, no learning) on a separately seeded copy of the "
+        "domain every `eval_every` training steps (LSPI: samples), mean global return over "
+        "`eval_episodes` episodes; mean over seeds with a 95 % Student-t band.",
+        "- Final return: a seed's return at the last evaluation point; curve mean: the mean of a "
+        "seed's returns over all evaluation points (normalised area under the curve).",
+        f"- Steps to {f:.0%}: on the mean curve over seeds, the first evaluation step at which "
+        f"the curve is at least R_0 + {f:g} (R_end - R_0), i.e. {f:.0%} of the way from the "
+        "initial (step 0) to the final return; this reads the same for negative returns. n/a "
+        "when the curve does not end above its start (or is there at step 0).",
+        "- Speed-up: steps(independent) / steps(mar) (> 1: mar is faster), with a 95 % "
+        "percentile interval from resampling seeds (paired). 'Own': each method's own way "
+        f"from initial to final; 'common': one level for both, {f:.0%} of the way from the "
+        "initial return to the worse of the two final returns.",
+        "- Paired tests over the same seeds: mean difference mar - other with its 95 % CI, "
+        "paired t-test and Wilcoxon signed-rank p-values (two-sided).", "",
+    ]
+
+
+def _speedup_text(sp: Mapping[str, Any]) -> str:
+    """A speed-up ratio with its 95 % interval when it has one."""
+    ci = f" [{fmt(sp['ratio_lo'])}, {fmt(sp['ratio_hi'])}]" if sp["ratio_lo"] is not None else ""
+    return fmt(sp["ratio"]) + ci
+
+
+def _summary_lines(paper: Mapping[str, Any], analyses: Mapping[str, Any], f: float
+                   ) -> list[str]:
+    """One row per figure: mar against independent."""
+    lines = ["## Summary: mar (learned Omega) vs independent (Omega = I/N)", "",
+             "| figure | mar final | independent final | mar - independent, final | "
+             "p (t / Wilcoxon) | mar - independent, curve mean | p (t / Wilcoxon) | "
+             f"speed-up to {f:.0%}, own (95% CI) | speed-up, common (95% CI) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for fig, a in analyses.items():
+        if "independent" not in a["comparisons"] or "mar" not in a["methods"]:
+            continue
+        c = a["comparisons"]["independent"]
+        mf, inf = a["methods"]["mar"]["final"], a["methods"]["independent"]["final"]
+        lines.append(
+            f"| {fig} {paper['figures'][fig]['domain']}/{paper['figures'][fig]['algo']} | "
+            f"{fmt(mf[0])} +- {fmt(mf[1])} | {fmt(inf[0])} +- {fmt(inf[1])} | "
+            f"{fmt(c['final']['mean_diff'])} +- {fmt(c['final']['ci95'])} | "
+            f"{fmt_p(c['final']['p_ttest'])} / {fmt_p(c['final']['p_wilcoxon'])} | "
+            f"{fmt(c['curve']['mean_diff'])} +- {fmt(c['curve']['ci95'])} | "
+            f"{fmt_p(c['curve']['p_ttest'])} / {fmt_p(c['curve']['p_wilcoxon'])} | "
+            f"{_speedup_text(c['own'])} | {_speedup_text(c['common'])} |")
+    lines.append("")
+    return lines
+
+
+def _figure_lines(spec: Mapping[str, Any], fig: str, a: Mapping[str, Any], f: float
+                  ) -> list[str]:
+    """A figure's section: its picture, per method table, paired tests and speed-ups."""
+    lines = [f"## {spec.get('title', fig)}", "",
+             f"![{fig}]({FIGURE_FILES[fig]}.png)", "",
+             f"{len(a['seeds'])} seeds, {a['steps'][-1]} {xlabel(spec['algo'])}; CSV: "
+             f"`{FIGURE_FILES[fig]}.csv`.", "",
+             f"| method | final return (mean +- 95% CI) | curve mean (+- 95% CI) | "
+             f"initial | final (mean curve) | steps to {f:.0%} |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for m, s in a["methods"].items():
+        lines.append(
+            f"| {m} | {fmt(s['final'][0])} +- {fmt(s['final'][1])} | "
+            f"{fmt(s['curve'][0])} +- {fmt(s['curve'][1])} | {fmt(s['initial'])} | "
+            f"{fmt(s['end'])} | {fmt(s['steps_to_fraction'])} |")
+    lines += ["", "| comparison | quantity | mar - other (+- 95% CI) | p (paired t) | "
+              "p (Wilcoxon) |", "| --- | --- | --- | --- | --- |"]
+    for other, c in a["comparisons"].items():
+        for q, name in (("final", "final return"), ("curve", "curve mean")):
+            t = c[q]
+            lines.append(f"| mar vs {other} | {name} | {fmt(t['mean_diff'])} +- "
+                         f"{fmt(t['ci95'])} | {fmt_p(t['p_ttest'])} | "
+                         f"{fmt_p(t['p_wilcoxon'])} |")
+    lines += ["", "| comparison | level | steps mar | steps other | speed-up (95% CI) |",
+              "| --- | --- | --- | --- | --- |"]
+    for other, c in a["comparisons"].items():
+        for q in ("own", "common"):
+            sp = c[q]
+            lines.append(f"| mar vs {other} | {q} | {fmt(sp['steps_fast'])} | "
+                         f"{fmt(sp['steps_slow'])} | {_speedup_text(sp)} |")
+    lines.append("")
+    return lines
+
+
+def _position_lines(paper: Mapping[str, Any], out: Path) -> list[str]:
+    """Fig. 2's section: distances from the hover point early and late in training."""
+    fig2 = paper.get("fig2") or {}
+    source = fig2.get("source", "fig1c")
+    total = int(paper["figures"][source]["run"]["steps"])
+    lines = ["## Fig. 2: helicopter positions visited", "",
+             "![fig2](fig2_helicopter_positions.png)", "",
+             f"Positions (xerr, yerr, zerr) every {fig2.get('record_every', 100)} training "
+             f"steps of {source}'s runs; CSV: `{POSITIONS_CSV}`. Mean distance from the origin "
+             "per seed, then mean +- 95% CI over seeds:", "",
+             "| method | first 10% of training (m) | last 10% of training (m) |",
+             "| --- | --- | --- |"]
+    for method, early, late in position_summary(out, total):
+        lines.append(f"| {method} | {fmt(early[0])} +- {fmt(early[1])} | "
+                     f"{fmt(late[0])} +- {fmt(late[1])} |")
+    lines.append("")
+    return lines
+
+
+def _omega_lines(out: Path) -> list[str]:
+    """Fig. 3's section: the sum of |Omega| at the last evaluation point."""
+    lines = ["## Fig. 3: sum of |Omega| entries over learning", "",
+             "![fig3](fig3_omega_abs_sum.png)", "",
+             f"CSV: `{OMEGA_CSV}`. 1 means unrelated sub-actions (Omega = I/N); the maximum"
+             " is N (all sub-actions perfectly related). At the last evaluation point:", "",
+             "| figure | domain | method | sum abs(Omega) (mean +- 95% CI) |",
+             "| --- | --- | --- | --- |"]
+    for fig, domain, m, (mean, ci) in omega_summary(out):
+        lines.append(f"| {fig} | {domain} | {m} | {fmt(mean)} +- {fmt(ci)} |")
+    lines.append("")
+    return lines
+
+
+def _sweep_lines(paper: Mapping[str, Any], out: Path) -> list[str]:
+    """The sweep's section: per domain a step size x lambda2 table of mar - independent."""
+    cells = analyse_sweep(out)
+    sw = paper.get("sweep") or {}
+    lines = ["## Sensitivity sweep: lambda2 x step size", "", "![sweep](sweep.png)", "",
+             f"mar - independent, paired over {sw.get('seeds')} seeds per cell (shorter "
+             "runs than the figures: see `parameters.json`); the number is the difference "
+             "of the curve mean return +- 95% CI; 'helps' / 'hurts' when the CI excludes 0. "
+             f"CSVs: `{SWEEP_CSV}` (every run), `{SWEEP_CELLS_CSV}` (every cell).", ""]
+    for domain in dict.fromkeys(c["domain"] for c in cells):
+        sub = [c for c in cells if c["domain"] == domain]
+        spec = sw["domains"][domain]
+        lines += [f"### {domain} ({paper['figures'][spec['figure']]['algo']}, "
+                  f"{spec['run']['steps']} steps)", ""]
+        lines += _sweep_table(sub)
+        counts = {v: sum(c["verdict"] == v for c in sub)
+                  for v in ("helps", "hurts", "no difference")}
+        lines += ["", f"Cells: {counts['helps']} helps, {counts['hurts']} hurts, "
+                  f"{counts['no difference']} no difference (of {len(sub)}).", ""]
+    return lines
+
+
+def _sweep_table(sub: list[dict[str, Any]]) -> list[str]:
+    """One domain's cells as a table: step values down, lambda2 across."""
+    lams = sorted({c["lambda2"] for c in sub}, key=float)
+    steps_v = sorted({c["step_value"] for c in sub}, key=float)
+    lines = [f"| {sub[0]['step_param']} \\ lambda2 | " + " | ".join(lams) + " |",
+             "| --- |" + " --- |" * len(lams)]
+    for sv in steps_v:
+        cell_text = []
+        for lam in lams:
+            c = next(x for x in sub if x["step_value"] == sv and x["lambda2"] == lam)
+            cell_text.append(f"{fmt(c['curve_diff'])} +- {fmt(c['curve_diff_ci95'])} "
+                             f"({c['verdict']})")
+        lines.append(f"| {sv} | " + " | ".join(cell_text) + " |")
+    return lines
