@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import argparse
 import textwrap
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from marl_ros.sims import DOMAIN_NAMES, make_domain
+from marl_ros.sims.domain import Domain, StepResult
 from marl_ros.sims.helicopter import terminal_reason
 
 INTRO = (
@@ -27,14 +30,15 @@ CRASH_WORDS = {
     "orientation": "tilted or turned more than 30 degrees",
 }
 WIDTH = 100
+Printer = Callable[[str], None]
 
 
-def _say(out, text: str, indent: str) -> None:
+def _say(out: Printer, text: str, indent: str) -> None:
     out(textwrap.fill(text, WIDTH, initial_indent=indent, subsequent_indent=indent + "  ",
                       break_on_hyphens=False))
 
 
-def _end_of_episode(env, result) -> str:
+def _end_of_episode(env: Domain, result: StepResult) -> str:
     if result.truncated:
         return f"step cap of {env.episode_cap} reached"
     if not result.terminal:
@@ -47,7 +51,7 @@ def _end_of_episode(env, result) -> str:
     return "crashed: " + CRASH_WORDS.get(reason, str(reason))
 
 
-def random_legal_action(env, rng: np.random.Generator) -> list[int]:
+def random_legal_action(env: Domain, rng: np.random.Generator) -> list[int]:
     """One index per sub-action, uniformly among the indices legal now."""
     choice = []
     for mask in env.valid_mask():
@@ -56,7 +60,8 @@ def random_legal_action(env, rng: np.random.Generator) -> list[int]:
     return choice
 
 
-def play(env, episodes: int, seed: int, max_steps: int, out=print) -> list[tuple[int, float]]:
+def play(env: Domain, episodes: int, seed: int, max_steps: int,
+         out: Printer = print) -> list[tuple[int, float]]:
     """Run `episodes` episodes; print one line each; return (length, return) pairs."""
     rng = np.random.default_rng(seed + 1)
     env.reset(seed=seed)
@@ -81,7 +86,8 @@ def play(env, episodes: int, seed: int, max_steps: int, out=print) -> list[tuple
     return runs
 
 
-def describe(env, out=print) -> None:
+def describe(env: Domain, out: Printer = print) -> None:
+    """Say what the domain is: its sub-actions, state, discount, episode cap and parameters."""
     _say(out, f"{env.name}: {env.description}", "  ")
     subs = ", ".join(
         f"{name} ({'/'.join(choices)})"
@@ -98,7 +104,9 @@ def describe(env, out=print) -> None:
              "which is why random flying scores around -1e7", "    ")
 
 
-def run_demo(domains: list[str], episodes: int, seed: int, max_steps: int, out=print) -> None:
+def run_demo(domains: list[str], episodes: int, seed: int, max_steps: int,
+             out: Printer = print) -> None:
+    """The tour: for each domain its description and `episodes` random episodes."""
     out(textwrap.fill(INTRO, WIDTH, break_on_hyphens=False))
     for name in domains:
         out("")
@@ -120,7 +128,8 @@ def _positive(text: str) -> int:
     return value
 
 
-def add_parser(subparsers) -> None:
+def add_parser(subparsers: Any) -> None:
+    """Register `marl-ros demo`."""
     parser = subparsers.add_parser(
         "demo",
         help="a short in-process demo of the three simulators (no ROS)",
