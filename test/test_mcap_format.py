@@ -4,6 +4,7 @@ files; every kind of bad input. No ROS graph needed: messages are serialized wit
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 
 from marl_ros.recording.mcap_io import (
+    MESSAGE_RECORD_OVERHEAD,
     RecordingError,
     RecordingWriter,
     open_recording,
@@ -172,6 +174,51 @@ def test_killed_writer_leaves_complete_chunks_readable_and_repair_completes_it(t
     assert repaired.message_count == on_disk
     assert [(m.log_time) for m in repaired.messages()] == sorted(t for _, t in readable)
     assert repair(cut)[0].already_complete  # a complete file is left alone
+
+
+def test_each_chunk_reaches_the_os_when_it_holds_chunk_size_bytes_of_messages(tmp_path):
+    path = tmp_path / "chunks.mcap"
+    closed: list[int] = []
+    writer = RecordingWriter(path, chunk_size=2048, on_chunk=closed.append)
+    channel = writer.add_topic("/pose", "geometry_msgs/msg/PoseStamped")
+    pending_bytes = 0
+    for k in range(200):
+        data = serialize_message(pattern_message("geometry_msgs/msg/PoseStamped", k))
+        before = writer.written
+        writer.write(channel, 1_000 + k, data)
+        pending_bytes += MESSAGE_RECORD_OVERHEAD + len(data)
+        if writer.written == before:  # still open: below the size
+            assert pending_bytes < 2048 and writer.pending == k + 1 - writer.written
+            continue
+        assert pending_bytes >= 2048 and writer.pending == 0
+        pending_bytes = 0
+        # what the OS has now, read by another reader: exactly the closed chunks
+        assert len(_stream_messages(path)) == writer.written
+    assert closed and closed == sorted(closed) and closed[-1] == writer.written
+    assert 0 < writer.pending < 200
+    writer.close()
+    assert open_recording(path).message_count == 200
+
+
+def test_an_old_chunk_is_closed_when_due(tmp_path):
+    writer = RecordingWriter(tmp_path / "age.mcap", max_chunk_age=3600.0)
+    channel = writer.add_topic("/n", "std_msgs/msg/Int64")
+    writer.write(channel, 1, serialize_message(pattern_message("std_msgs/msg/Int64", 1)))
+    assert not writer.flush_if_due() and writer.pending == 1  # an hour is not over
+    writer.max_chunk_age = 0.0
+    assert writer.flush_if_due() and (writer.pending, writer.written) == (0, 1)
+    assert not writer.flush_if_due()  # nothing open
+    writer.close()
+
+
+def test_the_writer_uses_only_mcaps_public_api():
+    """The recorder must not depend on mcap internals (it once reached into mcap 1.6.0's
+    private ChunkBuilder and the Writer's name-mangled attributes)."""
+    sources = sorted((Path(__file__).resolve().parents[1] / "marl_ros").rglob("*.py"))
+    offenders = [f"{path.name}:{n}: {line.strip()}" for path in sources
+                 for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+                 if re.search(r"\bmcap\._|_Writer__|_ChunkBuilder|_chunk_builder", line)]
+    assert not offenders, "mcap internals used:\n" + "\n".join(offenders)
 
 
 @pytest.mark.parametrize("fraction", [0.3, 0.55, 0.8, 0.97])

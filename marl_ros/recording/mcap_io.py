@@ -69,6 +69,7 @@ def ros_distro() -> str:
 
 
 def library_name() -> str:
+    """The MCAP header's library string: this package's and mcap's versions."""
     try:
         version = importlib_metadata.version("marl_ros")
     except importlib_metadata.PackageNotFoundError:
@@ -146,50 +147,19 @@ def write_metadata_yaml(bag_dir: Path, metadata: dict[str, Any]) -> None:
 # Writing
 
 
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
-_OP_MESSAGE = 0x05
-
-
-def _fast_chunk_builder() -> Any:
-    """The mcap Writer's ChunkBuilder with a direct path for messages.
-
-    `Writer.add_message` builds a record object and several small writes per message, about
-    ten times the cost of packing the record straight into the chunk buffer, which is what
-    `add_raw` does (same bytes, same message index). Chunks, indexes, statistics and summary
-    are still the Writer's; `RecordingWriter.flush` adds each chunk's counts to its statistics.
-    """
-    from mcap._chunk_builder import ChunkBuilder
-    from mcap.records import MessageIndex
-
-    class FastChunkBuilder(ChunkBuilder):
-        def add_raw(self, channel_id: int, log_time: int, publish_time: int, sequence: int,
-                    data: bytes) -> None:
-            buffer = self.record_writer._buffer
-            if self.num_messages == 0:
-                self.message_start_time = self.message_end_time = log_time
-            elif log_time < self.message_start_time:
-                self.message_start_time = log_time
-            elif log_time > self.message_end_time:
-                self.message_end_time = log_time
-            index = self.message_indices.get(channel_id)
-            if index is None:
-                index = self.message_indices[channel_id] = MessageIndex(channel_id, [])
-            index.records.append((log_time, buffer.tell()))
-            buffer.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, sequence,
-                                            log_time, publish_time))
-            buffer.write(data)
-            self.num_messages += 1
-
-    return FastChunkBuilder()
+# A message record's bytes besides its data (MCAP spec): opcode, record length, channel id,
+# sequence, log time, publish time. A chunk's size is counted in message records.
+MESSAGE_RECORD_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 
 
 class RecordingWriter:
     """Chunked, zstd-compressed, indexed MCAP in the ros2 profile, written as messages arrive.
 
-    Opening writes the MCAP header and pushes it to the OS, so an unwritable path or a full disk
-    raises OSError at once. `write` raises OSError when the data cannot be written; messages
-    counted in `written` are in completed chunks on disk, `pending` ones in the open chunk.
-    `on_chunk(written)` is called after each chunk reaches the OS.
+    Built on `mcap.writer.Writer`'s public API only. Opening writes the MCAP header and pushes it
+    to the OS, so an unwritable path or a full disk raises OSError at once. `write` raises
+    OSError when the data cannot be written; messages counted in `written` are in completed
+    chunks on disk, `pending` ones in the open chunk. `on_chunk(written)` is called after each
+    chunk reaches the OS.
     """
 
     def __init__(
@@ -220,31 +190,31 @@ class RecordingWriter:
         self.max_chunk_age = float(max_chunk_age)
         self._on_chunk = on_chunk
         self._stream = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115 - kept open
-        # The Writer's own size trigger is disabled: we close chunks ourselves (`flush`), which
-        # also pushes them to the OS.
+        # The Writer's own size trigger is disabled: we close chunks ourselves (`flush`, i.e.
+        # `Writer.flush`), which also pushes each chunk to the OS as it closes.
         self._writer = Writer(
             self._stream,
             chunk_size=2**62,
             compression=CompressionType.ZSTD,
             index_types=IndexType.ALL,
         )
-        self._builder = _fast_chunk_builder()
-        self._writer._Writer__chunk_builder = self._builder  # see _fast_chunk_builder
-        self._stats = self._writer._Writer__statistics
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.topics: dict[int, TopicInfo] = {}
         self.written = 0
+        self._pending = 0  # messages in the open chunk
+        self._pending_bytes = 0  # their records' bytes
+        self._pending_counts: dict[int, int] = {}  # per channel
         self._chunk_opened = 0.0
-        self._start: int | None = None
-        self._end = 0
+        self._start = 2**64  # log time bounds of the messages written
+        self._end = -1
         self._closed = False
         self.distro = ros_distro()
         try:
             self._writer.start(profile=PROFILE, library=library_name())
             self._stream.flush()
         except OSError:
-            self._abandon()
+            self.abandon()
             raise
 
     def add_topic(
@@ -274,6 +244,7 @@ class RecordingWriter:
             },
         )
         self._channels[name] = channel_id
+        self._pending_counts[channel_id] = 0
         self.topics[channel_id] = TopicInfo(name, type_name, MESSAGE_ENCODING, offered_qos,
                                             type_hash)
         return channel_id
@@ -281,7 +252,7 @@ class RecordingWriter:
     @property
     def pending(self) -> int:
         """Messages in the open chunk (not on disk yet)."""
-        return self._builder.num_messages
+        return self._pending
 
     def write(
         self,
@@ -292,46 +263,47 @@ class RecordingWriter:
         sequence: int = 0,
     ) -> None:
         """Append one message (CDR bytes as received) to the open chunk."""
-        builder = self._builder
-        if builder.num_messages == 0:
+        if not self._pending:
             self._chunk_opened = time.monotonic()
-        builder.add_raw(channel_id, log_time, log_time if publish_time is None else publish_time,
-                        sequence & 0xFFFFFFFF, data)
-        if builder.record_writer._buffer.tell() >= self.chunk_size:  # a new buffer per chunk
+        self._writer.add_message(channel_id, log_time, data,
+                                 log_time if publish_time is None else publish_time,
+                                 sequence & 0xFFFFFFFF)
+        self._pending += 1
+        self._pending_counts[channel_id] += 1
+        if log_time < self._start:
+            self._start = log_time
+        if log_time > self._end:
+            self._end = log_time
+        self._pending_bytes += MESSAGE_RECORD_OVERHEAD + len(data)
+        if self._pending_bytes >= self.chunk_size:
             self.flush()
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS (survives the process being killed)."""
-        builder = self._builder
-        n = builder.num_messages
-        if n == 0:
+        if not self._pending:
             return
-        stats = self._stats
-        for channel_id, index in builder.message_indices.items():
-            stats.channel_message_counts[channel_id] += len(index.records)
-            self.topics[channel_id].count += len(index.records)
-        if stats.message_count == 0 or builder.message_start_time < stats.message_start_time:
-            stats.message_start_time = builder.message_start_time
-        stats.message_end_time = max(stats.message_end_time, builder.message_end_time)
-        stats.message_count += n
-        self._start = stats.message_start_time
-        self._end = stats.message_end_time
         self._writer.flush()
-        self.written += n
+        for channel_id, count in self._pending_counts.items():
+            self.topics[channel_id].count += count
+            self._pending_counts[channel_id] = 0
+        self.written += self._pending
+        self._pending = self._pending_bytes = 0
         if self._on_chunk is not None:
             self._on_chunk(self.written)
 
     def flush_if_due(self) -> bool:
         """Close the open chunk if its first message is older than `max_chunk_age`."""
-        if self.pending and time.monotonic() - self._chunk_opened >= self.max_chunk_age:
+        if self._pending and time.monotonic() - self._chunk_opened >= self.max_chunk_age:
             self.flush()
             return True
         return False
 
-    def files(self) -> list[tuple[str, int, int, int]]:
+    def _file_entry(self) -> tuple[str, int, int, int]:
+        """(file name, first and last log time, message count) of what is on disk."""
         count = sum(t.count for t in self.topics.values())
-        start = self._start if self._start is not None else 0
-        return [(self.path.name, start, self._end if count else start, count)]
+        if not count:
+            return (self.path.name, 0, 0, 0)
+        return (self.path.name, self._start, self._end, count)
 
     def close(self) -> None:
         """Finish the file: last chunk, `rosbag2` metadata record, summary, footer; then the
@@ -341,7 +313,7 @@ class RecordingWriter:
         self._closed = True
         try:
             self.flush()
-            metadata = bag_metadata(self.topics.values(), self.files(), self.distro)
+            metadata = bag_metadata(self.topics.values(), [self._file_entry()], self.distro)
             self._writer.add_metadata("rosbag2", {"serialized_metadata": emit(metadata)})
             self._writer.finish()
             self._stream.flush()
@@ -351,14 +323,15 @@ class RecordingWriter:
                 if err.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EROFS):
                     raise
         except OSError:
-            self._abandon()
+            self.abandon()
             raise
         self._stream.close()
         if self.bag_dir is not None:
             write_metadata_yaml(self.bag_dir, metadata)
 
-    def _abandon(self) -> None:
-        """Drop buffered bytes that the OS refused, so closing does not raise again."""
+    def abandon(self) -> None:
+        """Give up the file after a write error: close it without writing the buffered bytes
+        the OS refused, so that closing does not raise again."""
         self._closed = True
         try:
             self._stream.close()  # the raw file is closed even when the final flush fails
@@ -372,6 +345,8 @@ class RecordingWriter:
 
 @dataclass(frozen=True)
 class RawMessage:
+    """One recorded message: its topic and type, times, CDR bytes and sequence number."""
+
     topic: str
     type: str
     log_time: int
@@ -514,6 +489,7 @@ class Recording:
 
     @property
     def duration_ns(self) -> int:
+        """Nanoseconds from the first to the last log time."""
         return self.end_ns - self.start_ns
 
     def messages(
@@ -579,6 +555,8 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
 
 @dataclass
 class RepairReport:
+    """What `repair` did to one file: kept messages and topics, dropped bytes and why."""
+
     path: Path
     already_complete: bool
     messages: int = 0
@@ -702,7 +680,7 @@ def _repair_file(file: Path) -> RepairReport:
         report.topics = len(channels)
         writer.close()
     except BaseException:
-        writer._abandon()
+        writer.abandon()
         tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, file)

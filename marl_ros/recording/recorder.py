@@ -226,7 +226,7 @@ class Recorder(ManagedNode):
                 f"{self.writer.written} messages in complete chunks on disk; the last "
                 f"{at_risk} received may be lost; `marl-ros inspect --repair "
                 f"{self.writer.path}` completes the file")
-            self.writer._abandon()
+            self.writer.abandon()
             return
         self.get_logger().info(
             f"Recorded {self.writer.written} messages on {len(self.writer.topics)} topics to "
@@ -245,6 +245,7 @@ def _compile(name: str, pattern: str) -> re.Pattern[str] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The recorder's options (each also a ROS parameter) on `parser`."""
     parser.add_argument("-o", "--output", help="output .mcap file (or bag folder with --bag)")
     parser.add_argument("-a", "--all", action="store_true",
                         help="record every topic (the default without --topics/--regex)")
