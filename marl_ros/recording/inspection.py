@@ -12,6 +12,7 @@ import argparse
 import time
 from typing import Any
 
+from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, open_recording, repair
 
 _INDENT = " " * 19
@@ -72,6 +73,7 @@ def describe(recording: Recording, bounds: dict[str, tuple[int, int]] | None = N
 
 
 def run(args: argparse.Namespace) -> int:
+    """`marl-ros inspect`: print the summary of a recording, or repair it."""
     if args.repair:
         for report in repair(args.file):
             if report.already_complete:
@@ -88,15 +90,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
-        "inspect", help="summarise a recording like `ros2 bag info`, or --repair it",
-        description="Print what `ros2 bag info` prints for an MCAP recording (file or bag "
-        "folder), with each topic's frequency; --repair rewrites an interrupted recording "
-        "into a complete one.",
-    )
-    parser.add_argument("file", help="an .mcap file or a rosbag2 bag folder")
+    """Register `marl-ros inspect`."""
+    parser = recording_command(
+        subparsers, "inspect", "summarise a recording like `ros2 bag info`, or --repair it",
+        "Print what `ros2 bag info` prints for an MCAP recording (file or bag folder), with "
+        "each topic's frequency; --repair rewrites an interrupted recording into a complete "
+        "one.", run)
     parser.add_argument("--repair", action="store_true",
                         help="rewrite a truncated or damaged file into a complete one (in place)")
     parser.add_argument("--quick", action="store_true",
                         help="summary only: do not read and check every chunk")
-    parser.set_defaults(func=run)

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from marl_ros.errors import UserError
+from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
 
 OFFLINE_ALGOS = ("lspi", "lstdq", "gtd")
@@ -80,8 +81,6 @@ def _stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
 def read_transitions(recording: Recording) -> LoggedTransitions:
     """Rebuild the transitions of every sim stream of `recording` (see the module docstring);
     RecordingError when it has no observations, no commands or no complete transition."""
-    from rclpy.serialization import deserialize_message
-
     from marl_ros.ros import contract as ifc
 
     streams = _stream_topics(recording)
@@ -97,71 +96,109 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
     rejections = ifc.Rejections()
     counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
     rows: list[tuple[Any, ...]] = []
-    spec = None
-    info = None
+    decoded = _Decoded()
     episodes = 0
     used = []
     for namespace, topics in sorted(streams.items()):
         if ifc.COMMAND not in topics:
             continue
-        observations: dict[tuple[int, int, int], Any] = {}
-        commands: dict[tuple[int, int, int], list[int]] = {}
-        pending: list[Any] = []  # commands decoded once the sub-actions are known
-        for msg in recording.messages(topics=topics.values()):
-            kind = msg.topic.rpartition("/")[2]
-            cls = ifc.String if kind == ifc.SIM_INFO else ifc.Float64MultiArray
-            try:
-                decoded = deserialize_message(msg.data, cls)
-            except Exception:  # noqa: BLE001 - bytes that are not this type
-                rejections.add("cdr")
-                continue
-            try:
-                if kind == ifc.SIM_INFO:
-                    info = info or ifc.decode_sim_info(decoded)
-                elif kind == ifc.OBSERVATION:
-                    obs = ifc.decode_observation(decoded, spec)
-                    spec = spec or obs.spec
-                    counts["observations"] += 1
-                    observations.setdefault(obs.key, obs)
-                else:
-                    pending.append(decoded)
-            except ifc.MalformedMessage as err:
-                rejections.add(err.kind)
-        if spec is None:
+        observations, commands = _decode_stream(recording, topics, decoded, counts, rejections)
+        if decoded.spec is None:
             continue
-        for decoded in pending:
-            try:
-                command = ifc.decode_command(decoded, spec.sub_action_names,
-                                             spec.sub_action_sizes)
-            except ifc.MalformedMessage as err:
-                rejections.add(err.kind)
-                continue
-            counts["commands"] += 1
-            commands.setdefault(command.key, command.actions)
         used.append(namespace or "/")
         episodes += len({(s, e) for s, e, _ in observations})
-        for key in sorted(observations):
-            obs = observations[key]
-            if obs.done:
-                continue
-            actions = commands.get(key)
-            if actions is None:
-                counts["unanswered"] += 1
-                continue
-            nxt = observations.get((key[0], key[1], key[2] + 1))
-            if nxt is None:
-                counts["no_successor"] += 1
-                continue
-            next_actions = None if nxt.terminal else commands.get(nxt.key)
-            rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
-                         next_actions))
-    if spec is None or not rows:
+        rows += _stream_rows(observations, commands, counts)
+    if decoded.spec is None or not rows:
         raise RecordingError(
             f"{recording.path} holds no complete transition (an observation, the command "
             f"answering it and the next observation of the same episode): "
             f"{counts['observations']} observations, {counts['commands']} commands, "
             f"rejected: {rejections.summary()}")
-    sizes = tuple(spec.sub_action_sizes)
+    counts["rejected"] = rejections.total
+    counts["transitions"] = len(rows)
+    return _logged(rows, tuple(decoded.spec.sub_action_sizes), decoded.info, used, episodes,
+                   counts)
+
+
+@dataclass
+class _Decoded:
+    """What the streams decoded so far agree on: the observation layout (from the first
+    observation) and the recorded sim_info (first stream that has one)."""
+
+    spec: Any = None
+    info: dict[str, Any] | None = None
+
+
+def _decode_stream(recording: Recording, topics: dict[str, str], decoded: _Decoded,
+                   counts: dict[str, int], rejections: Any) -> tuple[dict[Any, Any],
+                                                                     dict[Any, list[int]]]:
+    """The observations and commands of one sim stream, by (session, episode, step), each
+    first copy kept; malformed messages counted in `rejections`."""
+    from rclpy.serialization import deserialize_message
+
+    from marl_ros.ros import contract as ifc
+
+    observations: dict[tuple[int, int, int], Any] = {}
+    commands: dict[tuple[int, int, int], list[int]] = {}
+    pending: list[Any] = []  # commands decoded once the sub-actions are known
+    for msg in recording.messages(topics=topics.values()):
+        kind = msg.topic.rpartition("/")[2]
+        cls = ifc.String if kind == ifc.SIM_INFO else ifc.Float64MultiArray
+        try:
+            message = deserialize_message(msg.data, cls)
+        except Exception:  # noqa: BLE001 - bytes that are not this type
+            rejections.add("cdr")
+            continue
+        try:
+            if kind == ifc.SIM_INFO:
+                decoded.info = decoded.info or ifc.decode_sim_info(message)
+            elif kind == ifc.OBSERVATION:
+                obs = ifc.decode_observation(message, decoded.spec)
+                decoded.spec = decoded.spec or obs.spec
+                counts["observations"] += 1
+                observations.setdefault(obs.key, obs)
+            else:
+                pending.append(message)
+        except ifc.MalformedMessage as err:
+            rejections.add(err.kind)
+    spec = decoded.spec
+    for message in pending if spec is not None else []:
+        try:
+            command = ifc.decode_command(message, spec.sub_action_names, spec.sub_action_sizes)
+        except ifc.MalformedMessage as err:
+            rejections.add(err.kind)
+            continue
+        counts["commands"] += 1
+        commands.setdefault(command.key, command.actions)
+    return observations, commands
+
+
+def _stream_rows(observations: dict[Any, Any], commands: dict[Any, list[int]],
+                 counts: dict[str, int]) -> list[tuple[Any, ...]]:
+    """One row (s, a, r', s', terminal', masks', a' or None) per step of one stream that has its
+    command and its successor; steps without are counted in `counts`."""
+    rows = []
+    for key in sorted(observations):
+        obs = observations[key]
+        if obs.done:
+            continue
+        actions = commands.get(key)
+        if actions is None:
+            counts["unanswered"] += 1
+            continue
+        nxt = observations.get((key[0], key[1], key[2] + 1))
+        if nxt is None:
+            counts["no_successor"] += 1
+            continue
+        next_actions = None if nxt.terminal else commands.get(nxt.key)
+        rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
+                     next_actions))
+    return rows
+
+
+def _logged(rows: list[tuple[Any, ...]], sizes: tuple[int, ...], info: dict[str, Any] | None,
+            streams: list[str], episodes: int, counts: dict[str, int]) -> LoggedTransitions:
+    """The rows as arrays (masks padded to the widest sub-action, -1 for no next action)."""
     width = max(sizes)
     masks = np.zeros((len(rows), len(sizes), width), bool)
     for t, row in enumerate(rows):
@@ -169,13 +206,11 @@ def read_transitions(recording: Recording) -> LoggedTransitions:
             masks[t, i, :len(m)] = m
     next_actions = np.array([[-1] * len(sizes) if r[6] is None else r[6] for r in rows],
                             np.intp)
-    counts["rejected"] = rejections.total
-    counts["transitions"] = len(rows)
     return LoggedTransitions(
         np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], np.intp),
         np.array([r[2] for r in rows], float), np.array([r[3] for r in rows], float),
-        np.array([r[4] for r in rows], bool), masks, next_actions, sizes, info, used, episodes,
-        counts,
+        np.array([r[4] for r in rows], bool), masks, next_actions, sizes, info, streams,
+        episodes, counts,
     )
 
 
@@ -318,12 +353,11 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: Any) -> None:
-    learn = subparsers.add_parser(
-        "learn-offline", help="fit a learner to the transitions of a recording",
-        description="Rebuild transitions from the observation and command topics of a "
-        "recording and fit LSPI, LSTDQ or GTD to them; writes an Agent checkpoint.",
-    )
-    learn.add_argument("file", help="an .mcap file or a rosbag2 bag folder")
+    """Register `marl-ros learn-offline` and `marl-ros evaluate`."""
+    learn = recording_command(
+        subparsers, "learn-offline", "fit a learner to the transitions of a recording",
+        "Rebuild transitions from the observation and command topics of a recording and fit "
+        "LSPI, LSTDQ or GTD to them; writes an Agent checkpoint.", _learn)
     learn.add_argument("--algo", default="lspi", help=f"one of {', '.join(OFFLINE_ALGOS)}")
     learn.add_argument("--method", default="mar", help=f"one of {', '.join(OFFLINE_METHODS)}")
     learn.add_argument("--out", default="model.npz", help="model file to write (.npz)")
@@ -332,7 +366,6 @@ def add_parser(subparsers: Any) -> None:
     learn.add_argument("--epochs", type=int, default=1, help="passes over the log (gtd)")
     learn.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="a learner hyper-parameter, e.g. --set lambda2=0.01")
-    learn.set_defaults(func=_learn)
     evaluate = subparsers.add_parser(
         "evaluate", help="run a model's greedy policy on the simulator",
         description="Mean return and length of the greedy policy of a model (from "

@@ -75,6 +75,7 @@ def pattern_message(type_name: str, k: int) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Publish the pattern messages on the given topics (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--topic", action="append", required=True, metavar="NAME:TYPE",
                         help="a topic and its type; repeat for several (published in turn)")

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from marl_ros.experiments.plots import pyplot, save_figure
+from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
 
 
@@ -96,6 +97,7 @@ def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]
 
 
 def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path:
+    """Omega as a heatmap labelled with the sub-action names, saved to `path`."""
     plt = pyplot()
 
     n = omega.shape[0]
@@ -169,11 +171,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
-        "plot", help="figures of a recorded run (learning curve, Omega, positions)",
-        description="Draw from a recording the learning curve, Omega as a heatmap, the sum of "
-        "|Omega| over learning and, for the helicopter, the positions visited (paper Fig. 2).",
-    )
-    parser.add_argument("file", help="an .mcap file or a rosbag2 bag folder")
+    """Register `marl-ros plot`."""
+    parser = recording_command(
+        subparsers, "plot", "figures of a recorded run (learning curve, Omega, positions)",
+        "Draw from a recording the learning curve, Omega as a heatmap, the sum of |Omega| over "
+        "learning and, for the helicopter, the positions visited (paper Fig. 2).", _run)
     parser.add_argument("--out", required=True, help="directory for the figures (.png)")
-    parser.set_defaults(func=_run)

@@ -45,12 +45,35 @@ REPLAY_PARAMS = (
 )
 
 
+def wanted_topics(source: str, recorded: dict[str, Any], topics: list[str]) -> list[str]:
+    """The topics of recording `source` to replay: `topics` (all `recorded` ones if none are
+    given); RecordingError naming any that the recording does not have."""
+    from marl_ros.recording.mcap_io import RecordingError
+
+    wanted = [t for t in topics if t] or sorted(recorded)
+    missing = [t for t in wanted if t not in recorded]
+    if missing:
+        raise RecordingError(
+            f"{source} has no topic {', '.join(missing)} (it has: "
+            f"{', '.join(sorted(recorded)) or 'no topics'})")
+    return wanted
+
+
+def sleep_until(target: float, stop: threading.Event) -> bool:
+    """Wait until `time.perf_counter()` reaches `target`; False if `stop` was set first."""
+    while (remaining := target - time.perf_counter()) > 0:
+        if stop.wait(min(remaining, 0.1)):
+            return False
+    return True
+
+
 def _make_node_class() -> type:
+    """The Replay node class (made on first use: rclpy is imported only then)."""
     from rclpy.duration import Duration
     from rclpy.node import Node
     from rclpy.qos import ReliabilityPolicy
 
-    from marl_ros.recording.mcap_io import RecordingError, open_recording
+    from marl_ros.recording.mcap_io import open_recording
     from marl_ros.recording.msgdefs import message_class
     from marl_ros.recording.qos import offer_for_replay
 
@@ -64,14 +87,8 @@ def _make_node_class() -> type:
                 raise ValueError("parameter 'file' is required (the recording to replay)")
             self.recording = open_recording(self.p["file"])
             recorded = self.recording.topics
-            wanted = [t for t in self.p["topics"] if t] or sorted(recorded)
-            missing = [t for t in wanted if t not in recorded]
-            if missing:
-                raise RecordingError(
-                    f"{self.p['file']} has no topic {', '.join(missing)} (it has: "
-                    f"{', '.join(sorted(recorded)) or 'no topics'})")
             self.publishers_by_topic: dict[str, Any] = {}
-            for topic in wanted:
+            for topic in wanted_topics(self.p["file"], recorded, self.p["topics"]):
                 info = recorded[topic]
                 if info.count == 0:
                     continue  # nothing to publish: no publisher to wait for either
@@ -85,6 +102,7 @@ def _make_node_class() -> type:
             self.published = 0
 
         def wait_for_subscriptions(self, stop: threading.Event) -> None:
+            """Wait (up to wait_timeout) until every topic has enough subscriptions."""
             needed = self.p["wait_matching_subscriptions"]
             if not needed:
                 return
@@ -102,12 +120,8 @@ def _make_node_class() -> type:
                     return
                 time.sleep(0.01)
 
-        def _acknowledged(self) -> None:
-            for pub in self.publishers_by_topic.values():
-                if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                    pub.wait_for_all_acked(Duration(seconds=5))
-
         def play(self, stop: threading.Event) -> None:
+            """Publish the messages with their recorded timing (or as fast as possible)."""
             rate, fast = self.p["rate"], self.p["fast"]
             start = self.recording.start_ns + int(self.p["start_offset"] * 1e9)
             topics = list(self.publishers_by_topic)
@@ -117,23 +131,24 @@ def _make_node_class() -> type:
                 for msg in self.recording.messages(topics=topics, start_ns=start):
                     if first is None:
                         first = msg.log_time
-                    if not fast:
-                        target = t0 + (msg.log_time - first) / 1e9 / rate
-                        while (remaining := target - time.perf_counter()) > 0:
-                            if stop.wait(min(remaining, 0.1)):
-                                return
+                    if not fast and not sleep_until(t0 + (msg.log_time - first) / 1e9 / rate,
+                                                    stop):
+                        return
                     if stop.is_set():
                         return
                     self.publishers_by_topic[msg.topic].publish(msg.data)
                     self.published += 1
                 if not self.p["loop"] or first is None:
                     break
-            self._acknowledged()
+            for pub in self.publishers_by_topic.values():  # the end: all acknowledged
+                if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                    pub.wait_for_all_acked(Duration(seconds=5))
 
     return Replay
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The replay's options (each also a ROS parameter) on `parser`."""
     parser.add_argument("file", nargs="?", help="recording: .mcap file or rosbag2 bag folder")
     parser.add_argument("-r", "--rate", type=float, help="playback speed factor (default 1.0)")
     parser.add_argument("--start-offset", type=float, metavar="SECONDS",
@@ -198,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def add_parser(subparsers: Any) -> None:
+    """Register `marl-ros replay`."""
     parser = subparsers.add_parser(
         "replay", help="publish a recording's messages again (like `ros2 bag play`)",
         description="Publish the messages of an MCAP recording on their topics with their "
