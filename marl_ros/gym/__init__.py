@@ -8,8 +8,8 @@
   domains with their parameters as make kwargs (see `marl_ros.gym.domain_env`);
 - `PSTParallelEnv` / `pst_parallel_env(...)`: PST as a PettingZoo ParallelEnv, one agent per
   UAV (`marl_ros.gym.pst_parallel`);
-- `TopicEnv(namespace=...)`: any sim that follows msg_docs/, over DDS, as a Gymnasium env
-  (`marl_ros.gym.topic_env`).
+- `TopicEnv(namespace=...)` (or `gymnasium.make("marl_ros/Topic-v0", namespace=...)`): any sim
+  that follows msg_docs/, over DDS, as a Gymnasium env (`marl_ros.gym.topic_env`).
 
 Importing this package loads neither rclpy nor pettingzoo: `TopicEnv` and the PettingZoo env are
 imported on first use.
@@ -37,6 +37,11 @@ for _gym_id, _domain in GYM_IDS.items():
         gymnasium.register(_gym_id, entry_point="marl_ros.gym.domain_env:DomainEnv",
                            kwargs={"domain": _domain})
 
+#: a sim on the ROS graph; `make` kwargs: namespace, timeout, domain_id
+TOPIC_ID = f"{NAMESPACE}/Topic-v0"
+if TOPIC_ID not in gymnasium.registry:
+    gymnasium.register(TOPIC_ID, entry_point="marl_ros.gym.topic_env:TopicEnv")
+
 _LAZY = {
     "TopicEnv": "marl_ros.gym.topic_env",
     "PSTParallelEnv": "marl_ros.gym.pst_parallel",
@@ -52,4 +57,5 @@ def __getattr__(name: str) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
-__all__ = ["GYM_IDS", "NAMESPACE", "DomainEnv", "PSTParallelEnv", "TopicEnv", "pst_parallel_env"]
+__all__ = ["GYM_IDS", "NAMESPACE", "TOPIC_ID", "DomainEnv", "PSTParallelEnv", "TopicEnv",
+           "pst_parallel_env"]

@@ -424,6 +424,48 @@ class CommandDecoder:
         return cmd
 
 
+# ----- reset request (TopicEnv -> sim) -----------------------------------------------------------
+
+RESET_FIELDS = ("session", "episode", "seed")
+RESET_RECORD = Record([Field("reset", len(RESET_FIELDS), RESET_FIELDS)])
+#: the `seed` value of a request without a seed (the sim's generator continues)
+NO_SEED = -1
+
+
+@dataclass
+class ResetRequest:
+    """A request to end `episode` of `session` and start the next one with
+    `reset(seed=seed)` (None: continue the generator)."""
+
+    session: int
+    episode: int
+    seed: int | None
+
+
+def encode_reset(session: int, episode: int, seed: int | None) -> Float64MultiArray:
+    """The reset request for (session, episode), with `seed` or none."""
+    if seed is not None and not (isinstance(seed, int) and 0 <= seed < MAX_EXACT_INT):
+        raise ValueError(f"a reset seed travels as float64: an integer in 0..2^53-1, got "
+                         f"{seed!r}")
+    return RESET_RECORD.message(np.array(
+        [session, episode, NO_SEED if seed is None else seed], dtype=np.float64))
+
+
+def decode_reset(msg: Any) -> ResetRequest:
+    """Validate and decode a reset request; MalformedMessage names what is wrong."""
+    values = _decode_named(msg, RESET_RECORD, "reset")
+    if not all(map(math.isfinite, values.values())):
+        raise MalformedMessage("non-finite", "reset has NaN or infinite values")
+    for name, v in values.items():
+        low = NO_SEED if name == "seed" else 0
+        if not (low <= v < MAX_EXACT_INT) or v != math.floor(v):
+            raise MalformedMessage("value", f"reset {name} must be an integer >= {low}, got "
+                                            f"{v!r}")
+    seed = int(values["seed"])
+    return ResetRequest(int(values["session"]), int(values["episode"]),
+                        None if seed == NO_SEED else seed)
+
+
 # ----- sim_info (sim -> learner, latched) --------------------------------------------------------
 
 SIM_INFO_KEYS = ("domain", "session", "gamma", "episode_cap", "state_labels",

@@ -20,9 +20,12 @@ Stepping:
   ended resets the domain (no step) and publishes the new episode's first observation.
 
 Seeding as the in-process runner (`marl_ros.core.agent`): the first episode calls
-`reset(seed=seed)`, later ones `reset()`. When an episode ends (terminal, or truncated at the
-domain's cap) the sim publishes the final observation, resets and publishes the new episode's
-first observation (in lockstep at once, in realtime at the next tick).
+`reset(seed=seed)`, later ones `reset()`. In lockstep a reset request (the `reset` topic, sent
+by `marl_ros.gym.TopicEnv`) for the current episode ends it at once and starts the next with
+the request's seed, or continuing the generator without one (msg_docs/reset.md). When an
+episode ends (terminal, or truncated at the domain's cap) the sim publishes the final
+observation, resets and publishes the new episode's first observation (in lockstep at once, in
+realtime at the next tick).
 
 Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
 or unknown step ids: `marl_ros.ros.acceptance.CommandAcceptance` decides) are counted, logged
@@ -108,6 +111,8 @@ class SimNode(ManagedNode):
         # raw: commands arrive serialized and are decoded by the contract's fast path
         self.cmd_sub = self.create_subscription(Float64MultiArray, topics.COMMAND,
                                                 self._on_command, topics.STEP_QOS, raw=True)
+        self.create_subscription(Float64MultiArray, topics.RESET, self._on_reset,
+                                 topics.STEP_QOS)
         self.info_pub.publish(messages.encode_sim_info(self._info()))
 
         self.steps_total = 0
@@ -135,7 +140,8 @@ class SimNode(ManagedNode):
             "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
             "sub_action_choices": [list(c) for c in env.sub_action_choices],
             "mode": self.mode, "rate_hz": self.rate_hz, "seed": self.seed,
-            "resend_timeout": self.resend_timeout, **self._info_extras(),
+            "resend_timeout": self.resend_timeout,
+            "accepts_reset": self.mode == "lockstep", **self._info_extras(),
         }
 
     # ----- what a domain adds ---------------------------------------------------------------
@@ -220,6 +226,30 @@ class SimNode(ManagedNode):
         elif verdict.act is Act.REJECT:
             self._reject(verdict)
         # Act.HOLD: the realtime tick applies the held command
+
+    def _on_reset(self, msg: Float64MultiArray) -> None:
+        """A reset request (msg_docs/reset.md): for the current episode of this session, in
+        lockstep, the next episode starts now; a repeat of one already applied is ignored."""
+        try:
+            request = messages.decode_reset(msg)
+        except MalformedMessage as err:
+            self._reject(Verdict(Act.REJECT, err.kind, err.reason))
+            return
+        position = self.acceptance
+        if self.mode != "lockstep" or self._holding:
+            self._reject(Verdict(Act.REJECT, "reset-refused", "reset requests are taken in "
+                                 "lockstep mode, after the start hold"))
+        elif request.session != self.session:
+            self._reject(Verdict(Act.REJECT, "session", f"reset for session {request.session}"
+                                 f", this sim is session {self.session}"))
+        elif request.episode < position.episode:  # our answer crossed a re-sent request
+            self.rejections.add("duplicate")
+        elif request.episode > position.episode:
+            self._reject(Verdict(Act.REJECT, "unknown-step", f"reset of episode "
+                                 f"{request.episode}, the sim is at episode {position.episode}"))
+        else:
+            position.end_episode()
+            self._begin_episode(self.env.reset(seed=request.seed))
 
     # ----- timers -------------------------------------------------------------------------
 

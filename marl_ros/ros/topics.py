@@ -23,6 +23,7 @@ OMEGA = "omega"
 OMEGA_ABS_SUM = "omega_abs_sum"
 LEARNER_STATS = "learner_stats"
 EPISODES = "episodes"
+RESET = "reset"
 
 # ----- QoS ---------------------------------------------------------------------------------------
 
@@ -104,6 +105,10 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(EPISODES, _F64MA, Float64MultiArray, HISTORY_QOS, "learner",
               "marl-ros launch, anyone", "one per finished episode",
               "the return and length of each finished episode, per sim stream"),
+    TopicSpec(RESET, _F64MA, Float64MultiArray, STEP_QOS, "TopicEnv (marl_ros.gym)",
+              "sim (lockstep)", "one per Gymnasium reset() that needs a new episode, re-sent "
+              "until answered",
+              "ends the sim's current episode and starts the next, seeded if it says so"),
 )
 
 TOPIC_BY_NAME: dict[str, TopicSpec] = {t.name: t for t in TOPICS}
