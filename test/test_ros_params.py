@@ -18,7 +18,7 @@ REFUSALS = [
     (SIM, ["gridworld", "-p", "noise:=2.0"],
      "parameter 'noise' must be a number in [0, 1], got 2.0"),
     (SIM, ["gridworld", "-p", "noise:=hello"],
-     "parameter 'noise' must be a double (write 2.0, not 2): a number in [0, 1], got 'hello'"),
+     "parameter 'noise' must be a double: a number in [0, 1], got 'hello'"),
     (SIM, ["pst", "-p", "n_uavs:=0"], "parameter 'n_uavs' must be an integer in [1, "),
     (SIM, ["helicopter", "-p", "mode:=fast"],
      "parameter 'mode' must be one of 'lockstep', 'realtime', got 'fast'"),

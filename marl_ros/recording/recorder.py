@@ -32,7 +32,15 @@ import time
 from typing import Any
 
 from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE
-from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
+from marl_ros.ros.node_common import (
+    ManagedNode,
+    NodeParam,
+    ParameterError,
+    declare,
+    non_ros_args,
+    parameter_list,
+    run_node,
+)
 
 NODE_NAME = "recorder"
 
@@ -293,14 +301,15 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `recorder` executable (`python -m marl_ros.recording.recorder`)."""
-    from rclpy.utilities import remove_ros_args
-
     full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
     parser = argparse.ArgumentParser(
         prog=NODE_NAME, description="Record ROS 2 topics (raw CDR) to MCAP, like `ros2 bag "
-        "record -s mcap`. ROS arguments (--ros-args ...) go to the node.")
+        "record -s mcap`. ROS arguments (--ros-args ...) go to the node.",
+        epilog=parameter_list([("the recorder node (each option above sets one)",
+                                RECORDER_PARAMS)]),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    args = parser.parse_args(remove_ros_args(full)[1:])
+    args = parser.parse_args(non_ros_args(full))
     return run(args, full)
 
 

@@ -23,7 +23,14 @@ import time
 from typing import Any
 
 from marl_ros.recording.recorder import parameter_overrides
-from marl_ros.ros.node_common import NodeParam, declare
+from marl_ros.ros.node_common import (
+    NodeParam,
+    declare,
+    init_ros,
+    non_ros_args,
+    parameter_list,
+    warn_unknown_parameters,
+)
 
 NODE_NAME = "replay"
 
@@ -168,21 +175,21 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     """Replay until the end (or SIGINT/SIGTERM); raises UserError for a bad recording."""
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.signals import SignalHandlerOptions
 
     from marl_ros.errors import UserError
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
+            init_ros(ros_args)  # a ROS argument rcl cannot parse: RosArgumentError, one line
             overrides = parameter_overrides(args, REPLAY_PARAMS)
             node = _make_node_class()(parameter_overrides=overrides)
         except (ParameterException, ValueError) as err:
             raise UserError(str(err)) from None
+        warn_unknown_parameters(node, NODE_NAME)
         node.wait_for_subscriptions(stop)
         node.play(stop)
         node.get_logger().info(f"Replayed {node.published} messages from '{node.p['file']}'")
@@ -197,14 +204,16 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `replay` executable."""
-    from rclpy.utilities import remove_ros_args
-
     from marl_ros.errors import UserError
 
     full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
-    parser = argparse.ArgumentParser(prog=NODE_NAME, description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME, description=__doc__.splitlines()[0],
+        epilog=parameter_list([("the replay node (each option above sets one)",
+                                REPLAY_PARAMS)]),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    args = parser.parse_args(remove_ros_args(full)[1:])
+    args = parser.parse_args(non_ros_args(full))
     try:
         return run(args, full)
     except UserError as err:

@@ -2,14 +2,25 @@
 refusal naming the parameter and its range), the executor, and `run_node`, the body of every
 executable's `main()` (init, spin, clean shutdown on SIGINT/SIGTERM, exit status).
 
+`run_node` also keeps the command line honest: `--help` lists the node's parameters (type,
+range, default, meaning) without starting it; a ROS argument rcl cannot parse (`-p noise=0.2`,
+`--params-file /missing.yaml`, `--ros-args --help`) is one line on stderr and exit status 2; a
+parameter given with `-p` or `--params-file` that the node does not declare gets a warning
+naming the closest declared one.
+
 Parameters are described by `marl_ros.core.params.ParamSpec` (type, default, range, meaning), as the
 domains and the learners describe theirs; `NodeParam` is that for the nodes' own knobs.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
+import os
+import re
 import sys
+import tempfile
+import textwrap
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -28,6 +39,10 @@ class ParameterError(ValueError):
     """A parameter value the node refuses to start with (the message names it and its range)."""
 
 
+class RosArgumentError(ParameterError):
+    """A ROS command-line argument that rcl cannot parse (the message says which and why)."""
+
+
 # A node's own parameter is described like the domains' and the learners' (`ParamSpec`).
 NodeParam = ParamSpec
 
@@ -39,8 +54,10 @@ _ROS_TYPES = {
     str: ParameterType.PARAMETER_STRING,
     list: ParameterType.PARAMETER_STRING_ARRAY,
 }
-_TYPE_WORDS = {bool: "a bool", int: "an integer", float: "a double (write 2.0, not 2)",
-               str: "a string", list: "a string array"}
+_TYPE_WORDS = {bool: "a bool", int: "an integer", float: "a double", str: "a string",
+               list: "a string array"}
+ROS_TYPE_NAMES = {bool: "bool", int: "integer", float: "double", str: "string",
+                   list: "string array"}
 
 
 def descriptor(spec: Any) -> ParameterDescriptor:
@@ -79,8 +96,9 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "") -> dict[str, Any
         except rclpy.exceptions.InvalidParameterTypeException:
             allowed = spec.range_text()
             detail = "" if allowed in ("a string", "a list of strings") else f": {allowed}"
+            hint = _retype_hint(spec.kind, None if given is None else given.value)
             raise ParameterError(
-                f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}{detail}{given_text}"
+                f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}{hint}{detail}{given_text}"
             ) from None
         except rclpy.exceptions.InvalidParameterValueException:
             raise ParameterError(
@@ -92,6 +110,16 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "") -> dict[str, Any
             raise ParameterError(
                 f"parameter '{name}' must be {spec.range_text()}, got {value!r}") from None
     return values
+
+
+def _retype_hint(kind: type, value: Any) -> str:
+    """' (write 1.0, not 1)' when `value` is the right number written as the wrong ROS type
+    (rcl types `1` as an integer, so a double parameter refuses it), else ''."""
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return f" (write {float(value)!r}, not {value})"
+    if kind is int and isinstance(value, float) and value.is_integer():
+        return f" (write {int(value)}, not {value!r})"
+    return ""
 
 
 # ----- spinning ----------------------------------------------------------------------------------
@@ -148,17 +176,26 @@ class ManagedNode(Node):
         """Called once after spinning stopped."""
 
 
+HelpSections = Sequence[tuple[str, Sequence[ParamSpec]]]
+
+
 def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = None,
-             prog: str = "node") -> int:
+             prog: str = "node",
+             help_text: Callable[[], tuple[str, HelpSections]] | None = None) -> int:
     """Init rclpy with `args` (None: sys.argv), build the node, spin until it stops or a
     SIGINT/SIGTERM arrives, call `finish`, shut down. Exit status: the node's `exit_code` (0
-    unless it failed), or 2 when the node refused its parameters (the message names the
-    parameter and its range). A second signal during `finish` interrupts it."""
+    unless it failed), or 2 when the node refused its parameters or rcl its ROS arguments (one
+    line naming the problem). `-h`/`--help` before `--ros-args` prints the node's parameters
+    (`help_text()`: a description and the parameter sections; default: this package's node
+    `prog`) and returns 0 without starting anything. A second signal during `finish`
+    interrupts it."""
     import signal
 
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(sys.argv if args is None else args)
+    if {"-h", "--help"} & set(non_ros_args(argv)):
+        description, sections = (help_text or (lambda: package_node_help(prog)))()
+        print(node_help(prog, description, sections))
+        return 0
     node: ManagedNode | None = None
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -169,10 +206,12 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
+            init_ros(argv)
             node = factory()
-        except ParameterError as err:
+        except (ParameterError, rclpy.exceptions.NameValidationException) as err:
             print(f"{prog}: error: {err}", file=sys.stderr, flush=True)
             return 2
+        warn_unknown_parameters(node, prog)
         executor = make_executor()
         executor.add_node(node)
         spin_until(executor, lambda: node.stop_reason is not None)
@@ -189,7 +228,157 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
 
 
 def non_ros_args(argv: Sequence[str] | None = None) -> list[str]:
-    """The command line without the ROS arguments (and without the program name)."""
-    from rclpy.utilities import remove_ros_args
+    """The command line without the ROS arguments (and without the program name): what is
+    not between a `--ros-args` and the next `--` (or the end). Unlike rclpy's
+    `remove_ros_args` it does not parse the ROS arguments, so it never raises; `init_ros`
+    reports a bad one."""
+    rest, in_ros_args = [], False
+    for token in list(sys.argv if argv is None else argv)[1:]:
+        if token == "--ros-args":
+            in_ros_args = True
+        elif in_ros_args and token == "--":
+            in_ros_args = False
+        elif not in_ros_args:
+            rest.append(token)
+    return rest
 
-    return remove_ros_args(list(sys.argv if argv is None else argv))[1:]
+
+# ----- the command line: ROS argument errors, unknown parameters, --help ------------------------
+
+
+def init_ros(argv: Sequence[str] | None = None) -> None:
+    """`rclpy.init(argv)` (None: sys.argv; no signal handlers: the caller installs its
+    own). An argument rcl
+    cannot parse raises RosArgumentError with one line saying which and how to write it;
+    what rcl prints to stderr about it meanwhile is dropped (it would repeat the error)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    failure: Exception | None = None
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)  # rcl logs to the C stderr; hold it until we know
+        try:
+            rclpy.init(args=list(sys.argv if argv is None else argv),
+                       signal_handler_options=SignalHandlerOptions.NO)
+        except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as err:
+            failure = err
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        if failure is None:
+            held.seek(0)
+            os.write(2, held.read())
+    if failure is not None:
+        raise RosArgumentError(ros_argument_problem(failure))
+
+
+def ros_argument_problem(err: Exception) -> str:
+    """rcl's message about a command-line argument as one line for people: without its C
+    source locations, with how to write the argument where that is the problem."""
+    text = re.sub(r"^(failed to initialize rcl|Failed to parse ROS arguments): ", "", str(err))
+    text = re.sub(r",? at [^,]*?\.c:\d+", "", text)
+    text = " ".join(text.split()).rstrip(". ")
+    if type(err).__name__ == "UnknownROSArgsError":
+        names = re.findall(r"'([^']*)'", text) or [text]
+        hint = " (-h/--help goes before --ros-args)" if {"-h", "--help"} & set(names) else ""
+        return f"unknown ROS argument {', '.join(names)} after --ros-args{hint}"
+    found = re.match(r"Couldn't parse params file: '--params-file (.*)'\. Error: (.*)", text)
+    if found:
+        path, why = found.groups()
+        if not os.path.isfile(path):
+            return f"parameter file '{path}' (--params-file) does not exist"
+        return f"cannot read parameter file '{path}' (--params-file): {why}"
+    found = re.match(r"Couldn't parse (parameter override|remap) rule: '(.*?)'", text)
+    if found:
+        kind, rule = found.groups()
+        form = "-p NAME:=VALUE, e.g. -p noise:=0.2" if kind == "parameter override" else \
+            "-r FROM:=TO, e.g. -r __ns:=/sim0"
+        return f"cannot parse the {kind} rule '{rule}' after --ros-args (write {form})"
+    return f"cannot parse the ROS arguments: {text}"
+
+
+def warn_unknown_parameters(node: Node, prog: str) -> list[str]:
+    """Warn once for each parameter given to `node` (with -p or --params-file) that it does
+    not declare, naming the closest declared name; returns the names warned about. They
+    would otherwise be ignored without a word (a typo keeps the default)."""
+    declared = sorted(node._parameters)
+    given = getattr(node, "_parameter_overrides", {})
+    unknown = [name for name in sorted(given) if name not in node._parameters
+               and not name.startswith("qos_overrides.")]
+    for name in unknown:
+        close = difflib.get_close_matches(name, declared, n=1)
+        advice = f"did you mean '{close[0]}'?" if close else f"`{prog} --help` lists them"
+        node.get_logger().warning(
+            f"parameter '{name}' is not a parameter of this node and is ignored; {advice}")
+    return unknown
+
+
+def node_help(prog: str, description: str, sections: HelpSections) -> str:
+    """What `PROG --help` prints: usage, what the node does, and its parameters."""
+    usage = (f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] "
+             f"[-r __ns:=/NAMESPACE] ...]")
+    return "\n".join([usage, "", *textwrap.wrap(description, 96), "", parameter_list(sections)])
+
+
+def parameter_list(sections: HelpSections) -> str:
+    """Every parameter of `sections` (title, specs) with its ROS type, allowed range, default
+    and meaning, as `--help` lists them."""
+    lines = ["Parameters (set with -p NAME:=VALUE or a --params-file; a double needs a '.', "
+             "e.g. 1.0):"]
+    for title, specs in sections:
+        lines += ["", f"{title}:"]
+        for spec in specs:
+            lines.append(f"  {spec.name}  {_spec_summary(spec)}")
+            lines += textwrap.wrap(spec.description, 96, initial_indent=" " * 6,
+                                   subsequent_indent=" " * 6)
+    return "\n".join(lines)
+
+
+def _spec_summary(spec: ParamSpec) -> str:
+    """'(double, a number in [0, 1], default 0.1)': type, range where it says more than the
+    type, default as it is written after `-p NAME:=`."""
+    words = [ROS_TYPE_NAMES[spec.kind]]
+    allowed = spec.range_text()
+    if allowed not in ("true or false", "a string", "a list of strings"):
+        words.append(allowed)
+    default = spec.default
+    if spec.kind is float and default is not None:
+        default = float(default)
+    if spec.kind is bool:
+        shown = str(default).lower()
+    elif spec.kind is str:
+        shown = repr(default) if default == "" else str(default)
+    else:
+        shown = repr(default)
+    words.append(f"default {shown}")
+    return f"({', '.join(words)})"
+
+
+def package_node_help(prog: str) -> tuple[str, HelpSections]:
+    """The description and parameter sections of this package's node `prog` (a sim,
+    `<domain>_sim`, or `learner`), from the specs the nodes declare."""
+    if prog == "learner":
+        from marl_ros.core.learners import ALGOS, learner_params
+        from marl_ros.ros.learner_node import LEARNER_PARAMS
+
+        per_algo = {algo: learner_params(algo) for algo in ALGOS}
+        shared = [spec for spec in per_algo[ALGOS[0]]
+                  if all(spec in specs for specs in per_algo.values())]
+        sections: list[tuple[str, Sequence[ParamSpec]]] = [
+            ("the learner node", LEARNER_PARAMS),
+            ("hyper-parameters of every algo", shared)]
+        sections += [(f"more hyper-parameters with algo:={algo}",
+                      [spec for spec in specs if spec not in shared])
+                     for algo, specs in per_algo.items()]
+        return ("The learner node: observations of one or several sims in, commands out "
+                "(one Agent per sim session); publishes Omega, sum|Omega|, learner_stats and "
+                "finished episodes, and writes checkpoints."), sections
+    from marl_ros.ros.sim_node import SIM_PARAMS
+    from marl_ros.sims import DOMAINS
+
+    domain = DOMAINS[prog.removesuffix("_sim")]
+    return (f"The {domain.name} simulator node: {domain.description}. It publishes one "
+            f"observation per step and steps on the learner's commands."), [
+        (f"the {domain.name} domain", domain.PARAMETERS), ("the sim node", SIM_PARAMS)]
