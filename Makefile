@@ -8,11 +8,18 @@ STAMP  := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# Re-runs only when the pins or the package metadata change; safe to run again.
-$(STAMP): requirements.txt setup.py setup.cfg package.xml
+# The official ROS 2 command-line tools (ros2 run/launch/topic/param/...) as wheels, where that
+# folder exists beside the clone; the suite's ros2 CLI tests use them (without: a pytest summary
+# line says they did not run). A ROS 2 install brings the same tools.
+ROS2_TOOLS := ../shared/ros2-tools
+
+# Re-runs only when the pins, the package metadata or the tools' wheels change; safe to run again.
+$(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOLS)/wheels/*.whl)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@if [ -x $(ROS2_TOOLS)/install.sh ]; then $(ROS2_TOOLS)/install.sh $(VENV); \
+	else echo "no $(ROS2_TOOLS): the ros2 command-line tests will not run"; fi
 	@touch $(STAMP)
 
 # The main job: GridWorld sim, learner and recorder as separate ROS 2 nodes, learning in
