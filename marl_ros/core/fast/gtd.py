@@ -23,7 +23,17 @@ from numba import njit
 from marl_ros.core import omega as om
 from marl_ros.core import td as ref
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
-from marl_ros.core.fast.native import gram, mat_mat, numpy_sum, syev, syevd, vec_mat
+from marl_ros.core.fast.native import (
+    gram,
+    gram_loop,
+    loop_plan,
+    mat_mat,
+    mat_mat_loop,
+    numpy_sum,
+    syev,
+    syevd,
+    vec_mat,
+)
 
 AUTO, EXPLICIT, IMPLICIT = 0, 1, 2
 UPDATES, REJECTED, OMEGA_UPDATES = 0, 1, 2  # GTDState.counters
@@ -51,6 +61,7 @@ class GTDParams(NamedTuple):
     safe_low: float
     safe_high: float
     eps_cap: float
+    loop_q: int  # > 0: the products as loops with this GEMM_Q (`native.loop_plan`); 0: BLAS
     keep: np.ndarray  # (d, N) 0/1, or (0, 0) when every entry is a parameter
     padding: np.ndarray  # (N, A) bool
     perturb_at: int  # debug: after this update, scale Theta's largest entry (-1: never)
@@ -87,6 +98,7 @@ class GTDWork(NamedTuple):
     spectral: np.ndarray  # (N * N,): V diag(factors), column-major
     root: np.ndarray  # (N,)
     m: np.ndarray  # (N,)
+    acc: np.ndarray  # (N * N,)
 
 
 def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
@@ -102,7 +114,7 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
         n, a, f, learner.epsilon, tp.alpha, tp.gamma, tp.lambda1, tp.lambda2, tp.omega_eps,
         tp.omega_floor, tp.learns_omega, scalar, tp.sarsa, tp.omega_every,
         {"auto": AUTO, "explicit": EXPLICIT, "implicit": IMPLICIT}[tp.step_setting],
-        ref.AUTO_EXPLICIT_LIMIT, om.SAFE_LOW, om.SAFE_HIGH, om._EPS_CAP,
+        ref.AUTO_EXPLICIT_LIMIT, om.SAFE_LOW, om.SAFE_HIGH, om._EPS_CAP, loop_plan(f * a, n),
         np.zeros((0, 0)) if tp.keep is None else tp.keep.copy(), learner.padding_legal.copy(),
         int(perturb_at), float(perturb_rel))
     state = GTDState(
@@ -116,7 +128,7 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
                    np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
                    np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
-                   np.empty(n))
+                   np.empty(n), np.empty(n * n))
     return params, state, work
 
 
@@ -217,8 +229,10 @@ def regularize(p, st, w):
         if st.step_scalar[0] != 1.0:
             st.theta[:, :] *= st.step_scalar[0]
         return
-    d = st.theta.shape[0]
-    mat_mat(st.theta, False, st.step_matrix, False, w.mixed, d, p.n, p.n)
+    if p.loop_q:
+        mat_mat_loop(st.theta, st.step_matrix, w.mixed)
+    else:
+        mat_mat(st.theta, False, st.step_matrix, False, w.mixed, st.theta.shape[0], p.n, p.n)
     st.theta[:, :] = w.mixed
     if p.keep.shape[0]:  # mixing columns must not fill padding entries
         st.theta[:, :] *= p.keep
@@ -281,7 +295,7 @@ def _plant(theta, relative):
 def update_omega(p, st, w):
     """`Learner._update_omega` = `omega.relationship_unchecked(Theta, eps, floor)`."""
     n = p.n
-    gram(st.theta, w.gram)
+    _gram(p, st.theta, w)
     info = syev(w.gram, w.eig_values, w.eig_vectors, w.lapack_work, w.lapack_ints,
                 w.lapack_chars)
     top = w.eig_values[n - 1]
@@ -309,7 +323,7 @@ def _update_omega_scaled(p, st, w):
     eps_scaled = p.omega_eps / scale / scale
     if p.eps_cap < eps_scaled:  # Python's min(eps_scaled, cap)
         eps_scaled = p.eps_cap
-    gram(w.mixed, w.gram)
+    _gram(p, w.mixed, w)
     for k in range(n):
         w.gram[k, k] += eps_scaled
     if syevd(w.gram, w.eig_values, w.eig_vectors) != 0:
@@ -387,4 +401,16 @@ def refresh_step(p, st, w):
             w.spectral[j * n + i] = st.vectors[j * n + i] * w.m[j]
     # (V diag(f)) @ V.T: the column-major left operand is passed as its transpose's buffer,
     # V.T is row-major with V's buffer
-    mat_mat(w.spectral, True, st.vectors, False, st.step_matrix, n, n, n)
+    if p.loop_q:
+        mat_mat_loop(w.spectral.reshape((n, n)).T, st.vectors.reshape((n, n)), st.step_matrix)
+    else:
+        mat_mat(w.spectral, True, st.vectors, False, st.step_matrix, n, n, n)
+
+
+@njit(cache=True)
+def _gram(p, theta, w):
+    """theta.T @ theta into w.gram (loops or BLAS, as planned)."""
+    if p.loop_q:
+        gram_loop(theta, w.gram, p.loop_q, w.acc)
+    else:
+        gram(theta, w.gram)

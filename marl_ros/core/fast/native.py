@@ -18,11 +18,13 @@ path is only used when it passes.
 from __future__ import annotations
 
 import ctypes
+import functools
 
 import llvmlite.binding as llvm
 import numpy as np
+from llvmlite import ir
 from numba import njit, types
-from numba.extending import get_cython_function_address
+from numba.extending import get_cython_function_address, intrinsic
 
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
 
@@ -209,6 +211,106 @@ def numpy_sum(x):
         total += x[i]
         i += 1
     return 0.0 + total
+
+
+@intrinsic
+def fma(typingctx, x, y, z):
+    """x * y + z rounded once (LLVM's fma: the FMA instruction of the CPU)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+# ----- the same products as loops ------------------------------------------------------------
+# OpenBLAS's level-3 kernels pay a fixed cost per call (packing, blocking) that dominates at
+# N = 3: the syrk of a 436 x 3 Theta takes 10 us, its loop 0.5 us. Their arithmetic is one
+# fused multiply-add chain per entry over each K block, and the blocks are added to the result
+# in order; the block size follows OpenBLAS's rule (`block_lengths`) with the kernel's GEMM_Q.
+# `loop_plan` finds the Q for which the loops give numpy's bits for a shape, or says to call
+# BLAS; the kernels use whichever it chose.
+
+
+@njit(cache=True)
+def _block_end(start, k, q):
+    """End of the K block starting at `start`: OpenBLAS's level-3 driver rule (GEMM_Q = q;
+    a remainder between q and 2q is halved, rounded up to an even length)."""
+    rest = k - start
+    if rest >= 2 * q:
+        return start + q
+    if rest > q:
+        return start + (rest // 2 + 1) // 2 * 2
+    return k
+
+
+@njit(cache=True)
+def gram_loop(theta, out, q, acc):
+    """`gram` as loops (see above); `acc` is N * N work."""
+    d, n = theta.shape
+    out[:, :] = 0.0
+    start = 0
+    while start < d:
+        end = _block_end(start, d, q)
+        acc[:] = 0.0
+        for k in range(start, end):
+            for i in range(n):
+                x = theta[k, i]
+                for j in range(i, n):
+                    acc[i * n + j] = fma(x, theta[k, j], acc[i * n + j])
+        for i in range(n):
+            for j in range(i, n):
+                out[i, j] = out[i, j] + acc[i * n + j]
+        start = end
+    for i in range(n):
+        for j in range(i + 1, n):
+            out[j, i] = out[i, j]
+
+
+@njit(cache=True)
+def mat_mat_loop(a, b, out):
+    """out (d, N) = a (d, K) @ b (K, N), K small (one block), as loops (see above)."""
+    d, k = a.shape
+    n = b.shape[1]
+    for r in range(d):
+        for c in range(n):
+            acc = 0.0
+            for m in range(k):
+                acc = fma(a[r, m], b[m, c], acc)
+            out[r, c] = 0.0 + acc
+
+
+@njit(cache=True)
+def _loops_match(theta, step, q, acc):
+    d, n = theta.shape
+    g_blas, g_loop = np.empty((n, n)), np.empty((n, n))
+    gram(theta, g_blas)
+    gram_loop(theta, g_loop, q, acc)
+    m_blas, m_loop = np.empty((d, n)), np.empty((d, n))
+    mat_mat(theta, False, step, False, m_blas, d, n, n)
+    mat_mat_loop(theta, step, m_loop)
+    s_blas, s_loop = np.empty((n, n)), np.empty((n, n))
+    mat_mat(step.T.copy(), True, step, False, s_blas, n, n, n)  # column-major left operand
+    mat_mat_loop(step, step, s_loop)
+    return ((g_blas == g_loop).all() and (m_blas == m_loop).all()
+            and (s_blas == s_loop).all())
+
+
+@functools.lru_cache(maxsize=64)
+def loop_plan(d: int, n: int, trials: int = 64) -> int:
+    """The GEMM_Q for which `gram_loop` and `mat_mat_loop` give numpy's bits on Theta shapes
+    (d, N) (random trials over many magnitudes), or 0: call BLAS."""
+    rng = np.random.default_rng(d * 1000 + n)
+    cases = [(rng.standard_normal((d, n)) * 10.0 ** rng.integers(-8, 8),
+              rng.standard_normal((n, n))) for _ in range(trials)]
+    acc = np.empty(n * n)
+    for q in (384, 256, 320, 512, 192, 128, 640, 96, 64):
+        if all(_loops_match(theta, step, q, acc) for theta, step in cases):
+            return q
+    return 0
 
 
 def check(seed: int = 0) -> None:
