@@ -20,11 +20,14 @@ from marl_ros.errors import UserError
 from marl_ros.sims import DOMAIN_NAMES
 
 RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds")
+#: the defaults of a Gymnasium env's runs when no domain's are asked for (configs/gym.yaml)
+GYM_CONFIG = "gym"
 
 
 def default_config(domain: str) -> dict[str, Any]:
-    """The shipped defaults for `domain` (marl_ros/configs/<domain>.yaml)."""
-    if domain not in DOMAIN_NAMES:
+    """The shipped defaults for `domain` (marl_ros/configs/<domain>.yaml; "gym": those of a
+    Gymnasium env)."""
+    if domain not in (*DOMAIN_NAMES, GYM_CONFIG):
         raise ValueError(f"unknown domain {domain!r}; valid: {', '.join(DOMAIN_NAMES)}")
     text = (importlib.resources.files("marl_ros") / "configs" / f"{domain}.yaml").read_text()
     return yaml.safe_load(text)
@@ -42,15 +45,20 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def resolve_config(
-    domain: str,
+    domain: str | None,
     algo: str | None = None,
     file_config: Mapping[str, Any] | None = None,
     overrides: Mapping[str, Any] | None = None,
     run: Mapping[str, Any] | None = None,
+    gym_id: str | None = None,
 ) -> dict[str, Any]:
     """The flat run configuration `run_seed` takes: domain, domain_params, features, algo, hyper
-    (the learner's hyper-parameters), steps, eval_every, eval_episodes, eval_max_steps, seeds."""
-    cfg = default_config(domain)
+    (the learner's hyper-parameters), steps, eval_every, eval_episodes, eval_max_steps, seeds.
+    With `gym_id` the run is on that Gymnasium env (`gym_id` and `domain` both name it;
+    `domain_params` are its make kwargs), with the defaults of `domain` (None: configs/gym.yaml)."""
+    if domain is None and gym_id is None:
+        raise ValueError("a run needs a domain or a Gymnasium id")
+    cfg = default_config(GYM_CONFIG if domain is None else domain)
     if file_config:
         cfg = merge(cfg, file_config)
     algo = algo or cfg.get("default_algo", "gtd")
@@ -69,6 +77,8 @@ def resolve_config(
     }
     for key in RUN_KEYS:
         out[key] = run_cfg.get(key)
+    if gym_id is not None:
+        out["domain"] = out["gym_id"] = str(gym_id)
     check_run_config(out)
     return out
 

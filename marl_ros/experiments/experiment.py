@@ -207,7 +207,12 @@ def add_parser(subparsers: Any) -> None:
         description=(__doc__ or "").split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--domain", required=True, choices=DOMAIN_NAMES)
+    p.add_argument("--domain", choices=DOMAIN_NAMES,
+                   help="the domain (with --gym-id: whose defaults the run takes; default "
+                        "those of configs/gym.yaml)")
+    p.add_argument("--gym-id", metavar="ID",
+                   help="train on this Gymnasium env (MultiDiscrete actions, Box observation), "
+                        "e.g. marl_ros/PST-v0 or package.module:Env-v0")
     p.add_argument("--algo", choices=ALGOS, help="learner (default: the domain config's)")
     p.add_argument("--method", action="append", choices=METHODS,
                    help="repeat for several (default: mar and independent)")
@@ -244,6 +249,8 @@ def run_command(args: argparse.Namespace) -> int:
     """`marl-ros experiment`: resolve the configuration, run, write the outputs, print a line
     per method."""
     file_config = _file_config(args.config)
+    if args.domain is None and args.gym_id is None:
+        raise UserError("give --domain or --gym-id")
     if args.jobs < 1:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
     if args.seed_start < 0:
@@ -251,7 +258,7 @@ def run_command(args: argparse.Namespace) -> int:
     run = {"steps": args.steps, "eval_every": args.eval_every,
            "eval_episodes": args.eval_episodes, "seeds": args.seeds}
     try:
-        cfg = resolve_config(args.domain, args.algo, file_config, run=run)
+        cfg = resolve_config(args.domain, args.algo, file_config, run=run, gym_id=args.gym_id)
         cfg["hyper"].update(parse_sets(args.set, set_params(cfg["algo"])))
         seeds = list(range(args.seed_start, args.seed_start + cfg["seeds"]))
         result = run_experiment(cfg, args.method or list(DEFAULT_METHODS), seeds, args.jobs,

@@ -32,14 +32,22 @@ from marl_ros.sims import make_domain  # the runner is the one place that knows 
 
 
 def make_env(cfg: Mapping[str, Any]) -> Any:
-    """The domain instance of a run configuration (its `domain` and `domain_params`)."""
+    """The domain instance of a run configuration (its `domain` and `domain_params`; with
+    `gym_id`, that Gymnasium env as a domain, `domain_params` being its make kwargs)."""
+    if cfg.get("gym_id"):
+        from marl_ros.sims.gym_domain import GymDomain  # gymnasium is needed by gym runs only
+
+        return GymDomain(cfg["gym_id"], make_kwargs=cfg["domain_params"])
     return make_domain(cfg["domain"], **cfg["domain_params"])
 
 
 def features_for(env: Any, spec: Mapping[str, Any]) -> Features:
     """State features for a domain instance: `spec` names the basis (default: the domain's
-    name) and its parameters; for GridWorld the grid size comes from the loaded map."""
+    name) and its parameters; for GridWorld the grid size comes from the loaded map. A
+    Gymnasium env's default is its `default_features()` (RBFs over its Box)."""
     spec = dict(spec)
+    if "name" not in spec and hasattr(env, "default_features"):
+        spec = {**env.default_features(), **spec}
     name = spec.pop("name", env.name)
     grid_shape = (env.rows, env.cols) if env.name == "gridworld" else None
     return domain_features(name, spec, state_dim=env.state_dim,
