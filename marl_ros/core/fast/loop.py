@@ -118,3 +118,31 @@ def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, ca
                 break
         returns[episode] = total
         lengths[episode] = count
+
+
+# ----- single calls (the tests, and whoever steps a compiled domain from Python) -------------
+
+
+@njit(cache=True)
+def domain_reset(sim_p, sim_s, obs):
+    """`env.reset()`'s physics: the first observation into `obs`."""
+    sim_reset(sim_p, sim_s, obs)
+
+
+@njit(cache=True)
+def domain_legal(sim_p, sim_s, legal):
+    """`env.valid_mask()` as a bool (N, A) array (padding left False)."""
+    legal[:, :] = False
+    sim_legal(sim_p, sim_s, legal)
+
+
+@njit(cache=True)
+def domain_step(sim_p, sim_s, rng, actions, obs, rewards):
+    """`env.step(actions)`: (terminal, truncated, reward), observation and rewards in place."""
+    return sim_step(sim_p, sim_s, rng, actions, obs, rewards)
+
+
+@njit(cache=True)
+def features(basis, state, phi):
+    """phi(state) into `phi`."""
+    phi_into(basis, state, phi)

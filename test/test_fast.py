@@ -1,0 +1,148 @@
+"""The compiled fast path against the Python path of record: whole runs compared bit for bit
+(records, Omegas, Theta, counters, and every training step's state, rewards and flags) for every
+domain, method, TD target and regularizer step; a planted 1e-15 relative error in Theta is
+caught. What is compared with tolerance: nothing (every comparison is of the exact bits)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
+from marl_ros.experiments.runs import run_seed
+
+# short runs that still end episodes (crashes, goals, caps), evaluate several times and, for
+# mar, refresh Omega every step
+RUNS = {
+    "gridworld": {"steps": 1500, "eval_every": 500, "eval_episodes": 2, "seeds": 1},
+    "pst": {"steps": 1500, "eval_every": 500, "eval_episodes": 2, "seeds": 1},
+    "helicopter": {"steps": 800, "eval_every": 400, "eval_episodes": 2, "seeds": 1},
+}
+EVAL_CAP = 150
+
+
+def config(domain: str, **hyper: object) -> dict:
+    """A gtd run of `domain` with short evaluations and the given hyper-parameters."""
+    cfg = resolve_config(domain, "gtd", None, hyper, RUNS[domain])
+    cfg["eval_max_steps"] = EVAL_CAP
+    return cfg
+
+
+def bits(x: object) -> bytes:
+    """The exact bits of an array (or number): equal bits, not merely equal values."""
+    return np.asarray(x, dtype=float).tobytes()
+
+
+def recorder() -> tuple[list, object]:
+    """(steps seen, on_step) for run_seed's and run_seed_fast's on_step."""
+    seen: list = []
+
+    def on_step(step: int, result: object) -> None:
+        seen.append((step, bits(result.state), bits(result.rewards), result.terminal,
+                     result.truncated, bits(result.reward)))
+
+    return seen, on_step
+
+
+def assert_same_run(fast: object, ref: object) -> None:
+    """The fast run equals the reference bit for bit (AssertionError naming what differs)."""
+    assert fast.method == ref.method and fast.seed == ref.seed
+    assert [sorted(r.items()) for r in fast.records] == [sorted(r.items()) for r in
+                                                        ref.records], "records"
+    assert [bits(r["eval_return"]) for r in fast.records] == [
+        bits(r["eval_return"]) for r in ref.records], "eval_return bits"
+    assert bits(fast.steps) == bits(ref.steps), "evaluation steps"
+    assert fast.omegas.shape == ref.omegas.shape and bits(fast.omegas) == bits(ref.omegas), \
+        "Omega"
+    assert fast.theta.shape == ref.theta.shape and bits(fast.theta) == bits(ref.theta), "Theta"
+    drop = {"wall_time_s"}
+    assert {k: v for k, v in fast.stats.items() if k not in drop} == {
+        k: v for k, v in ref.stats.items() if k not in drop}, "stats"
+
+
+def compare(cfg: dict, method: str, seed: int = 3) -> tuple[object, object]:
+    """Both paths on one configuration, every training step recorded; asserts the steps are
+    equal and returns (fast, reference)."""
+    ref_steps, ref_on_step = recorder()
+    fast_steps, fast_on_step = recorder()
+    ref = run_seed(cfg, method, seed, on_step=ref_on_step)
+    fast = run_seed_fast(cfg, method, seed, on_step=fast_on_step, record_every=1)
+    assert len(fast_steps) == len(ref_steps) == cfg["steps"]
+    for mine, theirs in zip(fast_steps, ref_steps, strict=True):
+        assert mine == theirs, f"training step {theirs[0]} differs"
+    return fast, ref
+
+
+MATRIX = list(itertools.product(("gridworld", "pst", "helicopter"),
+                                ("mar", "independent", "plain"), ("sarsa", "greedy"),
+                                ("explicit", "implicit")))
+
+
+@pytest.mark.parametrize(("domain", "method", "target", "step"), MATRIX)
+def test_fast_run_equals_python(domain: str, method: str, target: str, step: str) -> None:
+    cfg = config(domain, target=target, regularizer_step=step)
+    fast, ref = compare(cfg, method)
+    assert_same_run(fast, ref)
+    assert ref.stats["train_episodes"] >= 1  # episodes ended: resets were exercised
+    if method == "mar":
+        assert ref.stats["omega_updates"] == cfg["steps"] - ref.stats["rejected_updates"]
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])
+def test_fast_run_equals_python_edge_settings(domain: str) -> None:
+    """auto step with a large alpha (it switches to implicit), Omega every 3 updates, a
+    floor that binds (Eq. 11's floored weights), lambda2 large."""
+    cfg = config(domain, alpha=0.5, omega_every=3, omega_floor=0.2, lambda2=0.05,
+                 regularizer_step="auto")
+    fast, ref = compare(cfg, "mar", seed=5)
+    assert_same_run(fast, ref)
+
+
+def test_fast_run_equals_python_when_diverging() -> None:
+    """A step size that makes Q overflow: updates are rejected, Q values reach inf/NaN (the
+    array path of epsilon-greedy), Theta becomes huge (Eq. 11's scaled path)."""
+    cfg = config("helicopter", alpha=50.0, regularizer_step="explicit", lambda1=0.0,
+                 lambda2=0.0)
+    fast, ref = compare(cfg, "mar", seed=1)
+    assert_same_run(fast, ref)
+    assert ref.stats["rejected_updates"] > 0
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])
+def test_planted_perturbation_is_caught(domain: str) -> None:
+    """A relative error of 1e-15 planted in Theta's largest entry after update 700 makes the
+    equality comparison fail; without it the same run passes."""
+    cfg = config(domain, target="sarsa", regularizer_step="explicit")
+    ref = run_seed(cfg, "mar", 3)
+    assert_same_run(run_seed_fast(cfg, "mar", 3, perturb=(700, 0.0)), ref)
+    perturbed = run_seed_fast(cfg, "mar", 3, perturb=(700, 1e-15))
+    with pytest.raises(AssertionError):
+        assert_same_run(perturbed, ref)
+
+
+def test_progress_reports_like_run_seed() -> None:
+    cfg = config("pst")
+    seen_ref: list[int] = []
+    seen_fast: list[int] = []
+    run_seed(cfg, "independent", 0, progress=seen_ref.append)
+    run_seed_fast(cfg, "independent", 0, progress=seen_fast.append)
+    assert seen_fast == seen_ref and sum(seen_fast) == cfg["steps"]
+
+
+def test_fast_path_qualifies_and_refuses() -> None:
+    assert fast_path_problem(config("pst")) is None
+    lspi = resolve_config("gridworld", "lspi", None, {}, RUNS["gridworld"])
+    assert "gtd" in fast_path_problem(lspi)
+    assert "every step" in fast_path_problem(config("pst"), on_step=print)
+    one_uav = resolve_config("pst", "gtd", {"domain_params": {"n_uavs": 1}}, {}, RUNS["pst"])
+    assert "one sub-action" in fast_path_problem(one_uav)
+    with pytest.raises(ValueError, match="cannot run"):
+        run_seed_fast(lspi, "mar", 0)
+
+
+def test_fast_path_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MARL_ROS_FAST", "0")
+    assert fast_path_problem(config("pst")) == "MARL_ROS_FAST=0"
