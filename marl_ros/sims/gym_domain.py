@@ -40,7 +40,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from marl_ros.sims.domain import DEFAULT_SEED, Domain, Parameter, Substitution
+from marl_ros.sims.domain import DEFAULT_SEED, Domain, Parameter, StepResult, Substitution
 
 DEFAULT_GAMMA = 0.99
 DEFAULT_EPISODE_CAP = 1000
@@ -135,7 +135,7 @@ class GymDomain(Domain):
         self._read_masks(info)
         return self._state_of(obs)
 
-    def step(self, indices: Sequence[int] | np.ndarray) -> Any:
+    def step(self, indices: Sequence[int] | np.ndarray) -> StepResult:
         """One composite action; truncated where the env truncates or at `episode_cap`."""
         result = super().step(indices)
         if self._env_truncated and not result.done:
