@@ -27,9 +27,6 @@ from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, m
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
-FAST_DOMAINS = ("gridworld", "pst", "helicopter")
-
-
 def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0
                       ) -> str | None:
     """None when `run_seed_fast(cfg, ...)` can run this configuration, else why not."""
@@ -37,11 +34,12 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return "MARL_ROS_FAST=0"
     if cfg.get("algo") != "gtd":
         return f"the fast path runs gtd, not {cfg.get('algo')!r}"
-    if cfg.get("domain") not in FAST_DOMAINS:
-        return f"no compiled domain {cfg.get('domain')!r}"
     if on_step is not None and record_every < 1:
         return "on_step for every step needs the Python path"
-    if len(make_env(cfg).sub_action_sizes) < 2:
+    env = make_env(cfg)
+    if type(env) not in (gridworld.GridWorld, pst.PST, helicopter.Helicopter):
+        return f"no compiled domain for {env!r}"
+    if len(env.sub_action_sizes) < 2:
         return "one sub-action: numpy's products take other BLAS routines"
     from marl_ros.core.fast import unavailable_reason
 
