@@ -79,9 +79,11 @@ def descriptor(spec: Any) -> ParameterDescriptor:
     return desc
 
 
-def declare(node: Node, specs: Iterable[Any], prefix: str = "") -> dict[str, Any]:
-    """Declare every parameter of `specs` on `node` (names prefixed by `prefix`) and return
-    their validated values by (unprefixed) name. ParameterError names the first bad one."""
+def declare(node: Node, specs: Iterable[Any], prefix: str = "",
+            describe: Callable[[Any], ParameterDescriptor] = descriptor) -> dict[str, Any]:
+    """Declare every parameter of `specs` on `node` (names prefixed by `prefix`; descriptors
+    from `describe`, by default read-only ones) and return their validated values by
+    (unprefixed) name. ParameterError names the first bad one."""
     values = {}
     overrides = getattr(node, "_parameter_overrides", {})
     for spec in specs:
@@ -92,7 +94,7 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "") -> dict[str, Any
         given = overrides.get(name)
         given_text = "" if given is None else f", got {given.value!r}"
         try:
-            node.declare_parameter(name, default, descriptor(spec))
+            node.declare_parameter(name, default, describe(spec))
         except rclpy.exceptions.InvalidParameterTypeException:
             allowed = spec.range_text()
             detail = "" if allowed in ("a string", "a list of strings") else f": {allowed}"
