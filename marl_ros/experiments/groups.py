@@ -8,6 +8,7 @@ import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
 from marl_ros.experiments.runs import SeedRun, run_seed
 from marl_ros.experiments.seed_batch import batchable, run_seeds
 
@@ -19,6 +20,7 @@ MIN_BATCH_SEEDS = 3
 # how much faster a seed-step is in a seed batch.
 STEP_COST = {"gridworld": 6e-4, "pst": 1.2e-4, "helicopter": 1.0e-4}
 BATCH_SPEEDUP = 2.0
+FAST_SPEEDUP = 15.0  # a fast-path seed-step against a Python one (bench/fast.py: 6-20x)
 Progress = Callable[[int], None]  # called with how many more training steps are done
 OnStep = Callable[[int, int, Any], None]  # (seed index, step, StepResult) of every step
 
@@ -31,7 +33,10 @@ def runs_as_batch(cfg: Mapping[str, Any], n_seeds: int) -> bool:
 def group_cost(cfg: Mapping[str, Any], method: str, n_seeds: int) -> float:
     """Rough seconds a group of `n_seeds` runs takes on one core (for longest-first order)."""
     base = STEP_COST.get(cfg["domain"], 1e-4) * int(cfg["steps"])
-    batched = BATCH_SPEEDUP if runs_as_batch(cfg, n_seeds) else 1.0
+    if fast_path_problem(cfg) is None:
+        batched = FAST_SPEEDUP
+    else:
+        batched = BATCH_SPEEDUP if runs_as_batch(cfg, n_seeds) else 1.0
     return base * (1.6 if method == "mar" else 1.0) * n_seeds / batched
 
 
@@ -41,10 +46,18 @@ def run_seed_group(
     seeds: Sequence[int],
     progress: Progress | None = None,
     on_step: OnStep | None = None,
+    on_step_every: int = 0,
 ) -> list[SeedRun]:
-    """`run_seed` for each seed: as one seed batch for gtd and at least `MIN_BATCH_SEEDS` seeds
-    (`marl_ros.experiments.seed_batch.run_seeds`, the same numbers), else one after another.
-    `on_step(seed_index, step, StepResult)` sees every training step of every seed."""
+    """`run_seed` for each seed: on the compiled fast path when it qualifies
+    (`marl_ros.experiments.fast_runs`), else as one seed batch for gtd and at least
+    `MIN_BATCH_SEEDS` seeds (`marl_ros.experiments.seed_batch.run_seeds`), else one after
+    another; the same numbers every way. `on_step(seed_index, step, StepResult)` sees every
+    training step of every seed, or (fast path) only the multiples of `on_step_every` when that
+    is > 0 (say so when only those are wanted)."""
+    if fast_path_problem(cfg, on_step, on_step_every) is None:
+        return [run_seed_fast(cfg, method, seed, progress=progress, record_every=on_step_every,
+                              on_step=None if on_step is None else functools.partial(on_step, k))
+                for k, seed in enumerate(seeds)]
     if runs_as_batch(cfg, len(seeds)):
         return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
     return [run_seed(cfg, method, seed, progress=progress,

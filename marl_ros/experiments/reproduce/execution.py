@@ -47,7 +47,7 @@ def run_task(task: Task, progress: Callable[[int], None] | None = None
             positions[task.seeds[k]].append((step, float(s[0]), float(s[1]), float(s[2])))
 
     runs = run_seed_group(task.cfg, task.method, task.seeds, progress=progress,
-                          on_step=on_step if every > 0 else None)
+                          on_step=on_step if every > 0 else None, on_step_every=every)
     return {run.seed: {"records": run.records, "positions": positions[run.seed],
                        "stats": run.stats} for run in runs}
 
