@@ -21,6 +21,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- the compiled fast path (marl_ros/core/fast); requirements.txt pins numba and its llvmlite,
+       and the fast path runs only where its bindings give numpy's bits (else the Python path) -->
+  <exec_depend>python3-numba</exec_depend>
   <!-- mcap and mcap-ros2-support (with zstandard and lz4) and threadpoolctl have no rosdep
        key in rosdistro; they are installed from PyPI by requirements.txt (`make venv`). -->
   <!-- Optional, for the Gymnasium and PettingZoo adapters (marl_ros.gym, `pip install
