@@ -17,6 +17,9 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/msg_docs", glob("msg_docs/*.md")),
+        # `ros2 launch marl_ros train.launch.py` finds them here
+        (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py") + glob("launch/*.launch.xml")
+                                           + glob("launch/*.yaml"))),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
