@@ -11,10 +11,34 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from ros2_cli_helpers import ros2_tools_missing
 
 from marl_ros.ros.procs import DomainLease
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+# The ros2 command-line tests need the official tools (../shared/ros2-tools or already in the
+# venv). Without them they are not collected, and the summary says so: a test that fails or
+# skips would turn every run without that folder red or hide the gap among the skips.
+ROS2_TOOLS_MISSING = ros2_tools_missing()
+collect_ignore = ["test_ros2_cli.py"] if ROS2_TOOLS_MISSING else []
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Named on the command line, test_ros2_cli.py is collected all the same: leave its tests
+    out then too (the summary says why)."""
+    if ROS2_TOOLS_MISSING:
+        left_out = [item for item in items if item.path.name == "test_ros2_cli.py"]
+        if left_out:
+            config.hook.pytest_deselected(items=left_out)
+            items[:] = [item for item in items if item not in left_out]
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """Say in the summary when the ros2 command-line tests did not run, and why."""
+    if ROS2_TOOLS_MISSING:
+        terminalreporter.write_sep("=", "ros2 command-line tests not run", yellow=True)
+        terminalreporter.write_line(ROS2_TOOLS_MISSING)
 
 
 @pytest.fixture
@@ -89,3 +113,30 @@ def probe(ros_env: dict[str, str]):
     from ros_helpers import probe_node
 
     yield from probe_node(ros_env)
+
+
+@pytest.fixture(scope="session")
+def ros2_tools() -> Path:
+    """The official `ros2` command in this venv (installed from ../shared/ros2-tools once)."""
+    from ros2_cli_helpers import install_ros2_tools
+
+    return install_ros2_tools()
+
+
+@pytest.fixture
+def ros2(ros2_tools: Path, colcon_install: ColconInstall, ros_env: dict[str, str],
+         tmp_path: Path):
+    """`ros2` as a user runs it after `. install/setup.bash` (AMENT_PREFIX_PATH extended by
+    the venv, README), on the test's private graph; everything it starts is stopped."""
+    from ros2_cli_helpers import Ros2
+
+    env = dict(colcon_install.env)
+    env.update({k: ros_env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    env["AMENT_PREFIX_PATH"] = f"{env.get('AMENT_PREFIX_PATH', '')}{os.pathsep}{sys.prefix}"
+    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    env["PYTHONUNBUFFERED"] = "1"
+    cli = Ros2(env, tmp_path)
+    try:
+        yield cli
+    finally:
+        cli.close()

@@ -1,14 +1,19 @@
-"""The launch files without the ros2 tools (test_ros2_cli.py runs them with `ros2 launch`):
-`colcon build` installs them where `ros2 launch marl_ros FILE` looks, the XML files are well
-formed, and train.launch.py and train.launch.xml take the same arguments with the same
-defaults."""
+"""The launch files and README's parameter file, without the ros2 tools (test_ros2_cli.py
+runs them with `ros2 launch` and `ros2 run`): `colcon build` installs the launch files where
+`ros2 launch marl_ros FILE` looks, the XML files are well formed, train.launch.py and
+train.launch.xml take the same arguments with the same defaults, and README's
+helicopter.params.yaml holds the helicopter config's learner values."""
 
 from __future__ import annotations
 
 import ast
 import xml.etree.ElementTree as ET
 
+import yaml
 from conftest import REPO_ROOT
+from ros2_cli_helpers import readme_params_file
+
+from marl_ros.experiments.config import default_config
 
 LAUNCH = REPO_ROOT / "launch"
 FILES = ("train.launch.py", "train.launch.xml", "sim.launch.xml", "no_params.yaml")
@@ -45,3 +50,9 @@ def test_python_and_xml_launch_files_take_the_same_arguments():
     assert xml["params_file"] == "$(find-pkg-share marl_ros)/launch/no_params.yaml"
     sim = xml_arguments("sim.launch.xml")
     assert {"domain", "namespace", "seed", "wait_for_subscribers", "params_file"} == set(sim)
+
+
+def test_readme_params_file_is_the_helicopter_config():
+    learner = yaml.safe_load(readme_params_file())["learner"]["ros__parameters"]
+    assert learner == default_config("helicopter")["learners"]["gtd"]
+    assert all(isinstance(v, float) for v in learner.values())  # rcl types them as doubles
