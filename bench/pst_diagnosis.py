@@ -180,6 +180,7 @@ INCENTIVE_SCENARIOS = {
     "uav1 relays alone": (COMMS, BASE, BASE),
     "uav1 watches alone": (SURVEIL, BASE, BASE),
     "uav1 relays, uav2 watches": (COMMS, SURVEIL, BASE),
+    "uav1 relays, uav2+3 watch": (COMMS, SURVEIL, SURVEIL),
 }
 
 
@@ -386,36 +387,39 @@ def print_incentives(episodes: int) -> None:
         print(f"{name:28s} return {out['return']:8.1f}  surveillance on {out['earning']:.3f} "
               f"of steps  own discounted: " + " ".join(f"uav{i + 1} {v:7.2f}"
                                                        for i, v in enumerate(own))
-              + f"  sum {own.sum():7.2f}")
+              + f"  sum {own.sum():7.2f}", flush=True)
 
 
-def print_runs(title: str, results: dict[str, list[dict]]) -> None:
-    """Section 3 and 4: per learner and seed, training exploration and greedy behaviour."""
+def print_header(title: str) -> None:
+    """The title and columns of section 3 or 4."""
     print(f"== {title}")
     print("columns: final greedy return | best over evaluations | training: UAV-steps at "
           "BASE REFUEL COMMS SURVEIL; states with one / two UAVs beyond REFUEL, in the "
           "surveillance configuration; steps that earned surveillance (all, second half), first "
           "such step; crashes / episodes | greedy: UAV-steps at BASE REFUEL COMMS SURVEIL | "
-          "greedy action at start ; with uav1 and uav2 at COMMS")
-    for name, runs in results.items():
-        print(f"-- {name}")
-        for seed, out in enumerate(runs):
-            t, g = out["training"], out["greedy"]
-            probes = " ; ".join(str(a) for a in out["probe_actions"].values())
-            extra = ""
-            if "loiter_minus_advance" in out:
-                extra = "  Q_i(start, loiter) - Q_i(start, advance): " + " ".join(
-                    f"{v:.3f}" for v in out["loiter_minus_advance"])
-            print(f"seed {seed}: {out['curve'][-1]:7.1f} | {max(out['curve']):7.1f} | "
-                  + " ".join(f"{v:.3f}" for v in t["where"])
-                  + f"; {t['one_beyond']:.4f} {t['two_beyond']:.5f} {t['configured']:.5f}; "
-                  f"{t['earned_steps']} {t['earned_late']} {t['first_earned']}; "
-                  f"{t['crashes']} / {t['episodes']} | "
-                  + " ".join(f"{v:.3f}" for v in g["occupancy"])
-                  + f" | {probes} | {out['wall_s']:.0f} s{extra}")
-        finals = [out["curve"][-1] for out in runs]
-        print(f"   mean final greedy return {np.mean(finals):.1f}; seeds above 0: "
-              f"{sum(f > 0 for f in finals)} / {len(finals)}")
+          "greedy action at start ; with uav1 and uav2 at COMMS", flush=True)
+
+
+def print_learner(name: str, runs: list[dict]) -> None:
+    """Per seed of one learner: training exploration and greedy behaviour."""
+    print(f"-- {name}")
+    for seed, out in enumerate(runs):
+        t, g = out["training"], out["greedy"]
+        probes = " ; ".join(str(a) for a in out["probe_actions"].values())
+        extra = ""
+        if "loiter_minus_advance" in out:
+            extra = "  Q_i(start, loiter) - Q_i(start, advance): " + " ".join(
+                f"{v:.3f}" for v in out["loiter_minus_advance"])
+        print(f"seed {seed}: {out['curve'][-1]:7.1f} | {max(out['curve']):7.1f} | "
+              + " ".join(f"{v:.3f}" for v in t["where"])
+              + f"; {t['one_beyond']:.4f} {t['two_beyond']:.5f} {t['configured']:.5f}; "
+              f"{t['earned_steps']} {t['earned_late']} {t['first_earned']}; "
+              f"{t['crashes']} / {t['episodes']} | "
+              + " ".join(f"{v:.3f}" for v in g["occupancy"])
+              + f" | {probes} | {out['wall_s']:.0f} s{extra}")
+    finals = [out["curve"][-1] for out in runs]
+    print(f"   mean final greedy return {np.mean(finals):.1f}; seeds above 0: "
+          f"{sum(f > 0 for f in finals)} / {len(finals)}", flush=True)
 
 
 def main() -> None:
@@ -438,13 +442,15 @@ def main() -> None:
     seeds = range(args.seeds)
     with threadpool_limits(1, user_api="blas"):
         print_incentives(args.episodes * 2)
-        repo = {f"gtd {m} (configs/pst.yaml)": [repo_run(m, s, args.steps, args.eval_every)
-                                                for s in seeds] for m in args.methods}
-        print_runs(f"3. The repository's learners, {args.steps} steps", repo)
-        small = {v: [small_run(v, s, args.steps, args.eval_every, args.episodes, args.alpha,
-                               args.epsilon) for s in seeds] for v in args.variants}
-        print_runs(f"4. Small linear SARSA(0), same features, alpha {args.alpha}, epsilon "
-                   f"{args.epsilon}, {args.steps} steps", small)
+        print_header(f"3. The repository's learners, {args.steps} steps")
+        for m in args.methods:
+            print_learner(f"gtd {m} (configs/pst.yaml)",
+                          [repo_run(m, s, args.steps, args.eval_every) for s in seeds])
+        print_header(f"4. Small linear SARSA(0), same features, alpha {args.alpha}, epsilon "
+                     f"{args.epsilon}, {args.steps} steps")
+        for v in args.variants:
+            print_learner(v, [small_run(v, s, args.steps, args.eval_every, args.episodes,
+                                        args.alpha, args.epsilon) for s in seeds])
 
 
 if __name__ == "__main__":
