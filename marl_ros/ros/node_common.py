@@ -96,12 +96,7 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "",
         try:
             node.declare_parameter(name, default, describe(spec))
         except rclpy.exceptions.InvalidParameterTypeException:
-            allowed = spec.range_text()
-            detail = "" if allowed in ("a string", "a list of strings") else f": {allowed}"
-            hint = _retype_hint(spec.kind, None if given is None else given.value)
-            raise ParameterError(
-                f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}{hint}{detail}{given_text}"
-            ) from None
+            raise ParameterError(wrong_type(spec, given, name)) from None
         except rclpy.exceptions.InvalidParameterValueException:
             raise ParameterError(
                 f"parameter '{name}' must be {spec.range_text()}{given_text}") from None
@@ -112,6 +107,19 @@ def declare(node: Node, specs: Iterable[Any], prefix: str = "",
             raise ParameterError(
                 f"parameter '{name}' must be {spec.range_text()}, got {value!r}") from None
     return values
+
+
+def wrong_type(spec: Any, given: Any, name: str | None = None) -> str:
+    """The refusal of a value of the wrong ROS type for parameter `spec` (`given`: the
+    rclpy Parameter given, or None), as at start and for `ros2 param set`: e.g. "parameter
+    'epsilon' must be a double (write 1.0, not 1): a number in [0, 1], got 1"."""
+    name = spec.name if name is None else name
+    value = None if given is None else given.value
+    allowed = spec.range_text()
+    detail = "" if allowed in ("a string", "a list of strings") else f": {allowed}"
+    given_text = "" if given is None else f", got {value!r}"
+    return (f"parameter '{name}' must be {_TYPE_WORDS[spec.kind]}"
+            f"{_retype_hint(spec.kind, value)}{detail}{given_text}")
 
 
 def _retype_hint(kind: type, value: Any) -> str:
