@@ -144,7 +144,8 @@ def test_sim_ignores_reset_requests_not_for_it(nodes, topic_env):
     assert env.ids == (session, episode, 2)
     nodes.stop_all()
     log = nodes.log(sim)
-    assert "rejected commands: duplicate: 1, session: 1, unknown-step: 1, value: 1" in log, log
+    assert ("rejected commands: session: 1, unknown-step: 1, value: 1; ignored repeats "
+            "(harmless): duplicate: 1") in log, log
 
 
 def test_topic_env_refuses_what_it_cannot_drive(nodes, topic_env):

@@ -12,7 +12,8 @@ decodes a message (`marl_ros.ros.messages`), asks its machine, and does what the
   lockstep never deadlocks.
 - `CommandAcceptance`: the sim's commands. Lockstep applies only the command for the current
   (session, episode, step); realtime holds the newest command for the current episode.
-- `Rejections`: the per-kind counts of what was refused.
+- `Rejections`: the per-kind counts of what was refused (and, in another instance, of the
+  harmless repeats in HARMLESS_KINDS that are ignored).
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ MAX_SESSIONS_PER_STREAM = 4
 RESEND_SPACING = 0.4
 #: spaced re-sends of one refused observation before the learner re-joins there
 RESENDS_TO_REJOIN = 2
+#: refused kinds that are harmless (an answer that crossed the sim's re-send of its question):
+#: counted apart from the rejections, never logged as one
+HARMLESS_KINDS = frozenset({"duplicate"})
 
 
 class Rejections:

@@ -29,9 +29,13 @@ realtime at the next tick).
 
 Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
 or unknown step ids: `marl_ros.ros.acceptance.CommandAcceptance` decides) are counted, logged
-once per kind and never applied. An index that is in
+once per kind and never applied. A repeat of an answer already applied (the learner answered
+the sim's re-send too) is harmless: ignored and counted apart. An index that is in
 range but illegal in the current state is replaced by the domain's documented rule (PST: LOITER
 if legal, else RETREAT), flagged in the observation's `substituted` field and counted.
+
+Each sim publishes its status on `/diagnostics` once per second (msg_docs/diagnostics.md):
+step rate, rejections by kind, and whether it waits for a learner.
 """
 
 from __future__ import annotations
@@ -46,8 +50,8 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.duration import Duration
 from std_msgs.msg import Float64MultiArray, String
 
-from marl_ros.ros import messages, topics
-from marl_ros.ros.acceptance import Act, CommandAcceptance, Rejections, Verdict
+from marl_ros.ros import diagnostics, messages, topics
+from marl_ros.ros.acceptance import HARMLESS_KINDS, Act, CommandAcceptance, Rejections, Verdict
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.ros.records import MalformedMessage
 from marl_ros.sims import DOMAINS, make_domain
@@ -66,6 +70,8 @@ SIM_PARAMS = (
               "observation topic has this many subscribers (e.g. 2: learner and recorder)", 0,
               1000),
 )
+#: seconds without a command before the sim's diagnostics say it waits for a learner
+WAITING_AFTER = 2.0
 
 
 class SimNode(ManagedNode):
@@ -102,6 +108,7 @@ class SimNode(ManagedNode):
         self.session = secrets.randbits(48)
         self.acceptance = CommandAcceptance(self.session, realtime=self.mode == "realtime")
         self.rejections = Rejections()
+        self.ignored = Rejections()  # harmless repeats (HARMLESS_KINDS), not rejections
         self.substitutions = 0
 
         self.obs_pub = self.create_publisher(Float64MultiArray, topics.OBSERVATION,
@@ -113,6 +120,9 @@ class SimNode(ManagedNode):
                                                 self._on_command, topics.STEP_QOS, raw=True)
         self.create_subscription(Float64MultiArray, topics.RESET, self._on_reset,
                                  topics.STEP_QOS)
+        self._commanded_at: float | None = None  # when a command was last taken
+        self._rate = diagnostics.RateMeter()
+        self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._report)
         self.info_pub.publish(messages.encode_sim_info(self._info()))
 
         self.steps_total = 0
@@ -206,7 +216,9 @@ class SimNode(ManagedNode):
 
     def _reject(self, verdict: Verdict) -> None:
         kind = verdict.kind
-        if self.rejections.add(kind) and verdict.log is not None:
+        if kind in HARMLESS_KINDS:
+            self.ignored.add(kind)
+        elif self.rejections.add(kind) and verdict.log is not None:
             log = self.get_logger().info if verdict.log == "info" else self.get_logger().warning
             log(f"rejected command ({kind}): {verdict.reason}; further '{kind}' rejections are "
                 "only counted")
@@ -221,6 +233,8 @@ class SimNode(ManagedNode):
             self._reject(Verdict(Act.REJECT, err.kind, err.reason))
             return
         verdict = self.acceptance.decide(cmd.session, cmd.episode, cmd.step, cmd.actions)
+        if verdict.act in (Act.ADVANCE, Act.HOLD):
+            self._commanded_at = time.monotonic()
         if verdict.act is Act.ADVANCE:
             self._advance(cmd.actions)
         elif verdict.act is Act.REJECT:
@@ -243,7 +257,7 @@ class SimNode(ManagedNode):
             self._reject(Verdict(Act.REJECT, "session", f"reset for session {request.session}"
                                  f", this sim is session {self.session}"))
         elif request.episode < position.episode:  # our answer crossed a re-sent request
-            self.rejections.add("duplicate")
+            self.ignored.add("duplicate")
         elif request.episode > position.episode:
             self._reject(Verdict(Act.REJECT, "unknown-step", f"reset of episode "
                                  f"{request.episode}, the sim is at episode {position.episode}"))
@@ -300,13 +314,38 @@ class SimNode(ManagedNode):
             return
         self._advance(held)
 
+    def _report(self) -> diagnostics.Report:
+        """The sim's diagnostics: WARN while no learner has commanded for a while."""
+        now = time.monotonic()
+        quiet = None if self._commanded_at is None else now - self._commanded_at
+        values: dict[str, object] = {
+            "domain": self.env.name, "mode": self.mode, "session": self.session,
+            "steps": self.steps_total, "episode": self.acceptance.episode,
+            "steps per second": self._rate.rate(self.steps_total),
+            "seconds since the last command": "never commanded" if quiet is None else quiet,
+            "rejected": self.rejections.total,
+            **{f"rejected {k}": v for k, v in sorted(self.rejections.counts.items())},
+            **{f"ignored {k} (harmless)": v for k, v in sorted(self.ignored.counts.items())},
+            "substituted illegal indices": self.substitutions,
+        }
+        if self._holding:
+            return diagnostics.WARN, (f"holding the first observation for "
+                                      f"{self.wait_for_subscribers} subscribers"), values
+        period = self.resend_timeout if self.mode == "lockstep" else 1.0 / self.rate_hz
+        if quiet is None or quiet > max(WAITING_AFTER, 2 * period):
+            since = "no command yet" if quiet is None else f"no command for {quiet:.0f} s"
+            return diagnostics.WARN, f"waiting for a learner ({since})", values
+        return diagnostics.OK, f"stepping, {values['steps per second']:.4g} steps/s", values
+
     def finish(self) -> None:
-        """The summary log line: steps, rejected commands, substituted indices."""
-        counts = self.rejections.summary()
+        """The summary log line: steps, rejected commands, ignored repeats, substituted
+        indices."""
+        ignored = self.ignored.summary()
         self.get_logger().info(
             f"stopped after {self.steps_total} steps in episode {self.acceptance.episode}; "
-            "rejected "
-            f"commands: {counts}; substituted illegal indices: {self.substitutions}")
+            f"rejected commands: {self.rejections.summary()}"
+            f"{'' if ignored == 'none' else f'; ignored repeats (harmless): {ignored}'}"
+            f"; substituted illegal indices: {self.substitutions}")
 
 
 class GridworldSimNode(SimNode):
