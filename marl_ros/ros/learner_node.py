@@ -29,9 +29,21 @@ Lockstep never deadlocks: if a refused observation keeps coming the way a sim re
 unanswered one (spaced by its resend_timeout) while nothing else is acted on, the learner joins
 the sim's episode there.
 
+Hyper-parameters and features: what is given (`-p`, `--params-file`) wins; the rest comes
+from the recommended configuration of the sim's domain (`marl_ros/configs/<domain>.yaml`, as
+`marl-ros launch` uses it, chosen from the domain in sim_info: `marl_ros.ros.domain_defaults`),
+else the node's defaults. The start log says which value came from where, and the ROS
+parameters show the values in use.
+
 Checkpoints (`Agent.save` format, loadable with `Agent.load`): every `checkpoint_every` steps and
 at the end (max_steps / max_episodes reached, SIGINT or SIGTERM). `resume_from` continues from a
 checkpoint (or from an offline-learned agent file); its learner settings replace the parameters.
+
+Runtime control (`marl_ros.ros.learner_control`, msg_docs/learner_control.md): the services
+`~/save_checkpoint`, `~/set_learning` (false: deploy, the greedy policy without updates) and
+`~/reset`, the runtime parameters (epsilon, alpha, the lambdas, publish_every, stats_rate_hz,
+checkpoint_every), divergence as an error (updates stop, the last good Theta is kept, commands
+go on), 'waiting for a sim' log lines, and a `/diagnostics` status.
 """
 
 from __future__ import annotations
@@ -60,6 +72,8 @@ from marl_ros.ros.acceptance import (
     SessionState,
     StreamAcceptance,
 )
+from marl_ros.ros.domain_defaults import learner_settings
+from marl_ros.ros.learner_control import LearnerControl, describe
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.ros.procs import wait_for
 from marl_ros.ros.records import MalformedMessage
@@ -123,8 +137,11 @@ class Stream:
     namespace: str
     command_pub: Any
     acceptance: StreamAcceptance[Session]
+    observation_topic: str = topics.OBSERVATION
     info: dict[str, Any] | None = None
     first_seen: float | None = None
+    heard_at: float | None = None  # when an observation last came
+    wait_log_at: float = 0.0  # quiet seconds at which 'waiting for a sim' is logged next
     steps: int = 0  # learning steps from this stream
     waiting: bytes | None = None  # latest observation, held while the learner waits to start
     info_checked: Any = None  # the observation spec last found to fit `info`
@@ -135,14 +152,20 @@ class Stream:
         return repr(self.namespace or "own namespace")
 
 
-class LearnerNode(ManagedNode):
-    """Observation -> Agent -> command, for one or several sims; Omega, stats, checkpoints."""
+class LearnerNode(LearnerControl, ManagedNode):
+    """Observation -> Agent -> command, for one or several sims; Omega, stats, checkpoints;
+    runtime control and diagnostics (`LearnerControl`)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("learner", **kwargs)
-        p = declare(self, LEARNER_PARAMS)
+        p = declare(self, LEARNER_PARAMS, describe=describe)
         self.p = p
-        self.hyper = declare(self, learner_params(p["algo"]))
+        hyper_specs = learner_params(p["algo"])
+        self.hyper = declare(self, hyper_specs, describe=describe)
+        self.param_specs = {spec.name: spec for spec in (*LEARNER_PARAMS, *hyper_specs)}
+        # what was given (-p, --params-file, or ros2 param set before the learner is built)
+        # wins over the domain's recommended configuration
+        self.given = set(getattr(self, "_parameter_overrides", {}))
         try:
             self.features_params = json.loads(p["features_params"])
             if not isinstance(self.features_params, dict):
@@ -167,7 +190,7 @@ class LearnerNode(ManagedNode):
         self._td_count = 0
         self._stats_steps = 0
         self._stats_time = time.monotonic()
-        self._started = time.monotonic()
+        self.started_at = time.monotonic()
         if p["resume_from"]:
             try:
                 agent = Agent.load(p["resume_from"])
@@ -194,10 +217,12 @@ class LearnerNode(ManagedNode):
         if len(set(namespaces)) != len(namespaces):
             raise ParameterError(f"parameter 'sims' lists a namespace twice: {namespaces}")
         self.streams = [self._serve(k, ns) for k, ns in enumerate(namespaces)]
-        self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
+        self._stats_timer = self.create_timer(1.0 / p["stats_rate_hz"], self._publish_stats)
         if self._holding:
             self._start_timer = self.create_timer(0.05, self._check_start)
+        self.setup_control()
         if self.agent_template is not None:
+            self.adopt_built(self.learner)
             self._publish_omega()
         self.get_logger().info(
             f"learner {p['algo']}/{self.hyper['method']} seed {p['seed']}, {self.mode}, serving "
@@ -210,10 +235,11 @@ class LearnerNode(ManagedNode):
             index, namespace,
             self.create_publisher(Float64MultiArray, topics.namespaced(namespace, topics.COMMAND),
                                   topics.STEP_QOS),
-            StreamAcceptance(lambda: Session(Agent(self.learner, self.features)),
-                             realtime=self.mode == "realtime"))
+            StreamAcceptance(lambda: Session(self.new_agent()),
+                             realtime=self.mode == "realtime"),
+            observation_topic=topics.namespaced(namespace, topics.OBSERVATION))
         self.create_subscription(
-            Float64MultiArray, topics.namespaced(namespace, topics.OBSERVATION),
+            Float64MultiArray, stream.observation_topic,
             lambda msg: self._on_observation(stream, msg), topics.STEP_QOS, raw=True)
         self.create_subscription(
             String, topics.namespaced(namespace, topics.SIM_INFO),
@@ -228,10 +254,12 @@ class LearnerNode(ManagedNode):
         self.agent_template = Agent(learner, features)
 
     def _create_learner(self, stream: Stream, obs: messages.Observation) -> bool:
-        """Build features and learner from the first observation (and sim_info); False while
-        still waiting for sim_info."""
+        """Build features and learner from the first observation and sim_info (the domain's
+        recommended configuration for what was not given); False while still waiting for
+        sim_info."""
         p = self.p
-        needs_info = p["features"] == "auto" or p["gamma"] < 0
+        needs_info = p["features"] == "auto" or p["gamma"] < 0 or not set(self.hyper) <= \
+            self.given
         info = stream.info
         if needs_info and info is None:
             now = time.monotonic()
@@ -240,36 +268,40 @@ class LearnerNode(ManagedNode):
             if now - stream.first_seen < p["info_timeout"]:
                 return False  # the sim re-sends its observation; sim_info is latched
             self.get_logger().warning(
-                f"no sim_info from {stream.label} after "
-                f"{p['info_timeout']:g} s: using rbf features and gamma {FALLBACK_GAMMA}")
+                f"no sim_info from {stream.label} after {p['info_timeout']:g} s: using rbf "
+                f"features, gamma {FALLBACK_GAMMA} and the node's default hyper-parameters")
         gamma = p["gamma"] if p["gamma"] >= 0 else (
             float(info["gamma"]) if info is not None else FALLBACK_GAMMA)
         try:
-            features = self._features(obs.spec, info)
-            agent = make_agent(p["algo"], self.hyper["method"], features, obs.spec.sub_action_sizes,
-                               gamma, p["seed"],
-                               **{k: v for k, v in self.hyper.items() if k != "method"})
+            settings = learner_settings(
+                info.get("domain") if info else None, p["algo"], learner_params(p["algo"]),
+                self.hyper, self.given, p["features"], self.features_params, FEATURE_NAMES)
+            features = self._features(obs.spec, info, settings.features,
+                                      settings.features_params)
+            hyper = dict(settings.hyper)
+            agent = make_agent(p["algo"], hyper.pop("method"), features,
+                               obs.spec.sub_action_sizes, gamma, p["seed"], **hyper)
         except ValueError as err:
             self.get_logger().error(f"cannot build the learner for {obs.spec.describe()}: {err}")
             self.exit_code = 1
             self.stop("error")
             return False
         self._adopt(agent.learner, agent.features)
+        self.adopt_built(agent.learner)
         self.get_logger().info(
-            f"learning {p['algo']}/{self.hyper['method']} on {obs.spec.describe()}; features "
-            f"{features.spec()} (F = {features.n_features}), gamma {gamma:g}")
+            f"learning {p['algo']}/{settings.hyper['method']} on {obs.spec.describe()}; "
+            f"features {features.spec()} (F = {features.n_features}), gamma {gamma:g}; "
+            f"settings {settings.summary()}")
         self._publish_omega()
         return True
 
-    def _features(self, spec: messages.ObservationSpec, info: dict[str, Any] | None) -> Features:
-        """The state features (`features.domain_features`, as the in-process runner builds
-        them), with the domain facts taken from the observations and sim_info."""
-        name = self.p["features"]
-        if name == "auto":
-            domain = info.get("domain") if info else None
-            name = domain if domain in FEATURE_NAMES else "rbf"
+    def _features(self, spec: messages.ObservationSpec, info: dict[str, Any] | None,
+                  name: str, params: dict[str, Any]) -> Features:
+        """The state features `name` with `params` (`features.domain_features`, as the
+        in-process runner builds them), with the domain facts taken from the observations and
+        sim_info."""
         grid_shape = (info["rows"], info["cols"]) if info and "rows" in info else None
-        features = domain_features(name, self.features_params, state_dim=spec.state_dim,
+        features = domain_features(name, params, state_dim=spec.state_dim,
                                    n_sub_actions=spec.n_sub_actions, grid_shape=grid_shape)
         if features.state_dim != spec.state_dim:
             raise ValueError(f"features {name!r} expect {features.state_dim} state entries, the "
@@ -302,6 +334,7 @@ class LearnerNode(ManagedNode):
         except MalformedMessage as err:
             self._reject(err.kind, err.reason, stream)
             return
+        stream.heard_at = time.monotonic()
         if not self._fits_info(stream, obs.spec):
             return
         if self._holding:
@@ -414,18 +447,24 @@ class LearnerNode(ManagedNode):
     def _begin(self, stream: Stream, state: SessionState[Session],
                obs: messages.Observation) -> None:
         try:
-            actions = state.payload.agent.begin_episode(obs.state, obs.masks)
+            with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported
+                actions = state.payload.agent.begin_episode(obs.state, obs.masks)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
         stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(), in_episode=True)
+        self.acted += 1
         self._send(stream, state, obs, actions)
 
     def _step(self, stream: Stream, state: SessionState[Session],
               obs: messages.Observation) -> None:
         agent = state.payload.agent
+        if not agent.in_episode:  # a new Agent (learning switched, reset, divergence): join
+            self._begin(stream, state, obs)
+            return
+        learning = self.updating
         steps = self.total_steps + 1
-        last = bool(self.p["max_steps"]) and steps >= self.p["max_steps"]
+        last = learning and bool(self.p["max_steps"]) and steps >= self.p["max_steps"]
 
         def send_early(actions: np.ndarray) -> None:
             # The sim steps while this node learns; the update still finishes before the next
@@ -433,29 +472,39 @@ class LearnerNode(ManagedNode):
             self._send(stream, state, obs, actions)
 
         try:
-            actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated, obs.masks,
-                                 on_next_action=None if last else send_early)
+            # Overflow is not printed: the divergence check reports it once, as an error.
+            with np.errstate(over="ignore", invalid="ignore"):
+                actions = agent.step(obs.rewards, obs.state, obs.terminal, obs.truncated,
+                                     obs.masks, on_next_action=None if last else send_early)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
         stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(),
                                 in_episode=actions is not None)
-        self.total_steps = steps
+        self.acted += 1
+        if learning:
+            self._learned(stream, obs)
+        if actions is None:
+            self._episode_ended(stream, obs, agent)
+        if last:
+            self.stop("max_steps")
+        elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
+            self.stop("max_episodes")
+
+    def _learned(self, stream: Stream, obs: messages.Observation) -> None:
+        """After a learning step: counters, the TD error statistics, the divergence check,
+        Omega and checkpoints when due."""
+        self.total_steps = steps = self.total_steps + 1
         stream.steps += 1
         td = self.learner.last_td_error.tolist()
         self._td_sum += sum(map(abs, td)) / len(td)
         self._td_count += 1
-        if actions is None:
-            self._episode_ended(stream, obs, agent)
+        self.check_divergence(obs.rewards, obs.state)
         if steps % self.p["publish_every"] == 0:
             self._publish_omega()
         every = self.p["checkpoint_every"]
         if every and steps % every == 0:
             self._save()
-        if last:
-            self.stop("max_steps")
-        elif self.p["max_episodes"] and self.total_episodes >= self.p["max_episodes"]:
-            self.stop("max_episodes")
 
     def _episode_ended(self, stream: Stream, obs: messages.Observation,
                        agent: Agent) -> None:
@@ -513,7 +562,15 @@ class LearnerNode(ManagedNode):
         saver.episodes = self.total_episodes
         saver.last_episode_return = self.last_return
         saver.save(path)
+        self._checkpoint_at = time.monotonic()
         return path
+
+    def _restart_stats_timer(self) -> None:
+        """learner_stats at the (changed) stats_rate_hz from now on."""
+        self._stats_timer.cancel()
+        self.destroy_timer(self._stats_timer)
+        self._stats_timer = self.create_timer(1.0 / self.p["stats_rate_hz"],
+                                              self._publish_stats)
 
     def finish(self) -> None:
         """The last Omega and stats (acknowledged, within a bound), the final checkpoint, and
@@ -531,15 +588,16 @@ class LearnerNode(ManagedNode):
                 pass
         path = self._save()
         theta_ok = self.agent_template is None or bool(np.all(np.isfinite(self.learner.theta)))
-        per_stream = ", ".join(f"{s.label} {s.steps}"
-                               for s in self.streams)
+        per_stream = ", ".join(f"{s.label} {s.steps}" for s in self.streams)
+        last = ("no episode finished" if math.isnan(self.last_return)
+                else f"last return {self.last_return:.6g}")
         self.get_logger().info(
             f"stopped ({self.stop_reason}) after {self.total_steps} steps in total (by this "
-            f"process, per stream: {per_stream}), {self.total_episodes} episodes; last return "
-            f"{self.last_return:.6g}; rejected "
-            f"observations: {self.rejections.summary()}; "
+            f"process, per stream: {per_stream}), {self.total_episodes} episodes; {last}; "
+            f"rejected observations: {self.rejections.summary()}; "
             f"{'checkpoint ' + path if path else 'no checkpoint written'}"
-            f"{'' if theta_ok else '; THETA NOT FINITE'}")
+            f"{'' if theta_ok else '; THETA NOT FINITE'}"
+            f"{'' if self.diverged is None else f'; DIVERGED {self.diverged}'}")
 
 
 def main(args: list[str] | None = None) -> int:
