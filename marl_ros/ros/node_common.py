@@ -195,7 +195,8 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
     """Init rclpy with `args` (None: sys.argv), build the node, spin until it stops or a
     SIGINT/SIGTERM arrives, call `finish`, shut down. Exit status: the node's `exit_code` (0
     unless it failed), or 2 when the node refused its parameters or rcl its ROS arguments (one
-    line naming the problem). `-h`/`--help` before `--ros-args` prints the node's parameters
+    line naming the problem). A signal while the node is being built stops it as soon as it
+    is built (its `finish` runs). `-h`/`--help` before `--ros-args` prints the node's parameters
     (`help_text()`: a description and the parameter sections; default: this package's node
     `prog`) and returns 0 without starting anything. A second signal during `finish`
     interrupts it."""
@@ -207,11 +208,16 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
         print(node_help(prog, description, sections))
         return 0
     node: ManagedNode | None = None
+    early: list[str] = []  # a signal that came while the node was being built
 
     def on_signal(signum: int, _frame: Any) -> None:
-        if node is None or node.stop_reason is not None:
+        name = signal.Signals(signum).name
+        if (node is None and early) or (node is not None and node.stop_reason is not None):
             raise KeyboardInterrupt
-        node.stop(signal.Signals(signum).name)
+        if node is None:
+            early.append(name)  # stop once built: construction is short, and finish runs
+        else:
+            node.stop(name)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -221,6 +227,8 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
         except (ParameterError, rclpy.exceptions.NameValidationException) as err:
             print(f"{prog}: error: {err}", file=sys.stderr, flush=True)
             return 2
+        if early:
+            node.stop(early[0])
         warn_unknown_parameters(node, prog)
         executor = make_executor()
         executor.add_node(node)
