@@ -76,8 +76,9 @@ def test_services_act_at_step_boundaries_and_keep_lockstep_deterministic(nodes, 
     assert deploy.startswith("deploy (greedy, no updates, no exploration) from step ")
     assert learn == "learning from step " + deploy.rsplit(" ", 1)[1]  # no update meanwhile
     assert reset.startswith("a fresh Theta and Omega at step ")
-    for step_text in (deploy, reset):
-        assert f"at step {step_text.rsplit(' ', 1)[1]}" in a["log"] or "from step" in step_text
+    for logged in (f"set_learning false: {deploy}", f"set_learning true: {learn}",
+                   f"reset: {reset}"):
+        assert logged in a["log"], logged  # each logged with its step
     assert same_arrays(a["final"].theta, b["final"].theta)
     assert same_arrays(a["final"].omega, b["final"].omega)
     assert a["final"].total_steps == RELAYED_STEPS
@@ -101,7 +102,6 @@ def test_services_act_at_step_boundaries_and_keep_lockstep_deterministic(nodes, 
     # reset: a fresh Theta (zeros) and Omega (I/N)
     fresh = a["snapshots"][1]
     assert not fresh.theta.any() and same_arrays(fresh.omega, np.eye(2) / 2)
-    assert "set_learning false: deploy" in a["log"] and "reset: a fresh Theta" in a["log"]
 
 
 def test_runtime_parameters_are_checked_by_their_spec_and_applied(nodes, probe, tmp_path):
@@ -152,6 +152,27 @@ def test_runtime_parameters_are_checked_by_their_spec_and_applied(nodes, probe, 
     log = nodes.log(learner)
     assert "parameter alpha: 0.1 -> 0.05 at step " in log
     assert "parameter checkpoint_every: 0 -> 50 at step " in log
+
+
+def test_reset_goes_back_to_resume_from(nodes, probe, tmp_path):
+    resumed = tmp_path / "resumed.npz"
+    agent, _ = in_process_run("gridworld", 1, 500)
+    agent.save(resumed)
+    checkpoint = tmp_path / "learner.npz"
+    start_sim(nodes, "gridworld", "seed:=1", namespace="/resume")
+    learner = start_learner(nodes, "/resume", f"resume_from:={resumed}",
+                            f"checkpoint:={checkpoint}", "checkpoint_every:=100",
+                            name="learner")
+    wait_until(lambda: checkpoint.exists() and Agent.load(checkpoint).total_steps >= 800, 60,
+               "300 steps after the resumed 500")
+    assert not same_arrays(Agent.load(checkpoint).theta, agent.theta)
+    assert call(probe, "/resume/learner/set_learning", False).success  # nothing learned next
+    answer = call(probe, "/resume/learner/reset")
+    assert answer.success and answer.message.startswith(f"Theta and Omega of {resumed} at step")
+    assert call(probe, "/resume/learner/save_checkpoint").success
+    back = Agent.load(checkpoint)
+    assert same_arrays(back.theta, agent.theta) and same_arrays(back.omega, agent.omega)
+    assert stop(learner) == 0
 
 
 def test_a_learner_without_hyper_parameters_uses_the_configuration_of_the_sims_domain(
