@@ -21,8 +21,9 @@ import numpy as np
 import scipy.linalg
 from threadpoolctl import threadpool_limits
 
+from marl_ros.core.acting import greedy_values
 from marl_ros.core.features import sub_action_features
-from marl_ros.core.learners import Transitions, greedy_values
+from marl_ros.core.transitions import Transition, Transitions
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import build_agent
 from marl_ros.sims import make_domain
@@ -57,6 +58,7 @@ def collect(domain: str, steps: int, seed: int = 0):  # noqa: ANN201
 
 
 def learner_for(cfg: dict, env, algo: str, **extra):  # noqa: ANN001, ANN201
+    """The benchmark's learner `algo` (method mar) for a domain, with HYPER and `extra`."""
     hyper = {**HYPER, **extra}
     if algo in ("gtd", "gq"):
         hyper.update(alpha=1e-3, regularizer_step="explicit")
@@ -82,7 +84,10 @@ class TextbookTD:
         self.beta = getattr(learner, "beta", 0.0)
         self.w = np.zeros_like(self.theta)
 
-    def update(self, phi, actions, rewards, next_phi, next_actions, legal, terminal) -> None:  # noqa: ANN001
+    def update(self, tr: Transition) -> None:
+        """One textbook update from a transition."""
+        phi, actions, rewards, next_phi = tr.phi, tr.actions, tr.rewards, tr.next_phi
+        next_actions, legal, terminal = tr.next_actions, tr.next_legal, tr.terminal
         n, a = self.n, self.a
         grad = np.zeros_like(self.theta)
         correction = np.zeros_like(self.theta)
@@ -122,13 +127,16 @@ class TextbookLSPI:
         self.omega = learner.omega
         self.buffer: list = []
 
-    def update(self, phi, actions, rewards, next_phi, next_actions, legal, terminal) -> None:  # noqa: ANN001
-        self.buffer.append((phi, actions, rewards, next_phi, legal, terminal))
+    def update(self, tr: Transition) -> None:
+        """Store the sample; fit every batch_size samples."""
+        self.buffer.append((tr.phi, tr.actions, tr.rewards, tr.next_phi, tr.next_legal,
+                            tr.terminal))
         if len(self.buffer) == self.learner.batch_size:
             self.fit()
             self.buffer = []
 
     def fit(self) -> None:
+        """Policy iteration on the stored samples, as Algorithm 3 writes it."""
         lr, n, a = self.learner, self.n, self.a
         t = len(self.buffer)
         d = self.theta.shape[0]
@@ -161,14 +169,12 @@ def rate(learner, batch: Transitions, count: int, repeats: int = 1) -> float:  #
     """Updates per second over `count` updates cycling through the batch (the best of
     `repeats` consecutive rounds, continuing the same learner: the machine may be shared)."""
     t = len(batch)
-    rows = [(batch.phi[k], batch.actions[k], batch.rewards[k], batch.next_phi[k],
-             batch.next_actions[k], batch.next_legal[k], bool(batch.terminal[k]))
-            for k in range(t)]
+    rows = [batch[k] for k in range(t)]
     best = 0.0
     for _ in range(repeats):
         started = time.perf_counter()
         for k in range(count):
-            learner.update(*rows[k % t])
+            learner.update(rows[k % t])
         best = max(best, count / (time.perf_counter() - started))
     return best
 
@@ -201,6 +207,7 @@ def agent_rate(cfg: dict, env, count: int) -> float:  # noqa: ANN001
 
 
 def main() -> None:
+    """Print the table of rates per domain and learner."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--updates", type=int, default=20000, help="timed updates (ours)")
     parser.add_argument("--reference-updates", type=int, default=1000)

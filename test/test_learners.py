@@ -8,14 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from marl_ros.core.acting import epsilon_greedy, epsilon_greedy_arrays
 from marl_ros.core.features import sub_action_features
-from marl_ros.core.learners import (
-    Transitions,
-    epsilon_greedy,
-    epsilon_greedy_arrays,
-    learner_params,
-    make_learner,
-)
+from marl_ros.core.learners import learner_params, make_learner
+from marl_ros.core.transitions import Transition, Transitions
 
 F = 4
 SIZES = (3, 3, 3)
@@ -68,7 +64,8 @@ def test_gtd_update_is_eq10_gradient_step(gamma: float) -> None:
     grad = finite_difference(
         lambda th: objective_g(th, omega_inv, phis, targets, lambda1, lambda2), theta0
     )
-    learner.update(phi, actions, rewards, next_phi, next_actions, learner.padding_legal, False)
+    learner.update(Transition(phi, actions, rewards, next_phi, next_actions,
+                              learner.padding_legal, False))
     np.testing.assert_allclose((theta0 - learner.theta) * 2.0 / alpha, grad, rtol=1e-5,
                                atol=1e-6)
 
@@ -89,7 +86,8 @@ def test_implicit_step_is_the_proximal_formula() -> None:
         td[:, i] = (rewards[i] + 0.9 * theta0[:, i] @ q - theta0[:, i] @ p) * p
     m = lambda1 * np.eye(3) + lambda2 * np.linalg.inv(omega)
     expected = (theta0 + alpha * td) @ np.linalg.inv(np.eye(3) + alpha * m)
-    learner.update(phi, actions, rewards, next_phi, next_actions, learner.padding_legal, False)
+    learner.update(Transition(phi, actions, rewards, next_phi, next_actions,
+                              learner.padding_legal, False))
     np.testing.assert_allclose(learner.theta, expected, rtol=1e-10, atol=1e-12)
 
 
@@ -107,8 +105,8 @@ def test_regularizer_step_stays_finite_and_shrinking_where_explicit_diverges(alg
         assert 5.0 * learner.regularization_strengths().max() > 20
         trace = [np.linalg.norm(learner.theta)]
         for _ in range(30):  # zero features and rewards: only the regularizer acts
-            learner.update(zero, np.array([0, 1, 2]), np.zeros(3), zero, np.array([0, 1, 2]),
-                           learner.padding_legal, False)
+            learner.update(Transition(zero, np.array([0, 1, 2]), np.zeros(3), zero,
+                                      np.array([0, 1, 2]), learner.padding_legal, False))
             trace.append(np.linalg.norm(learner.theta))
         norms[mode] = np.array(trace)
         if mode == "auto":
@@ -292,7 +290,8 @@ def test_overflowing_updates_are_rejected_and_nan_never_enters(algo: str) -> Non
     phi = np.ones(F)
     acts = np.array([0, 1, 2])
     for _ in range(20):
-        learner.update(phi, acts, np.full(3, 1e308), phi, acts, learner.padding_legal, False)
+        learner.update(Transition(phi, acts, np.full(3, 1e308), phi, acts, learner.padding_legal,
+                                  False))
     assert learner.n_rejected > 0
     assert np.all(np.isfinite(learner.theta)) and np.all(np.isfinite(learner.omega))
     assert abs(np.trace(learner.omega) - 1.0) < 1e-12

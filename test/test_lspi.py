@@ -9,7 +9,9 @@ import pytest
 
 from marl_ros.core import omega as om
 from marl_ros.core.features import sub_action_features
-from marl_ros.core.learners import Transitions, make_learner, solve_theta_step
+from marl_ros.core.learners import make_learner
+from marl_ros.core.lspi import solve_theta_step
+from marl_ros.core.transitions import Transitions
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import evaluate_greedy, run_seed
 

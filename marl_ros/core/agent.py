@@ -20,8 +20,8 @@ run). For run seed `seed`:
 - training domain: the first episode calls `env.reset(seed=seed)`, every later episode
   `env.reset()`, continuing the domain's generator;
 - learner: `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))`, stream 0 of the seed
-  (`marl_ros.core.learners.learner_rng`); all of training's randomness (exploration, tie-breaks) is
-  drawn from it, inside `begin_episode` / `step` only;
+  (`marl_ros.core.learner_base.learner_rng`); all of training's randomness (exploration,
+  tie-breaks) is drawn from it, inside `begin_episode` / `step` only;
 - evaluation (runner only): a separate copy of the domain reset with `evaluation_seed(seed)` =
   the first 32-bit word of `SeedSequence(seed, spawn_key=(1,))` at the start of every
   evaluation, and greedy tie-breaks from its own generator `evaluation_rng(seed)` = stream 2,
@@ -45,7 +45,9 @@ from typing import Any
 import numpy as np
 
 from marl_ros.core.features import Features, make_features
-from marl_ros.core.learners import Learner, Transitions, make_learner
+from marl_ros.core.learner_base import Learner
+from marl_ros.core.learners import make_learner
+from marl_ros.core.transitions import Transition, Transitions
 
 CHECKPOINT_FORMAT = "marl_ros.agent/1"
 EVAL_DOMAIN_STREAM = 1
@@ -89,6 +91,7 @@ class Agent:
 
     @property
     def in_episode(self) -> bool:
+        """Whether an episode is under way (an action awaits its answer)."""
         return self._actions is not None
 
     def begin_episode(self, state: Any, masks: Any = None) -> np.ndarray:
@@ -134,7 +137,8 @@ class Agent:
             next_actions = learner.act(next_phi, legal)
             if on_next_action is not None and not truncated:
                 on_next_action(next_actions.copy())
-        learner.update(self._phi, self._actions, r, next_phi, next_actions, legal, bool(terminal))
+        learner.update(Transition(self._phi, self._actions, r, next_phi, next_actions, legal,
+                                  bool(terminal)))
         self.total_steps += 1
         self.episode_steps += 1
         self.episode_return += float(r.sum())
@@ -199,17 +203,13 @@ class Agent:
 
     # ----- public state -------------------------------------------------------------------------
 
-    @property
-    def theta(self) -> np.ndarray:
-        return self.learner.theta
-
-    @property
-    def omega(self) -> np.ndarray:
-        return self.learner.omega
+    theta = property(lambda self: self.learner.theta, doc="The learner's Theta (d x N, a copy).")
+    omega = property(lambda self: self.learner.omega, doc="The learner's Omega (N x N).")
 
     # ----- checkpoints ------------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, np.ndarray]:
+        """The agent's and its learner's full state as named arrays (what `save` writes)."""
         meta = {
             "format": CHECKPOINT_FORMAT,
             "features": self.features.spec(),
@@ -250,6 +250,7 @@ class Agent:
 
     @classmethod
     def from_state_dict(cls, state: dict[str, np.ndarray]) -> Agent:
+        """The agent `state_dict` describes (ValueError if parts are missing)."""
         try:
             meta = json.loads(str(state["agent_meta"]))
             if meta.get("format") != CHECKPOINT_FORMAT:

@@ -44,11 +44,13 @@ class Relationship:
 
     @property
     def omega(self) -> np.ndarray:
+        """Omega = V diag(w) V^T (N x N, symmetrized)."""
         v = self.vectors
         return _symmetric((v * self.weights) @ v.T)
 
     @property
     def omega_inv(self) -> np.ndarray:
+        """Omega^-1 = V diag(1/w) V^T (N x N, symmetrized)."""
         v = self.vectors
         return _symmetric((v / self.weights) @ v.T)
 
@@ -125,13 +127,23 @@ def relationship_unchecked(theta: np.ndarray, eps: float, floor: float) -> Relat
     """`relationship` for a finite float d x N array and valid eps, floor (the learners' hot
     path: one Gram product and one N x N eigendecomposition; the eps shift is added to the
     eigenvalues, which is the same as adding eps * I to the Gram matrix)."""
-    gram = theta.T @ theta
+    vectors, weights = eq11_eigen(theta.T @ theta, theta, eps, floor)
+    return Relationship(vectors, np.asarray(weights, dtype=float))
+
+
+def eq11_eigen(
+    gram: np.ndarray, theta: np.ndarray, eps: float, floor: float
+) -> tuple[np.ndarray, list[float] | np.ndarray]:
+    """Eq. 11 in eigen form from the Gram matrix `theta.T @ theta` already formed (a seed batch
+    forms every seed's in one stacked product): (V, w) with Omega = V diag(w) V^T, V as LAPACK
+    returns it (column-major). `theta` is needed only when the Gram matrix is too small or too
+    large for this fast path."""
     s, v, info = dsyev(gram)
     top = s[-1]
     if info != 0 or not SAFE_LOW < top < SAFE_HIGH:
-        return _relationship_scaled(theta, eps, floor)
-    return Relationship(v, np.array(floored_weights_list(
-        [math.sqrt(max(x + eps, 0.0)) for x in s.tolist()], floor)))
+        rel = _relationship_scaled(theta, eps, floor)
+        return rel.vectors, rel.weights
+    return v, floored_weights_list([math.sqrt(max(x + eps, 0.0)) for x in s.tolist()], floor)
 
 
 def _relationship_scaled(theta: np.ndarray, eps: float, floor: float) -> Relationship:
