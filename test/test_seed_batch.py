@@ -124,3 +124,29 @@ def test_features_of_many_states_equal_row_by_row_bit_for_bit(domain: str) -> No
         bad[1, 0] = 9
         with pytest.raises(ValueError, match="outside the value ranges"):
             features.many(bad)
+
+
+def test_learners_share_the_batch_state_until_finish() -> None:
+    """While batched, each learner's Theta, Omega and counters are its slice of the batch's
+    state (no copies to write back); `finish` gives each its own copy again."""
+    from marl_ros.core.learners import make_learner
+    from marl_ros.core.transitions import Transition
+
+    learners = [make_learner("gtd", "mar", 4, (2, 2), 0.9, seed=s, alpha=0.1) for s in SEEDS]
+    batch = SeedBatch(learners)
+    rng = np.random.default_rng(3)
+    count = len(SEEDS)
+    for _ in range(5):
+        batch.update(Transition(rng.normal(size=(count, 4)), rng.integers(0, 2, (count, 2)),
+                                rng.normal(size=(count, 2)), rng.normal(size=(count, 4)),
+                                rng.integers(0, 2, (count, 2)), np.ones((count, 2, 2), bool),
+                                np.zeros(count, bool)))
+    for s, learner in enumerate(learners):
+        assert learner.n_updates == 5 and learner.n_omega_updates == 5
+        np.testing.assert_array_equal(learner.theta, batch.theta[s])
+        np.testing.assert_array_equal(learner.omega, batch.omega(s))
+    assert np.abs(batch.theta).max() > 0.0
+    finished = batch.finish()
+    before = finished[0].theta
+    batch.state.theta[...] = 0.0
+    np.testing.assert_array_equal(finished[0].theta, before)
