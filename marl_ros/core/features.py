@@ -132,6 +132,7 @@ class IndependentDiscretization(Features):
         return phi
 
     def many(self, states: np.ndarray) -> np.ndarray:
+        """`Features.many` as one array computation (equal to row by row, bit for bit)."""
         values = np.asarray(states).astype(np.intp)
         if values.ndim != 2 or values.shape[1] != self.state_dim or (
             values.view(np.uintp) >= self._cards_unsigned
@@ -209,6 +210,7 @@ class RBF(Features):
         return phi
 
     def many(self, states: np.ndarray) -> np.ndarray:
+        """`Features.many` as one array computation (equal to row by row, bit for bit)."""
         states = np.asarray(states, dtype=float)
         z = (np.repeat(states, self._repeat, axis=1) - self._centers) * self._inv_sigma
         phi = np.empty((len(states), self.n_features))
