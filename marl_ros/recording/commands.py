@@ -1,4 +1,6 @@
-"""What the `marl-ros` sub-commands that read a recording share: the sub-parser with its FILE."""
+"""What the `marl-ros` sub-commands that read a recording share: the sub-parser with its FILE
+arguments (one file or folder, or the parts of a split recording, which `open_recording`
+takes as a list)."""
 
 from __future__ import annotations
 
@@ -6,7 +8,8 @@ import argparse
 from collections.abc import Callable
 from typing import Any
 
-RECORDING_HELP = "an .mcap file or a rosbag2 bag folder"
+RECORDING_HELP = ("an .mcap file, a rosbag2 bag folder, or a split recording: its parts in "
+                  "order (run.mcap run_1.mcap ...) or their folder")
 
 
 def recording_command(
@@ -15,6 +18,6 @@ def recording_command(
 ) -> argparse.ArgumentParser:
     """Register `marl-ros NAME FILE` running `func(args)`; returns the parser for its options."""
     parser = subparsers.add_parser(name, help=summary, description=description)
-    parser.add_argument("file", help=RECORDING_HELP)
+    parser.add_argument("file", nargs="+", metavar="FILE", help=RECORDING_HELP)
     parser.set_defaults(func=func)
     return parser

@@ -26,9 +26,10 @@ from __future__ import annotations
 import errno
 import io
 import os
+import re
 import struct
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -37,6 +38,7 @@ from typing import Any
 import yaml
 
 from marl_ros.errors import UserError
+from marl_ros.recording.chunks import Position, RawMessage, iter_file
 from marl_ros.recording.msgdefs import MessageDefinition, message_definition
 from marl_ros.recording.qos import dump_offered_qos, parse_offered_qos
 from marl_ros.recording.yaml_emit import emit
@@ -343,18 +345,6 @@ class RecordingWriter:
 # Reading
 
 
-@dataclass(frozen=True)
-class RawMessage:
-    """One recorded message: its topic and type, times, CDR bytes and sequence number."""
-
-    topic: str
-    type: str
-    log_time: int
-    publish_time: int
-    data: bytes
-    sequence: int = 0
-
-
 def _file_problem(path: Path) -> str | None:
     """A one-line description of why `path` is not a complete MCAP file, or None."""
     if not path.exists():
@@ -383,8 +373,44 @@ def _truncated(path: Path, size: int) -> str:
     )
 
 
-def resolve_files(path: str | os.PathLike[str]) -> tuple[list[Path], Path | None]:
-    """The .mcap file(s) of a recording and its bag folder (None for a single file)."""
+#: what names a recording: a file, a bag folder, a split set's folder, or the parts in order
+RecordingPath = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
+_SPLIT_PART = re.compile(r"^(?P<base>.*?)(?:_(?P<index>\d+))?\.mcap$")
+
+
+def split_part_key(path: Path) -> tuple[str, int]:
+    """Sort key of the parts of a split recording: `run.mcap`, `run_1.mcap`, ..., `run_10.mcap`
+    (as the recorder of `marl-ros launch --respawn` names them) and rosbag2's `bag_0.mcap`,
+    `bag_1.mcap`, ... in split order, not in character order."""
+    match = _SPLIT_PART.match(path.name)
+    if match is None:
+        return (path.name, -1)
+    index = match.group("index")
+    return (match.group("base"), -1 if index is None else int(index))
+
+
+def split_part(path: str | os.PathLike[str], index: int) -> Path:
+    """Part `index` of the split recording that starts with `path` (0: `path` itself)."""
+    path = Path(path)
+    return path if index == 0 else path.with_name(f"{path.stem}_{index}{path.suffix}")
+
+
+def resolve_files(path: RecordingPath) -> tuple[list[Path], Path | None]:
+    """The .mcap file(s) of a recording and its folder (None for files given one by one):
+    several paths are the parts of a split recording, in the order given."""
+    if not isinstance(path, str | os.PathLike):
+        parts = [Path(p) for p in path]
+        if len(parts) == 1:
+            return resolve_files(parts[0])
+        if not parts:
+            raise RecordingError("no recording given")
+        for part in parts:
+            if part.is_dir():
+                raise RecordingError(f"{part} is a folder: give a split recording's parts as "
+                                     "files, or its folder alone")
+        if len(set(parts)) != len(parts):
+            raise RecordingError(f"a part is given twice: {', '.join(map(str, parts))}")
+        return parts, None
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such file or folder")
@@ -400,10 +426,15 @@ def resolve_files(path: str | os.PathLike[str]) -> tuple[list[Path], Path | None
             raise RecordingError(f"{meta} is not a rosbag2 metadata file ({err})") from None
         if files:
             return files, path
-    files = sorted(path.glob("*.mcap"))
+    files = sorted(path.glob("*.mcap"), key=split_part_key)
     if not files:
         raise RecordingError(f"{path} is a folder without any .mcap file")
     return files, path
+
+
+def _unreadable(err: OSError, path: Any) -> RecordingError:
+    """The one-line error of a file the system refuses to read."""
+    return RecordingError(f"cannot read {err.filename or path}: {err.strerror or err}")
 
 
 class Recording:
@@ -414,9 +445,19 @@ class Recording:
     bound the log times, `messages()` yields RawMessage in log-time order.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-        self.files, self.bag_dir = resolve_files(self.path)
+    def __init__(self, path: RecordingPath) -> None:
+        try:
+            self._open(path)
+        except OSError as err:
+            raise _unreadable(err, path) from None
+
+    def _open(self, path: RecordingPath) -> None:
+        given = [path] if isinstance(path, str | os.PathLike) else list(path)
+        self.files, self.bag_dir = resolve_files(given)
+        self.path = Path(given[0])  # the file or folder given (the first part of several)
+        #: how messages name the recording
+        self.label = str(self.path) if len(given) == 1 else \
+            f"{self.path} (+{len(given) - 1} split part{'s' if len(given) > 2 else ''})"
         self.topics: dict[str, TopicInfo] = {}
         self.message_count = 0
         self.chunk_count = 0
@@ -427,6 +468,7 @@ class Recording:
         self.library = ""
         self.distro = ""
         self.file_stats: list[tuple[str, int, int, int]] = []
+        self._summaries: list[Any] = []
         starts, ends = [], []
         for file in self.files:
             problem = _file_problem(file)
@@ -434,6 +476,7 @@ class Recording:
                 raise RecordingError(problem)
             self.size_bytes += file.stat().st_size
             summary, header, distro = self._read_summary(file)
+            self._summaries.append(summary)
             self.profile = self.profile or header.profile
             self.library = self.library or header.library
             self.distro = self.distro or distro
@@ -495,34 +538,33 @@ class Recording:
     def messages(
         self, topics: Iterable[str] | None = None, start_ns: int | None = None
     ) -> Iterator[RawMessage]:
-        """Messages in log-time order (CRCs checked); RecordingError if a chunk is corrupt."""
+        """Messages in log-time order (CRCs checked), file after file; RecordingError if a
+        chunk is corrupt or a file cannot be read."""
         from mcap.reader import SeekingReader
 
-        wanted = None if topics is None else set(topics)
-        for file in self.files:
-            offset = 0
+        wanted = None if topics is None else sorted(set(topics))
+        for file, summary in zip(self.files, self._summaries, strict=True):
+            at = Position()
             try:
                 with open(file, "rb") as stream:
+                    if summary.chunk_indexes:
+                        yield from iter_file(stream, summary, wanted, start_ns, at)
+                        continue
+                    # no chunk index: mcap reads the file linearly
                     reader = SeekingReader(stream, validate_crcs=True)
                     for schema, channel, message in reader.iter_messages(
-                        topics=None if wanted is None else sorted(wanted),
-                        start_time=start_ns,
-                        log_time_order=True,
-                    ):
-                        offset = stream.tell()
-                        yield RawMessage(
-                            channel.topic,
-                            schema.name if schema is not None else "",
-                            message.log_time,
-                            message.publish_time,
-                            message.data,
-                            message.sequence,
-                        )
+                            topics=wanted, start_time=start_ns, log_time_order=True):
+                        at.offset = stream.tell()
+                        yield RawMessage(channel.topic, schema.name if schema else "",
+                                         message.log_time, message.publish_time, message.data,
+                                         message.sequence)
             except RecordingError:
                 raise
+            except OSError as err:
+                raise RecordingError(f"cannot read {file}: {err.strerror or err}") from None
             except Exception as err:  # noqa: BLE001 - zstd, CRC, struct and mcap errors alike
                 raise RecordingError(
-                    f"{file} is corrupt: a chunk near byte {offset} cannot be read "
+                    f"{file} is corrupt: a chunk near byte {at.offset} cannot be read "
                     f"({type(err).__name__}: {err})"
                 ) from None
 
@@ -544,7 +586,7 @@ def _distro_from_rosbag2_record(data: dict[str, str]) -> str:
         return ""
 
 
-def open_recording(path: str | os.PathLike[str]) -> Recording:
+def open_recording(path: RecordingPath) -> Recording:
     """Open and check a recording; RecordingError (a UserError) names what is wrong."""
     return Recording(path)
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,185 +36,22 @@ import numpy as np
 
 from marl_ros.errors import UserError
 from marl_ros.recording.commands import recording_command
-from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
+from marl_ros.recording.mcap_io import RecordingPath, open_recording
+from marl_ros.recording.transitions import LoggedTransitions, read_transitions
+
+__all__ = ["LoggedTransitions", "evaluate_model", "learn_offline", "model_meta",
+           "read_transitions", "save_model"]
 
 OFFLINE_ALGOS = ("lspi", "lstdq", "gtd")
 OFFLINE_METHODS = ("mar", "independent")
 META_KEY = "offline_meta"
 
 
-@dataclass
-class LoggedTransitions:
-    """Transitions rebuilt from a recording, in state space (not features)."""
-
-    states: np.ndarray  # (T, D)
-    actions: np.ndarray  # (T, N)
-    rewards: np.ndarray  # (T, N)
-    next_states: np.ndarray  # (T, D)
-    terminals: np.ndarray  # (T,)
-    next_masks: np.ndarray  # (T, N, A)
-    next_actions: np.ndarray  # (T, N): the action taken in the next state; -1 where none is
-    # needed (terminal) or none was recorded (the run stopped, a truncated episode ended)
-    sizes: tuple[int, ...]
-    info: dict[str, Any] | None  # the recorded sim_info (first stream that has one)
-    streams: list[str]
-    episodes: int
-    counts: dict[str, int] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.states.shape[0])
-
-
-def _stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
-    """Per sim namespace, its observation / command / sim_info topics present in the file."""
-    from marl_ros.ros import contract as ifc
-
-    streams: dict[str, dict[str, str]] = {}
-    for topic in recording.topics:
-        namespace, _, last = topic.rpartition("/")
-        if last in (ifc.OBSERVATION, ifc.COMMAND, ifc.SIM_INFO):
-            streams.setdefault(namespace, {})[last] = topic
-    return {ns: t for ns, t in streams.items() if ifc.OBSERVATION in t}
-
-
-def read_transitions(recording: Recording) -> LoggedTransitions:
-    """Rebuild the transitions of every sim stream of `recording` (see the module docstring);
-    RecordingError when it has no observations, no commands or no complete transition."""
-    from marl_ros.ros import contract as ifc
-
-    streams = _stream_topics(recording)
-    if not streams:
-        raise RecordingError(
-            f"{recording.path} has no observation topic (.../{ifc.OBSERVATION}) to learn from; "
-            f"its topics: {', '.join(sorted(recording.topics)) or 'none'}")
-    no_commands = [t[ifc.OBSERVATION] for t in streams.values() if ifc.COMMAND not in t]
-    if len(no_commands) == len(streams):
-        raise RecordingError(
-            f"{recording.path} has observations ({', '.join(no_commands)}) but no command topic: "
-            "the actions taken were not recorded")
-    rejections = ifc.Rejections()
-    counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
-    rows: list[tuple[Any, ...]] = []
-    decoded = _Decoded()
-    episodes = 0
-    used = []
-    for namespace, topics in sorted(streams.items()):
-        if ifc.COMMAND not in topics:
-            continue
-        observations, commands = _decode_stream(recording, topics, decoded, counts, rejections)
-        if decoded.spec is None:
-            continue
-        used.append(namespace or "/")
-        episodes += len({(s, e) for s, e, _ in observations})
-        rows += _stream_rows(observations, commands, counts)
-    if decoded.spec is None or not rows:
-        raise RecordingError(
-            f"{recording.path} holds no complete transition (an observation, the command "
-            f"answering it and the next observation of the same episode): "
-            f"{counts['observations']} observations, {counts['commands']} commands, "
-            f"rejected: {rejections.summary()}")
-    counts["rejected"] = rejections.total
-    counts["transitions"] = len(rows)
-    return _logged(rows, tuple(decoded.spec.sub_action_sizes), decoded.info, used, episodes,
-                   counts)
-
-
-@dataclass
-class _Decoded:
-    """What the streams decoded so far agree on: the observation layout (from the first
-    observation) and the recorded sim_info (first stream that has one)."""
-
-    spec: Any = None
-    info: dict[str, Any] | None = None
-
-
-def _decode_stream(recording: Recording, topics: dict[str, str], decoded: _Decoded,
-                   counts: dict[str, int], rejections: Any) -> tuple[dict[Any, Any],
-                                                                     dict[Any, list[int]]]:
-    """The observations and commands of one sim stream, by (session, episode, step), each
-    first copy kept; malformed messages counted in `rejections`."""
-    from rclpy.serialization import deserialize_message
-
-    from marl_ros.ros import contract as ifc
-
-    observations: dict[tuple[int, int, int], Any] = {}
-    commands: dict[tuple[int, int, int], list[int]] = {}
-    pending: list[Any] = []  # commands decoded once the sub-actions are known
-    for msg in recording.messages(topics=topics.values()):
-        kind = msg.topic.rpartition("/")[2]
-        cls = ifc.String if kind == ifc.SIM_INFO else ifc.Float64MultiArray
-        try:
-            message = deserialize_message(msg.data, cls)
-        except Exception:  # noqa: BLE001 - bytes that are not this type
-            rejections.add("cdr")
-            continue
-        try:
-            if kind == ifc.SIM_INFO:
-                decoded.info = decoded.info or ifc.decode_sim_info(message)
-            elif kind == ifc.OBSERVATION:
-                obs = ifc.decode_observation(message, decoded.spec)
-                decoded.spec = decoded.spec or obs.spec
-                counts["observations"] += 1
-                observations.setdefault(obs.key, obs)
-            else:
-                pending.append(message)
-        except ifc.MalformedMessage as err:
-            rejections.add(err.kind)
-    spec = decoded.spec
-    for message in pending if spec is not None else []:
-        try:
-            command = ifc.decode_command(message, spec.sub_action_names, spec.sub_action_sizes)
-        except ifc.MalformedMessage as err:
-            rejections.add(err.kind)
-            continue
-        counts["commands"] += 1
-        commands.setdefault(command.key, command.actions)
-    return observations, commands
-
-
-def _stream_rows(observations: dict[Any, Any], commands: dict[Any, list[int]],
-                 counts: dict[str, int]) -> list[tuple[Any, ...]]:
-    """One row (s, a, r', s', terminal', masks', a' or None) per step of one stream that has its
-    command and its successor; steps without are counted in `counts`."""
-    rows = []
-    for key in sorted(observations):
-        obs = observations[key]
-        if obs.done:
-            continue
-        actions = commands.get(key)
-        if actions is None:
-            counts["unanswered"] += 1
-            continue
-        nxt = observations.get((key[0], key[1], key[2] + 1))
-        if nxt is None:
-            counts["no_successor"] += 1
-            continue
-        next_actions = None if nxt.terminal else commands.get(nxt.key)
-        rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
-                     next_actions))
-    return rows
-
-
-def _logged(rows: list[tuple[Any, ...]], sizes: tuple[int, ...], info: dict[str, Any] | None,
-            streams: list[str], episodes: int, counts: dict[str, int]) -> LoggedTransitions:
-    """The rows as arrays (masks padded to the widest sub-action, -1 for no next action)."""
-    width = max(sizes)
-    masks = np.zeros((len(rows), len(sizes), width), bool)
-    for t, row in enumerate(rows):
-        for i, m in enumerate(row[5]):
-            masks[t, i, :len(m)] = m
-    next_actions = np.array([[-1] * len(sizes) if r[6] is None else r[6] for r in rows],
-                            np.intp)
-    return LoggedTransitions(
-        np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], np.intp),
-        np.array([r[2] for r in rows], float), np.array([r[3] for r in rows], float),
-        np.array([r[4] for r in rows], bool), masks, next_actions, sizes, info, streams,
-        episodes, counts,
-    )
+FIT_CHUNK = 65536  # gtd: transitions turned into features and fitted at a time
 
 
 def learn_offline(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     algo: str = "lspi",
     method: str = "mar",
     out: str | os.PathLike[str] = "model.npz",
@@ -223,21 +59,70 @@ def learn_offline(
     seed: int = 0,
     hyper: dict[str, Any] | None = None,
     epochs: int = 1,
+    progress: bool = False,
+    fit_chunk: int = FIT_CHUNK,
 ) -> tuple[Path, LoggedTransitions, Any]:
-    """Fit `algo`/`method` to the transitions of a recording and save the agent to `out`.
-    Returns (model path, the transitions, the agent)."""
-    from marl_ros.experiments.config import resolve_config
-    from marl_ros.experiments.runs import build_agent, make_env
-
+    """Fit `algo`/`method` to the transitions of a recording (a file, a bag folder, a split
+    set's folder or its parts in order) and save the agent to `out`; `progress` shows tqdm
+    bars; gtd turns `fit_chunk` transitions into features at a time. Returns (model path, the
+    transitions, the agent)."""
     if algo not in OFFLINE_ALGOS:
         raise UserError(f"--algo must be one of {', '.join(OFFLINE_ALGOS)}, got {algo!r}")
     if method not in OFFLINE_METHODS:
         raise UserError(f"--method must be one of {', '.join(OFFLINE_METHODS)}, got {method!r}")
-    logged = read_transitions(open_recording(path))
+    recording = open_recording(path)
+    with _bar(progress, _message_total(recording), "reading", "msg") as bar:
+        logged = read_transitions(recording, bar.update)
+    cfg, agent = _agent_for(recording.label, logged, algo, method, seed, domain, hyper)
+    keep = np.ones(len(logged), bool)
+    next_actions = None
+    if algo == "gtd" and agent.learner.config().get("target", "sarsa") == "sarsa":
+        # the SARSA target needs the action taken next: steps whose next action is unknown
+        # (where the run stopped) are left out; a terminal step needs none
+        keep = logged.terminals | (logged.next_actions[:, 0] >= 0)
+        next_actions = np.where(logged.terminals[:, None], logged.actions, logged.next_actions)
+    rows = np.flatnonzero(keep)
+    logged.counts["used"] = len(rows)
+
+    def batch(part: np.ndarray) -> Any:
+        return agent.transitions(logged.states[part], logged.actions[part],
+                                 logged.rewards[part], logged.next_states[part],
+                                 logged.terminals[part], logged.next_masks[part],
+                                 None if next_actions is None else next_actions[part])
+
+    if algo == "gtd":
+        # online updates in order: fitting chunk after chunk is the same as one fit over all,
+        # and only one chunk's features are in memory
+        with _bar(progress, epochs * len(rows), "fitting gtd", "transition") as bar:
+            for _ in range(int(epochs)):
+                for start in range(0, len(rows), fit_chunk):
+                    part = rows[start:start + fit_chunk]
+                    agent.learner.fit(batch(part), epochs=1)
+                    bar.update(len(part))
+    else:  # policy iteration needs the whole batch at once
+        agent.fit(batch(rows))
+    agent.total_steps = len(rows)
+    meta = {"domain": cfg["domain"], "domain_params": cfg["domain_params"],
+            "source": _source(path), "algo": algo, "method": method, "seed": seed,
+            "counts": logged.counts, "streams": logged.streams, "episodes": logged.episodes}
+    try:
+        return save_model(agent, out, meta), logged, agent
+    except OSError as err:
+        raise UserError(f"cannot write the model {err.filename or out}: "
+                        f"{err.strerror or err}") from None
+
+
+def _agent_for(source: Any, logged: LoggedTransitions, algo: str, method: str, seed: int,
+               domain: str | None, hyper: dict[str, Any] | None) -> tuple[dict[str, Any], Any]:
+    """The run configuration and a fresh agent for the recorded domain; UserError if the
+    domain is unknown or its shapes differ from the recording's."""
+    from marl_ros.experiments.config import resolve_config
+    from marl_ros.experiments.runs import build_agent, make_env
+
     info = logged.info or {}
     domain = domain or info.get("domain")
     if not domain:
-        raise UserError(f"{path} has no sim_info saying which domain it comes from; name it "
+        raise UserError(f"{source} has no sim_info saying which domain it comes from; name it "
                         "with --domain")
     try:
         cfg = resolve_config(domain, algo, overrides=hyper or {})
@@ -250,30 +135,34 @@ def learn_offline(
     if tuple(env.sub_action_sizes) != logged.sizes or \
             agent.features.state_dim != logged.states.shape[1]:
         raise UserError(
-            f"{path} does not match domain {domain}: the recording has sub-action sizes "
+            f"{source} does not match domain {domain}: the recording has sub-action sizes "
             f"{logged.sizes} and states of {logged.states.shape[1]}, the domain "
             f"{tuple(env.sub_action_sizes)} and {agent.features.state_dim}")
-    keep = np.ones(len(logged), bool)
-    next_actions = None
-    if algo == "gtd" and agent.learner.config().get("target", "sarsa") == "sarsa":
-        # the SARSA target needs the action taken next: steps whose next action is unknown
-        # (where the run stopped) are left out; a terminal step needs none
-        keep = logged.terminals | (logged.next_actions[:, 0] >= 0)
-        next_actions = np.where(logged.terminals[:, None], logged.actions, logged.next_actions)
-        next_actions = next_actions[keep]
-    logged.counts["used"] = int(keep.sum())
-    batch = agent.transitions(logged.states[keep], logged.actions[keep], logged.rewards[keep],
-                              logged.next_states[keep], logged.terminals[keep],
-                              logged.next_masks[keep], next_actions)
-    if algo == "gtd":
-        agent.learner.fit(batch, epochs=epochs)
-    else:
-        agent.fit(batch)
-    agent.total_steps = int(keep.sum())
-    meta = {"domain": domain, "domain_params": cfg["domain_params"], "source": str(path),
-            "algo": algo, "method": method, "seed": seed, "counts": logged.counts,
-            "streams": logged.streams, "episodes": logged.episodes}
-    return save_model(agent, out, meta), logged, agent
+    return cfg, agent
+
+
+def _source(path: RecordingPath) -> str | list[str]:
+    """The recording as the model's provenance names it (several parts: a list)."""
+    if isinstance(path, str | os.PathLike):
+        return str(path)
+    parts = [str(p) for p in path]
+    return parts[0] if len(parts) == 1 else parts
+
+
+def _message_total(recording: Any) -> int:
+    """The messages `read_transitions` reads: those of the sim streams' topics."""
+    from marl_ros.recording.transitions import stream_topics
+
+    topics = {t for streams in stream_topics(recording).values() for t in streams.values()}
+    return sum(recording.topics[t].count for t in topics)
+
+
+def _bar(show: bool, total: int, what: str, unit: str) -> Any:
+    """A tqdm progress bar on stderr (a silent one unless `show`)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=what, unit=unit, unit_scale=True, disable=not show,
+                dynamic_ncols=True, leave=False)
 
 
 def save_model(agent: Any, path: str | os.PathLike[str], meta: dict[str, Any]) -> Path:
@@ -331,7 +220,8 @@ def _learn(args: argparse.Namespace) -> int:
     hyper = parse_sets(args.set or [], set_params(args.algo) if args.algo in OFFLINE_ALGOS
                        else None)
     model, logged, agent = learn_offline(
-        args.file, args.algo, args.method, args.out, args.domain, args.seed, hyper, args.epochs)
+        args.file, args.algo, args.method, args.out, args.domain, args.seed, hyper, args.epochs,
+        progress=not args.quiet)
     c = logged.counts
     print(f"{c['used']} of {len(logged)} transitions used, from {logged.episodes} episodes on "
           f"{', '.join(logged.streams)} ({c['observations']} observations, {c['commands']} "
@@ -366,6 +256,7 @@ def add_parser(subparsers: Any) -> None:
     learn.add_argument("--epochs", type=int, default=1, help="passes over the log (gtd)")
     learn.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="a learner hyper-parameter, e.g. --set lambda2=0.01")
+    learn.add_argument("--quiet", action="store_true", help="no progress bars")
     evaluate = subparsers.add_parser(
         "evaluate", help="run a model's greedy policy on the simulator",
         description="Mean return and length of the greedy policy of a model (from "

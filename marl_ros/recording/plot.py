@@ -25,7 +25,7 @@ import numpy as np
 
 from marl_ros.experiments.plots import pyplot, save_figure
 from marl_ros.recording.commands import recording_command
-from marl_ros.recording.mcap_io import Recording, RecordingError, open_recording
+from marl_ros.recording.mcap_io import Recording, RecordingError, RecordingPath, open_recording
 
 
 @dataclass
@@ -57,7 +57,7 @@ def read_series(recording: Recording) -> RunSeries:
     series = RunSeries()
     if not [t for t in wanted if not t.endswith("/" + ifc.SIM_INFO)]:
         raise RecordingError(
-            f"{recording.path} has nothing to plot: no {ifc.EPISODES}, {ifc.LEARNER_STATS}, "
+            f"{recording.label} has nothing to plot: no {ifc.EPISODES}, {ifc.LEARNER_STATS}, "
             f"{ifc.OMEGA} or {ifc.POSE} topic (its topics: "
             f"{', '.join(sorted(recording.topics)) or 'none'})")
     poses: dict[str, list[tuple[float, float, float, float]]] = {}
@@ -139,28 +139,32 @@ def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def plot_recording(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> list[Path]:
-    """Write the figures a recording allows into `out`; the files written."""
+def plot_recording(path: RecordingPath, out: str | os.PathLike[str]) -> list[Path]:
+    """Write the figures a recording (a file, a folder, or a split recording's parts) allows
+    into `out`; the files written."""
     from marl_ros.experiments.plots import curve_figure, omega_figure
 
-    series = read_series(open_recording(path))
+    recording = open_recording(path)
+    series = read_series(recording)
+    name = recording.path.name
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     curve, omega_rows = _rows(series)
     written = []
     if curve:
         written.append(curve_figure(curve, out / "learning_curve.png", ylabel="return of each "
-                                    "training episode", title=f"{Path(path).name}: episode "
+                                    "training episode", title=f"{name}: episode "
                                     "returns"))
     if series.omega is not None:
         written.append(omega_heatmap(series.omega, series.omega_names, out / "omega.png"))
     if omega_rows:
         written.append(omega_figure(omega_rows, out / "omega_abs_sum.png",
-                                    title=f"{Path(path).name}: relationship"))
+                                    title=f"{name}: relationship"))
     if series.positions:
         written.append(positions_figure(series.positions, out / "positions.png"))
     if not written:
-        raise RecordingError(f"{path} has the learner's topics but no message on them to plot")
+        raise RecordingError(f"{recording.label} has the learner's topics but no message on "
+                             "them to plot")
     return written
 
 

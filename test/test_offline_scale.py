@@ -1,0 +1,274 @@
+"""`learn-offline` at scale: the chunk reader yields mcap's own message order, the streaming
+transition reader gives exactly what decoding every message one by one gives (the reference
+below is the implementation it replaced, reading with mcap's reader), on clean logs and on logs
+with re-sent copies, several sims and sessions, garbage of every kind and split parts; and the
+models written are array for array those of fitting the reference's transitions at once.
+(Time and memory on a 2.5M-message log: bench/offline.py.)"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from cli_helpers import run_all
+from mcap.reader import SeekingReader
+from rclpy.serialization import deserialize_message, serialize_message
+
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import build_agent, make_env
+from marl_ros.recording.mcap_io import RecordingWriter, open_recording
+from marl_ros.recording.offline import learn_offline, read_transitions
+from marl_ros.recording.synthetic import SyntheticRun, run_messages, write_messages
+from marl_ros.ros import contract as ifc
+from marl_ros.ros.records import Field, Record
+
+# ----- the reference: one decode per message, in mcap's log-time order, per stream ----------
+
+
+def _mcap_messages(files: list[Path], topics: list[str]) -> Iterator[tuple[str, bytes]]:
+    for file in files:
+        with open(file, "rb") as f:
+            for _, channel, message in SeekingReader(f, validate_crcs=True).iter_messages(
+                    topics=topics, log_time_order=True):
+                yield channel.topic, message.data
+
+
+def reference_transitions(files: list[Path]) -> dict[str, Any]:
+    """The transitions, counts, info and streams as the replaced implementation made them."""
+    recording = open_recording(files)
+    streams: dict[str, dict[str, str]] = {}
+    for topic in recording.topics:
+        namespace, _, last = topic.rpartition("/")
+        if last in (ifc.OBSERVATION, ifc.COMMAND, ifc.SIM_INFO):
+            streams.setdefault(namespace, {})[last] = topic
+    streams = {ns: t for ns, t in streams.items() if ifc.OBSERVATION in t}
+    rejections = ifc.Rejections()
+    counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
+    state: dict[str, Any] = {"spec": None, "info": None}
+    rows, episodes, used = [], 0, []
+    for namespace, topics in sorted(streams.items()):
+        if ifc.COMMAND not in topics:
+            continue
+        observations, commands, pending = {}, {}, []
+        for topic, data in _mcap_messages(recording.files, sorted(topics.values())):
+            kind = topic.rpartition("/")[2]
+            try:
+                message = deserialize_message(
+                    data, ifc.String if kind == ifc.SIM_INFO else ifc.Float64MultiArray)
+            except Exception:  # noqa: BLE001
+                rejections.add("cdr")
+                continue
+            try:
+                if kind == ifc.SIM_INFO:
+                    state["info"] = state["info"] or ifc.decode_sim_info(message)
+                elif kind == ifc.OBSERVATION:
+                    obs = ifc.decode_observation(message, state["spec"])
+                    state["spec"] = state["spec"] or obs.spec
+                    counts["observations"] += 1
+                    observations.setdefault(obs.key, obs)
+                else:
+                    pending.append(message)
+            except ifc.MalformedMessage as err:
+                rejections.add(err.kind)
+        spec = state["spec"]
+        if spec is None:
+            continue
+        for message in pending:
+            try:
+                command = ifc.decode_command(message, spec.sub_action_names,
+                                             spec.sub_action_sizes)
+            except ifc.MalformedMessage as err:
+                rejections.add(err.kind)
+                continue
+            counts["commands"] += 1
+            commands.setdefault(command.key, command.actions)
+        used.append(namespace or "/")
+        episodes += len({(s, e) for s, e, _ in observations})
+        for key in sorted(observations):
+            obs = observations[key]
+            if obs.done:
+                continue
+            actions = commands.get(key)
+            if actions is None:
+                counts["unanswered"] += 1
+                continue
+            nxt = observations.get((key[0], key[1], key[2] + 1))
+            if nxt is None:
+                counts["no_successor"] += 1
+                continue
+            rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
+                         None if nxt.terminal else commands.get(nxt.key)))
+    counts["rejected"] = rejections.total
+    counts["transitions"] = len(rows)
+    sizes = tuple(state["spec"].sub_action_sizes)
+    masks = np.zeros((len(rows), len(sizes), max(sizes)), bool)
+    for t, row in enumerate(rows):
+        for i, m in enumerate(row[5]):
+            masks[t, i, :len(m)] = m
+    return {
+        "states": np.array([r[0] for r in rows], float),
+        "actions": np.array([r[1] for r in rows], np.intp),
+        "rewards": np.array([r[2] for r in rows], float),
+        "next_states": np.array([r[3] for r in rows], float),
+        "terminals": np.array([r[4] for r in rows], bool), "next_masks": masks,
+        "next_actions": np.array([[-1] * len(sizes) if r[6] is None else r[6] for r in rows],
+                                 np.intp),
+        "sizes": sizes, "info": state["info"], "streams": used, "episodes": episodes,
+        "counts": counts, "rejections": rejections.counts,
+    }
+
+
+def assert_same_transitions(files: list[Path]) -> Any:
+    """The streaming reader's transitions equal the reference's, field by field."""
+    logged = read_transitions(open_recording(files))
+    expected = reference_transitions(files)
+    for name in ("states", "actions", "rewards", "next_states", "terminals", "next_masks",
+                 "next_actions"):
+        got = getattr(logged, name)
+        assert got.dtype == expected[name].dtype and np.array_equal(got, expected[name]), name
+    for name in ("sizes", "info", "streams", "episodes", "counts"):
+        assert getattr(logged, name) == expected[name], name
+    return logged, expected
+
+
+# ----- logs -------------------------------------------------------------------------------
+
+
+def _values_message(record: Record, values: list[float]) -> bytes:
+    return record.serialized(np.array(values, float))
+
+
+def hostile_messages() -> Iterator[tuple[str, bytes]]:
+    """Two sims, two sessions each, re-sends, and on the way every kind of bad message."""
+    run = SyntheticRun("gridworld", steps=1200, seed=3, namespaces=("/sim0", "/sim1"),
+                       sessions=2, resend_every=7)
+    other_layout = Record([Field("header", 3, ifc.CMD_HEADER), Field("action", 2, ("a", "b"))])
+    wrong_shape = Record([Field("header", 5, ifc.OBS_HEADER), Field("state", 3),
+                          Field("reward", 2), Field("mask.x", 3), Field("mask.y", 3)])
+    for k, (topic, data) in enumerate(run_messages(run)):
+        if k == 5:  # before any valid observation: garbage, then a message of another shape
+            yield "/sim0/observation", b"\x00\x01\x00\x00garbage"
+            yield "/sim0/observation", _values_message(wrong_shape, [0.0] * 5 + [1.0] * 10)
+        yield topic, data
+        kind = topic.rpartition("/")[2]
+        if k % 97 == 50 and kind == ifc.OBSERVATION:  # the same layout, bad values
+            values = np.frombuffer(data[-17 * 8:], float).copy()
+            bad = values.copy()
+            bad[(k // 97) % 4 + 5] = np.nan  # a state or reward is not finite
+            yield topic, data[:-17 * 8] + bad.tobytes()
+            bad = values.copy()
+            bad[-3:] = 0.0  # no legal index for a sub-action
+            yield topic, data[:-17 * 8] + bad.tobytes()
+            yield topic, _values_message(wrong_shape, [1.0] * 15)  # another shape
+        if k % 89 == 40 and kind == ifc.COMMAND:
+            values = np.frombuffer(data[-5 * 8:], float).copy()
+            bad = values.copy()
+            bad[3] = 7.0  # an index out of range
+            yield topic, data[:-5 * 8] + bad.tobytes()
+            bad = values.copy()
+            bad[2] = 0.5  # not an integer step
+            yield topic, data[:-5 * 8] + bad.tobytes()
+            yield topic, _values_message(other_layout, list(values))  # other sub-action names
+            yield topic, b"\x00\x01\x00\x00\xff\xff"  # not CDR at all
+        if k == 300:
+            yield "/sim1/sim_info", serialize_message(ifc.String(data="{not json"))
+
+
+def test_the_chunk_reader_yields_mcaps_order(tmp_path):
+    """Overlapping chunks, equal log times, a topic filter and a start time: the order and
+    content of mcap's SeekingReader."""
+    rng = random.Random(1)
+    path = tmp_path / "jitter.mcap"
+    writer = RecordingWriter(path, chunk_size=1024)
+    channels = [writer.add_topic(f"/t{k}", "std_msgs/msg/String") for k in range(3)]
+    for i in range(3000):
+        writer.write(channels[rng.randrange(3)], 10**9 + rng.randrange(2000) * 1000,
+                     bytes([i % 256]) * rng.randrange(1, 60))
+    writer.close()
+    recording = open_recording(path)
+    assert recording.chunk_count > 20
+    for topics, start in ((None, None), (["/t1"], None), (["/t0", "/t2"], 10**9 + 10**6)):
+        with open(path, "rb") as f:
+            expected = [(c.topic, m.log_time, m.data) for _, c, m in SeekingReader(
+                f, validate_crcs=True).iter_messages(topics=topics, starting_at=start)]
+        got = [(m.topic, m.log_time, m.data) for m in recording.messages(topics, start)]
+        assert got == expected and len(got) > 500
+
+
+def test_streaming_transitions_equal_the_reference_on_a_clean_log(tmp_path):
+    path = tmp_path / "clean.mcap"
+    write_messages(path, run_messages(SyntheticRun("pst", steps=1500, seed=1)))
+    logged, _ = assert_same_transitions([path])
+    assert len(logged) > 1400 and logged.counts["rejected"] == 0
+
+
+def test_streaming_transitions_equal_the_reference_on_a_hostile_split_log(tmp_path):
+    """Re-sends, two sims, restarted sessions, garbage of every kind, and the log split in
+    two parts (as a respawned recorder leaves it): same rows, counts and rejection kinds."""
+    messages = list(hostile_messages())
+    parts = [tmp_path / "run.mcap", tmp_path / "run_1.mcap"]
+    write_messages(parts[0], messages[:len(messages) // 2])
+    write_messages(parts[1], messages[len(messages) // 2:])
+    logged, expected = assert_same_transitions(parts)
+    assert set(expected["rejections"]) >= {"cdr", "layout", "non-finite", "value", "index"}
+    assert logged.streams == ["/sim0", "/sim1"] and logged.counts["rejected"] > 100
+    # the folder of the parts is the same recording
+    folder = read_transitions(open_recording(tmp_path))
+    assert np.array_equal(folder.states, logged.states) and folder.counts == logged.counts
+
+
+@pytest.mark.parametrize("algo", ["lspi", "lstdq", "gtd"])
+def test_models_are_those_of_fitting_the_reference_transitions(tmp_path, algo):
+    """learn-offline's model equals, array for array, fitting the reference's transitions in
+    one batch (gtd fitted 100 transitions at a time, over 2 epochs)."""
+    path = tmp_path / "run.mcap"
+    write_messages(path, run_messages(SyntheticRun("gridworld", steps=600, seed=5,
+                                                   resend_every=11)))
+    model, _, _ = learn_offline(path, algo, "mar", tmp_path / "model.npz", epochs=2,
+                                fit_chunk=100)
+    ref = reference_transitions([path])
+    cfg = resolve_config("gridworld", algo)
+    cfg["domain_params"] = dict(ref["info"]["params"])
+    agent = build_agent(cfg, "mar", 0, make_env(cfg))
+    keep, next_actions = np.ones(len(ref["states"]), bool), None
+    if algo == "gtd":
+        keep = ref["terminals"] | (ref["next_actions"][:, 0] >= 0)
+        next_actions = np.where(ref["terminals"][:, None], ref["actions"],
+                                ref["next_actions"])[keep]
+    batch = agent.transitions(ref["states"][keep], ref["actions"][keep], ref["rewards"][keep],
+                              ref["next_states"][keep], ref["terminals"][keep],
+                              ref["next_masks"][keep], next_actions)
+    if algo == "gtd":
+        agent.learner.fit(batch, epochs=2)
+    else:
+        agent.fit(batch)
+    agent.total_steps = int(keep.sum())
+    expected = agent.state_dict()
+    with np.load(model, allow_pickle=False) as data:
+        got = {k: data[k] for k in data.files if k != "offline_meta"}
+    assert set(got) == set(expected)
+    for key, value in expected.items():
+        assert np.array_equal(got[key], value), key
+
+
+def test_learn_offline_takes_the_parts_or_their_folder_and_shows_progress(tmp_path):
+    messages = list(run_messages(SyntheticRun("gridworld", steps=600, seed=2)))
+    folder = tmp_path / "split"
+    folder.mkdir()
+    write_messages(folder / "run.mcap", messages[:500])
+    write_messages(folder / "run_1.mcap", messages[500:])
+    cli = [sys.executable, "-m", "marl_ros.cli", "learn-offline"]
+    parts, whole = run_all([
+        [*cli, str(folder / "run.mcap"), str(folder / "run_1.mcap"), "--out",
+         str(tmp_path / "a.npz")],
+        [*cli, str(folder), "--out", str(tmp_path / "b.npz"), "--quiet"]], env=dict(os.environ))
+    assert parts.returncode == 0 and whole.returncode == 0, parts.stderr + whole.stderr
+    assert "reading" in parts.stderr and "reading" not in whole.stderr  # the progress bar
+    with np.load(tmp_path / "a.npz") as a, np.load(tmp_path / "b.npz") as b:
+        assert np.array_equal(a["learner_theta"], b["learner_theta"])
