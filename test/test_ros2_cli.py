@@ -22,7 +22,9 @@ from marl_ros.sims import DOMAINS
 EXECUTABLES = ("gridworld_sim", "pst_sim", "helicopter_sim", "learner", "recorder", "replay",
                "marl-ros")
 SPIN = ("--no-daemon", "--spin-time", "2")  # discovery per call: no daemon left behind
-ONCE = ("--once", "--timeout", "15")  # one message, or give up (and ask again)
+# one message, or give up (and ask again); a slow echo may also report lost messages
+# (README), which would come before the message
+ONCE = ("--once", "--timeout", "15", "--no-lost-messages")
 
 
 def test_interface_show_and_pkg_see_the_venv_and_the_install(ros2):
@@ -87,7 +89,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         ["param", "describe", *SPIN, "/cli_pst/pst_sim", "n_uavs"],
         ["param", "get", *SPIN, "/learner", "alpha"],
         ["topic", "echo", *ONCE, "--full-length", *SPIN, "/cli_grid/sim_info"],
-        ["topic", "echo", *ONCE, "--no-lost-messages", *SPIN, "/cli_heli/observation"],
+        ["topic", "echo", *ONCE, *SPIN, "/cli_heli/observation"],
         ["topic", "info", "-v", *SPIN, "/cli_heli/command"],
         ["topic", "echo", *ONCE, *SPIN, "/omega_abs_sum"])
     assert _param_value(noise.stdout) == "0.25"
