@@ -15,11 +15,13 @@ from marl_ros.sims import make_domain
 
 @pytest.fixture(scope="module")
 def trim() -> lqr.Trim:
+    """The hover trim, found once for the module."""
     return lqr.find_trim()
 
 
 @pytest.fixture(scope="module")
 def model(trim) -> tuple[np.ndarray, np.ndarray]:
+    """The linear model (A, B) at the trim."""
     return lqr.linearize(trim)
 
 
