@@ -75,7 +75,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
             "-p", "sims:=['/cli_heli']", name="learner"),
     }
     # the rate of the realtime pst sim, measured while the rest is checked
-    hz = ros2.start("topic", "hz", "/cli_pst/observation", "--window", "20", name="hz")
+    hz = ros2.start("topic", "hz", "/cli_pst/observation", "--window", "40", name="hz")
     # meanwhile: argument mistakes through `ros2 run` (one line from the node, exit 2)
     typo = ros2.run("run", "marl_ros", "gridworld_sim", "--ros-args", "-p", "noise=0.2")
     assert "gridworld_sim: error: cannot parse the parameter override rule '-p noise=0.2'" in \
@@ -116,9 +116,10 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
     assert _echoed(omega_sum.stdout)["data"] >= 1.0 - 1e-9  # sum|Omega| starts at 1 (I/N)
 
     log = ros2.wait_log(hz, "average rate", 30, count=3)
-    rates = [float(r) for r in re.findall(r"average rate: ([0-9.]+)", log)]
-    assert abs(rates[-1] - 40.0) <= 10.0, log  # the pst sim's rate_hz from the params file
-    assert "window: 20" in log
+    rates = sorted(float(r) for r in re.findall(r"average rate: ([0-9.]+)", log))
+    # the pst sim's rate_hz from the params file (the median: a loaded machine delays ticks)
+    assert abs(rates[len(rates) // 2] - 40.0) <= 10.0, log
+    assert "window: 40" in log
     codes = ros2.interrupt(hz, *started.values())
     for (name, proc), code in zip(started.items(), codes[1:], strict=True):
         assert code == 0, ros2.log(proc)
