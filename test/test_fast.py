@@ -14,6 +14,10 @@ from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
 from marl_ros.experiments.runs import run_seed
 
+# The first test of a session may compile the kernels (an empty numba cache, e.g. a fresh
+# clone: one to two minutes on an idle 2-core machine, more under load); later ones load them.
+pytestmark = pytest.mark.timeout(1200)
+
 # short runs that still end episodes (crashes, goals, caps), evaluate several times and, for
 # mar, refresh Omega every step
 RUNS = {
@@ -24,9 +28,9 @@ RUNS = {
 EVAL_CAP = 150
 
 
-def config(domain: str, **hyper: object) -> dict:
-    """A gtd run of `domain` with short evaluations and the given hyper-parameters."""
-    cfg = resolve_config(domain, "gtd", None, hyper, RUNS[domain])
+def config(domain: str, algo: str = "gtd", **hyper: object) -> dict:
+    """A TD run of `domain` with short evaluations and the given hyper-parameters."""
+    cfg = resolve_config(domain, algo, None, hyper, RUNS[domain])
     cfg["eval_max_steps"] = EVAL_CAP
     return cfg
 
@@ -89,6 +93,15 @@ def test_fast_run_equals_python(domain: str, method: str, target: str, step: str
     assert ref.stats["train_episodes"] >= 1  # episodes ended: resets were exercised
     if method == "mar":
         assert ref.stats["omega_updates"] == cfg["steps"] - ref.stats["rejected_updates"]
+
+
+@pytest.mark.parametrize(("domain", "method", "step"), list(itertools.product(
+    ("gridworld", "pst", "helicopter"), ("mar", "independent", "plain"),
+    ("explicit", "implicit"))))
+def test_fast_greedy_gq_run_equals_python(domain: str, method: str, step: str) -> None:
+    """Greedy-GQ: the secondary weights and the gradient correction too."""
+    fast, ref = compare(config(domain, "gq", regularizer_step=step), method)
+    assert_same_run(fast, ref)
 
 
 @pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])

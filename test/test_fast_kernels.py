@@ -19,6 +19,10 @@ from marl_ros.experiments.fast_runs import pack_domain
 from marl_ros.experiments.runs import build_agent
 from marl_ros.sims import make_domain
 
+# The first test of a session may compile the kernels (an empty numba cache, e.g. a fresh
+# clone: one to two minutes on an idle 2-core machine, more under load); later ones load them.
+pytestmark = pytest.mark.timeout(1200)
+
 DOMAINS = {"gridworld": {"noise": 0.4}, "pst": {"n_uavs": 4, "p_actuator_fail": 0.2},
            "helicopter": {"noise_level": 2.0}, "helicopter_heading": {"heading": True}}
 
@@ -134,8 +138,10 @@ def test_omega_step_equals_python(scale: float) -> None:
 
 
 def test_nothing_imports_numba_before_a_fast_run() -> None:
+    """`marl-ros --help` (every command's parser) and the runners' imports load no numba."""
     code = ("import sys, marl_ros.cli, marl_ros.experiments.fast_runs, "
-            "marl_ros.experiments.groups; print('numba' in sys.modules)")
+            "marl_ros.experiments.groups; marl_ros.cli.build_parser(); "
+            "print('numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"

@@ -1,7 +1,7 @@
 """`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
-several tens of times faster. `fast_path_problem(cfg, ...)` says whether a run qualifies (the
-`gtd` learner on GridWorld, PST or the helicopter, at least 2 sub-actions, numba importable and
-its bindings equal to numpy's) and `run_seed_fast` runs it.
+several times to tens of times faster. `fast_path_problem(cfg, ...)` says whether a run
+qualifies (the `gtd` or `gq` learner on GridWorld, PST or the helicopter, at least 2
+sub-actions, numba importable and its bindings equal to numpy's) and `run_seed_fast` runs it.
 
 The runner builds the same objects as `run_seed` (domains, agent: every parameter is validated
 there), packs them into the compiled tuples, and runs the compiled loop between the evaluation
@@ -27,13 +27,14 @@ from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, m
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
+
 def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0
                       ) -> str | None:
     """None when `run_seed_fast(cfg, ...)` can run this configuration, else why not."""
     if os.environ.get("MARL_ROS_FAST", "1") == "0":
         return "MARL_ROS_FAST=0"
-    if cfg.get("algo") != "gtd":
-        return f"the fast path runs gtd, not {cfg.get('algo')!r}"
+    if cfg.get("algo") not in ("gtd", "gq"):
+        return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
     if on_step is not None and record_every < 1:
         return "on_step for every step needs the Python path"
     env = make_env(cfg)

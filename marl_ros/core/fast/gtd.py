@@ -1,6 +1,7 @@
-"""The GTD learner, compiled: epsilon-greedy acting with masks (`learners.epsilon_greedy_arrays`,
-the definition its plain-Python twin is tested against), the update of Eq. 10 with the explicit
-or implicit regularizer step and the SARSA or greedy target (`GTD.update`), Eq. 11 with the eps
+"""The TD learners (gtd and Greedy-GQ), compiled: epsilon-greedy acting with masks
+(`acting.epsilon_greedy_arrays`, the definition its plain-Python twin is tested against), the
+update of Eq. 10 with the explicit or implicit regularizer step and the SARSA or greedy target
+(`td.td_update`, with Greedy-GQ's secondary weights and correction), Eq. 11 with the eps
 shift and the eigenvalue floor (`omega.relationship_unchecked`, its scaled fallback and
 `floored_weights`), and the regularizer step's refresh (`GTD._refresh_step`).
 
@@ -64,6 +65,7 @@ class GTDParams(NamedTuple):
     loop_q: int  # > 0: the products as loops with this GEMM_Q (`native.loop_plan`); 0: BLAS
     keep: np.ndarray  # (d, N) 0/1, or (0, 0) when every entry is a parameter
     padding: np.ndarray  # (N, A) bool
+    beta: float  # Greedy-GQ's secondary step size; 0 for gtd
     perturb_at: int  # debug: after this update, scale Theta's largest entry (-1: never)
     perturb_rel: float
 
@@ -79,6 +81,7 @@ class GTDState(NamedTuple):
     explicit: np.ndarray  # bool (1,): the regularizer step in use is explicit
     counters: np.ndarray  # int64 [UPDATES, REJECTED, OMEGA_UPDATES]
     last_td: np.ndarray  # (N,)
+    secondary: np.ndarray  # (d, N): Greedy-GQ's secondary weights w ((0, 0) for gtd)
 
 
 class GTDWork(NamedTuple):
@@ -99,14 +102,16 @@ class GTDWork(NamedTuple):
     root: np.ndarray  # (N,)
     m: np.ndarray  # (N,)
     acc: np.ndarray  # (N * N,)
+    q_w: np.ndarray  # (A * N,): phi @ w (Greedy-GQ)
+    greedy: np.ndarray  # int64 (N,): the greedy next indices (greedy target)
 
 
 def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
          ) -> tuple[GTDParams, GTDState, GTDWork]:
     """The compiled learner equal to a `GTD` learner: its parameters, a copy of its state and
     work arrays. `perturb_*`: a debug hook for the tests (see `_plant`)."""
-    if type(learner) is not ref.GTD:
-        raise TypeError(f"the compiled learner is gtd, not {learner!r}")
+    if type(learner) not in (ref.GTD, ref.GreedyGQ):
+        raise TypeError(f"the compiled learners are gtd and gq, not {learner!r}")
     tp, ts = learner.td_params, learner.td_state
     n, a, f = tp.n_sub_actions, tp.n_indices, tp.n_features
     scalar = tp.step_scalar is not None
@@ -116,19 +121,20 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
         {"auto": AUTO, "explicit": EXPLICIT, "implicit": IMPLICIT}[tp.step_setting],
         ref.AUTO_EXPLICIT_LIMIT, om.SAFE_LOW, om.SAFE_HIGH, om._EPS_CAP, loop_plan(f * a, n),
         np.zeros((0, 0)) if tp.keep is None else tp.keep.copy(), learner.padding_legal.copy(),
-        int(perturb_at), float(perturb_rel))
+        0.0 if tp.beta is None else tp.beta, int(perturb_at), float(perturb_rel))
     state = GTDState(
         ts.theta[0].copy(), ts.vectors_t[0].reshape(-1).copy(), ts.weights[0].copy(),
         ts.step_matrices[0].copy(), np.array([tp.step_scalar if scalar else 1.0]),
         ts.explicit[:1].copy(),
         np.array([ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0]], np.int64),
-        ts.last_td_error[0].copy())
+        ts.last_td_error[0].copy(),
+        np.zeros((0, 0)) if ts.secondary is None else ts.secondary[0].copy())
     k = a * n
     work = GTDWork(np.empty(k), np.empty(k), np.empty(n * (a + 1)), np.empty(n),
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
                    np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
                    np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
-                   np.empty(n), np.empty(n * n))
+                   np.empty(n), np.empty(n * n), np.empty(k), np.zeros(n, np.int64))
     return params, state, work
 
 
@@ -148,6 +154,8 @@ def unpack(state: GTDState, learner: ref.GTD) -> ref.GTD:
     ts.explicit[0] = state.explicit[0]
     ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0] = state.counters
     ts.last_td_error[0] = state.last_td
+    if ts.secondary is not None:
+        ts.secondary[0] = state.secondary
     return learner
 
 
@@ -207,16 +215,16 @@ def legal_indices(p, legal):
 
 @njit(cache=True)
 def greedy_value(q, legal, i, n, a):
-    """`learners.greedy_values` for sub-action i: the masked value np.argmax picks (the first
-    NaN, else the first largest)."""
-    best = q[i] if legal[i, 0] else -np.inf
+    """`acting.greedy_values` for sub-action i: (the index np.argmax picks among the masked
+    values, the first NaN, else the first largest; its value)."""
+    best, index = q[i] if legal[i, 0] else -np.inf, 0
     for j in range(1, a):
         if math.isnan(best):
             break
         value = q[j * n + i] if legal[i, j] else -np.inf
         if math.isnan(value) or value > best:
-            best = value
-    return best
+            best, index = value, j
+    return index, best
 
 
 # ----- the update (Eq. 10) ----------------------------------------------------------------------
@@ -239,9 +247,9 @@ def regularize(p, st, w):
 
 
 @njit(cache=True)
-def update(p, st, w, phi, actions, rewards, next_actions, legal, terminal):
-    """`GTD.update` from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the act in s' just
-    computed it with the same Theta) unless `terminal`."""
+def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal):
+    """`td.td_update` (gtd, Greedy-GQ) from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the
+    act in s' just computed it with the same Theta) unless `terminal`."""
     n = p.n
     vec_mat(phi, st.theta.reshape((p.f, p.a * n)), w.q_sa)
     delta = w.delta
@@ -254,7 +262,7 @@ def update(p, st, w, phi, actions, rewards, next_actions, legal, terminal):
             if p.sarsa:
                 target = w.q[next_actions[i] * n + i]
             else:
-                target = greedy_value(w.q, legal, i, n, p.a)
+                w.greedy[i], target = greedy_value(w.q, legal, i, n, p.a)
             delta[i] = rewards[i] + p.gamma * target - q_sa
         finite = finite and math.isfinite(p.alpha * delta[i])
     if not finite:
@@ -270,6 +278,8 @@ def update(p, st, w, phi, actions, rewards, next_actions, legal, terminal):
         a_i = actions[i]
         for k in range(p.f):
             t3[k, a_i, i] += step * phi[k]
+    if p.beta > 0.0:  # after the TD part: both may touch the same entries
+        _secondary_terms(p, st, w, phi, actions, next_phi, terminal)
     if not explicit:  # proximal step after the TD part
         regularize(p, st, w)
     st.counters[UPDATES] += 1
@@ -278,6 +288,25 @@ def update(p, st, w, phi, actions, rewards, next_actions, legal, terminal):
     if p.learns_omega and st.counters[UPDATES] % p.omega_every == 0:
         update_omega(p, st, w)
         refresh_step(p, st, w)
+
+
+@njit(cache=True)
+def _secondary_terms(p, st, w, phi, actions, next_phi, terminal):
+    """`td._secondary_terms`: w_i += beta (delta_i - w_i . phi_i) phi_i and theta_i -=
+    alpha gamma (w_i . phi_i) phi'_i at the greedy next index (none when terminal)."""
+    n = p.n
+    vec_mat(phi, st.secondary.reshape((p.f, p.a * n)), w.q_w)
+    w3 = st.secondary.reshape((p.f, p.a, n))
+    t3 = st.theta.reshape((p.f, p.a, n))
+    for i in range(n):
+        w_phi = w.q_w[actions[i] * n + i]
+        step = p.beta * (w.delta[i] - w_phi)
+        for k in range(p.f):
+            w3[k, actions[i], i] += step * phi[k]
+        if not terminal:
+            correction = -(p.alpha * p.gamma * w_phi)
+            for k in range(p.f):
+                t3[k, w.greedy[i], i] += correction * next_phi[k]
 
 
 @njit(cache=True)

@@ -89,8 +89,8 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
             _observe(sim_p, sim_s, basis, td_p, lane, lane.next_phi)
             act(td_p, td_s.theta, lane.next_phi, lane.legal, td_p.epsilon, rng, work.q, work.u,
                 lane.next_actions)
-        update(td_p, td_s, work, lane.phi, lane.actions, lane.rewards, lane.next_actions,
-               lane.legal, terminal)
+        update(td_p, td_s, work, lane.phi, lane.actions, lane.rewards, lane.next_phi,
+               lane.next_actions, lane.legal, terminal)
         if terminal or truncated:
             lane.episodes[0] += 1
             begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng)
