@@ -43,11 +43,17 @@ class ParamSpec:
                 return "one of " + ", ".join(repr(c) for c in self.choices)
             return "a string"
         kind = "an integer" if self.kind is int else "a number"
-        low = "-inf" if self.low is None else f"{self.low:g}"
-        high = "inf" if self.high is None else f"{self.high:g}"
+        low = "-inf" if self.low is None else self._bound_text(self.low)
+        high = "inf" if self.high is None else self._bound_text(self.high)
         left = "(" if self.low_open or self.low is None else "["
         right = ")" if self.high is None else "]"
         return f"{kind} in {left}{low}, {high}{right}"
+
+    def _bound_text(self, bound: float) -> str:
+        """A bound as written: an integer's exactly (4294967295, not 4.29497e+09)."""
+        if self.kind is int and float(bound).is_integer():
+            return str(int(bound))
+        return f"{bound:g}"
 
     def validate(self, value: Any) -> Any:
         """`value` converted to `kind`; ValueError naming the parameter and its range if it is
