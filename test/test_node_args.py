@@ -6,6 +6,7 @@ number written as the wrong ROS type is refused showing the user's own value ret
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -58,12 +59,30 @@ def test_help_shows_defaults_as_written_after_p():
                             text=True, timeout=60)
     assert "noise  (double, a number in [0, 1], default 0.1)" in result.stdout
     assert "mode  (string, one of 'lockstep', 'realtime', default lockstep)" in result.stdout
+    assert "seed  (integer, an integer in [0, 4294967295], default 0)" in result.stdout
     assert "usage: gridworld_sim [-h] [--ros-args" in result.stdout
     learner = subprocess.run([str(BIN / "learner"), "-h"], capture_output=True, text=True,
                              timeout=60).stdout
     assert "wait_for_all_sims  (bool, default false)" in learner
     assert "more hyper-parameters with algo:=lspi:" in learner
     assert "batch_size  (integer, an integer in [1, inf), default 1000)" in learner
+
+
+def test_sim_node_module_help_lists_the_domains_and_a_domain_its_parameters(ros_env):
+    module = [sys.executable, "-m", "marl_ros.ros.sim_node"]
+    alone, short, domain, bad = run_all(
+        [[*module, "--help"], [*module, "-h"], [*module, "pst", "--help"], [*module, "maze"]],
+        ros_env)
+    for result in (alone, short):
+        assert result.returncode == 0 and not result.stderr, result.stderr
+        assert result.stdout.startswith("usage: python -m marl_ros.ros.sim_node "
+                                        "{gridworld,pst,helicopter}")
+        for name in DOMAINS:
+            assert re.search(rf"^  {name} +{name}_sim$", result.stdout, re.M), result.stdout
+        assert "`<domain>_sim --help`" in result.stdout
+    assert domain.returncode == 0 and domain.stdout.startswith("usage: pst_sim [-h]")
+    assert " n_uavs  (integer, " in domain.stdout
+    assert bad.returncode == 2 and bad.stderr.startswith("usage: python -m marl_ros.ros.sim_node")
 
 
 # (executable, extra arguments before --ros-args, ROS arguments, what the one line says)

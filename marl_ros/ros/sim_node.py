@@ -429,15 +429,24 @@ def main_helicopter() -> int:
 
 def main_cli() -> int:
     """`python -m marl_ros.ros.sim_node DOMAIN [--ros-args ...]`: the domain from the command
-    line."""
+    line. `DOMAIN --help` lists that sim's parameters as `<domain>_sim --help` does; `--help`
+    without a domain lists the domains (exit 0); anything else prints the usage (exit 2)."""
     from marl_ros.ros.node_common import non_ros_args
 
     rest = non_ros_args()
-    if len(rest) != 1 or rest[0] not in DOMAINS:
-        print(f"usage: python -m marl_ros.ros.sim_node {{{','.join(DOMAINS)}}} [--ros-args ...]",
-              file=sys.stderr)
-        return 2
-    return main(rest[0])
+    named = [arg for arg in rest if arg not in ("-h", "--help")]
+    if len(named) == 1 and named[0] in DOMAINS:
+        return main(named[0])
+    usage = f"usage: python -m marl_ros.ros.sim_node {{{','.join(DOMAINS)}}} [--ros-args ...]"
+    if len(named) < len(rest):  # -h/--help
+        print("\n".join([
+            usage, "", "Runs the sim node of one domain, as its executable does. Domains:",
+            *(f"  {name:<12}{name}_sim" for name in DOMAINS), "",
+            "`<domain>_sim --help` (or `python -m marl_ros.ros.sim_node DOMAIN --help`) lists",
+            "that sim's parameters."]))
+        return 0
+    print(usage, file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":
