@@ -35,6 +35,7 @@ state and action, counters) to one .npz; `Agent.load(path)` continues bit-identi
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -123,7 +124,7 @@ class Agent:
         if self._actions is None:
             raise RuntimeError("Agent.step called outside an episode; call begin_episode first")
         r = np.asarray(rewards, dtype=float)
-        if r.shape != (self.n_sub_actions,) or not np.isfinite(r).all():
+        if r.shape != (self.n_sub_actions,) or not _all_finite(r):
             raise ValueError(
                 f"rewards must be {self.n_sub_actions} finite numbers, got {np.asarray(rewards)!r}"
             )
@@ -155,7 +156,7 @@ class Agent:
 
     def _phi_of(self, state: Any) -> np.ndarray:
         s = np.asarray(state, dtype=float)
-        if s.shape != (self.features.state_dim,) or not np.isfinite(s).all():
+        if s.shape != (self.features.state_dim,) or not _all_finite(s):
             raise ValueError(
                 f"state must be {self.features.state_dim} finite numbers, got {s!r}"
             )
@@ -282,6 +283,11 @@ class Agent:
             return cls.from_state_dict(state)
         except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
             raise ValueError(f"cannot load agent checkpoint {str(path)!r}: {err}") from None
+
+
+def _all_finite(values: np.ndarray) -> bool:
+    """Whether a short 1-D float array is all finite (plain Python: cheaper than numpy here)."""
+    return all(map(math.isfinite, values.tolist()))
 
 
 def make_agent(

@@ -336,10 +336,7 @@ def refresh_omega(params: TDParams, state: TDState, rows: np.ndarray | None) -> 
         state.vectors_t[s] = vectors.T
         state.weights[s] = w
         weights.append(w)
-    if rows is None:
-        state.n_omega_updates += _ONE
-    else:
-        state.n_omega_updates[rows] += 1
+    _count(state.n_omega_updates, rows)
     return weights
 
 
@@ -373,10 +370,7 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
     if params.beta is not None:  # after the TD part: both may touch the same entries
         _secondary_terms(params, state, tr, (chosen, where), delta, greedy, rows, index)
     regularize(params, state, implicit)  # the proximal step after the TD part
-    if rows is None:
-        state.n_updates += _ONE
-    else:
-        state.n_updates[rows] += 1
+    _count(state.n_updates, rows)
     if params.learns_omega:
         due = rows
         if params.omega_every > 1:
@@ -390,9 +384,17 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
 
 
 _NONE = np.zeros(0, np.intp)  # no seeds
-_ONE = np.ones(1, np.int64)  # a counter step (an int64 array adds faster than a Python int)
-for _constant in (_NONE, _ONE):
-    _constant.flags.writeable = False
+_NONE.flags.writeable = False
+
+
+def _count(counters: np.ndarray, rows: np.ndarray | None) -> None:
+    """Add 1 to the counters (S,) of the seeds `rows` (None: all)."""
+    if rows is not None:
+        counters[rows] += 1
+    elif len(counters) == 1:
+        counters[0] += 1  # one element: cheaper than a ufunc call
+    else:
+        counters += 1
 
 
 def _split_by_step(
@@ -533,6 +535,11 @@ class GTD(Learner):
     def _rel(self, rel: om.Relationship) -> None:
         self._state.vectors_t[0] = rel.vectors.T
         self._state.weights[0] = rel.weights
+
+    def q_values(self, phi: np.ndarray) -> np.ndarray:
+        """Q_i(s, a) for every sub-action i and index a, as an (N, A) array."""
+        q = phi @ self._state.blocks("theta", self.n_features)
+        return q.reshape(self.n_indices, self.n_sub_actions).T
 
     @property
     def step_mode(self) -> str:
