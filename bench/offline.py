@@ -30,12 +30,12 @@ def make_log(path: Path, messages: int, seed: int = 0) -> int:
     return write_run(path, SyntheticRun("gridworld", steps=messages // 2, seed=seed))
 
 
-def measure(log: Path, algo: str, out: Path) -> tuple[float, float, int]:
-    """(wall seconds, peak RSS in MiB, exit status) of one learn-offline child (its own
-    ru_maxrss, from wait4)."""
+def measure(log: Path, algo: str, out: Path) -> tuple[float, float, float, int]:
+    """(wall seconds, CPU seconds, peak RSS in MiB, exit status) of one learn-offline child
+    (its own rusage, from wait4: CPU time says more than wall time on a loaded machine)."""
     started = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "marl_ros.cli", "learn-offline", str(log),
-                             "--algo", algo, "--out", str(out)], stdout=subprocess.PIPE,
+                             "--algo", algo, "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     output = proc.stdout.read() if proc.stdout is not None else ""
     _, status, usage = os.wait4(proc.pid, 0)
@@ -43,7 +43,7 @@ def measure(log: Path, algo: str, out: Path) -> tuple[float, float, int]:
     wall = time.perf_counter() - started
     if proc.returncode != 0:
         print(output, file=sys.stderr)
-    return wall, usage.ru_maxrss / 1024, proc.returncode
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, proc.returncode
 
 
 def main() -> int:
@@ -61,9 +61,9 @@ def main() -> int:
             print(f"made {log}: {count} messages, {log.stat().st_size / 2**20:.1f} MiB in "
                   f"{time.perf_counter() - started:.1f} s")
         for algo in args.algo or ["lspi", "gtd"]:
-            wall, peak, status = measure(log, algo, Path(tmp) / f"{algo}.npz")
-            print(f"learn-offline --algo {algo}: {wall:.1f} s, peak RSS {peak:.0f} MiB, "
-                  f"exit {status}")
+            wall, cpu, peak, status = measure(log, algo, Path(tmp) / f"{algo}.npz")
+            print(f"learn-offline --algo {algo}: {wall:.1f} s wall, {cpu:.1f} s CPU, peak RSS "
+                  f"{peak:.0f} MiB, exit {status}")
         if args.keep and args.log is None:
             kept = Path(log.name)
             log.replace(kept)

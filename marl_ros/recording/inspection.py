@@ -3,7 +3,10 @@ reading every chunk (CRC-checked) so that a damaged file is reported, not summar
 
 `marl-ros inspect --repair FILE` rewrites an interrupted recording (a recorder killed, a disk
 that filled up) into a complete file: every message of every complete chunk is kept, the summary,
-indexes and rosbag2 metadata are rebuilt (and a bag folder's metadata.yaml).
+indexes and rosbag2 metadata are rebuilt (and a bag folder's metadata.yaml). It writes to a
+temporary file beside the target and renames it over the target (`-o PATH`: a new file PATH,
+the original left alone), so a full disk, a file-size limit or a refused permission leaves
+nothing behind and is one line, exit status 2.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import argparse
 import time
 from typing import Any
 
+from marl_ros.errors import UserError
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, open_recording, repair
 
@@ -74,10 +78,13 @@ def describe(recording: Recording, bounds: dict[str, tuple[int, int]] | None = N
 
 def run(args: argparse.Namespace) -> int:
     """`marl-ros inspect`: print the summary of a recording, or repair it."""
+    if args.output and not args.repair:
+        raise UserError("-o/--output goes with --repair (where the repaired copy is written)")
     if args.repair:
-        for report in repair(args.file):
+        for report in repair(args.file, args.output):
             if report.already_complete:
-                print(f"{report.path} is complete: nothing to repair")
+                print(f"{report.path} is complete: nothing to repair"
+                      f"{'; nothing written' if args.output else ''}")
                 continue
             note = f" ({report.stopped_because})" if report.stopped_because else ""
             print(f"repaired {report.path}: kept {report.messages} messages on {report.topics} "
@@ -97,6 +104,10 @@ def add_parser(subparsers: Any) -> None:
         "each topic's frequency; --repair rewrites an interrupted recording into a complete "
         "one.", run)
     parser.add_argument("--repair", action="store_true",
-                        help="rewrite a truncated or damaged file into a complete one (in place)")
+                        help="rewrite a truncated or damaged file into a complete one (in place, "
+                        "through a temporary file beside it; nothing is left behind on failure)")
+    parser.add_argument("-o", "--output", metavar="PATH",
+                        help="with --repair: write the repaired copy to PATH (a new file) and "
+                        "leave the original as it is")
     parser.add_argument("--quick", action="store_true",
                         help="summary only: do not read and check every chunk")

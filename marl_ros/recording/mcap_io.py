@@ -27,7 +27,9 @@ import errno
 import io
 import os
 import re
+import stat
 import struct
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -141,8 +143,12 @@ def write_metadata_yaml(bag_dir: Path, metadata: dict[str, Any]) -> None:
     """Write `bag_dir/metadata.yaml` atomically (a crash never leaves half a file)."""
     target = bag_dir / METADATA_FILE
     tmp = target.with_name(METADATA_FILE + ".tmp")
-    tmp.write_text(emit({"rosbag2_bagfile_information": metadata}), encoding="utf-8")
-    os.replace(tmp, target)
+    try:
+        tmp.write_text(emit({"rosbag2_bagfile_information": metadata}), encoding="utf-8")
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 # --------------------------------------------------------------------------------------------
@@ -615,6 +621,14 @@ def _scan(file: Path) -> Iterator[tuple[str, Any]]:
     stopped or what it skipped ("" when the data section was whole), and where the kept data
     ends (the file size when a cut-off tail is dropped).
     """
+    try:
+        yield from _scan_records(file)
+    except OSError as err:  # the original cannot be read (writing errors are the caller's)
+        raise _unreadable(err, file) from None
+
+
+def _scan_records(file: Path) -> Iterator[tuple[str, Any]]:
+    """`_scan` without the translation of read errors."""
     from mcap.data_stream import ReadDataStream
     from mcap.opcode import Opcode
     from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
@@ -669,63 +683,106 @@ def _scan(file: Path) -> Iterator[tuple[str, Any]]:
     yield "end", (good, "; ".join(filter(None, [reason, *skipped])), size if reason else good)
 
 
-def repair(path: str | os.PathLike[str]) -> list[RepairReport]:
-    """Rewrite each interrupted .mcap of a recording into a complete file (in place, atomically)
-    keeping every message of every complete record; rewrite a bag folder's metadata.yaml.
+def repair(path: RecordingPath, output: str | os.PathLike[str] | None = None
+           ) -> list[RepairReport]:
+    """Rewrite each interrupted .mcap of a recording into a complete file keeping every message
+    of every complete record, and rewrite a bag folder's metadata.yaml; with `output`, write the
+    repaired copy of a one-file recording there instead (the original is left as it is).
 
-    A file that is already complete is left untouched.
+    The repaired file is written to a temporary file beside its target, then renamed over it:
+    whatever goes wrong (a full disk, a file-size limit, no permission), nothing is left
+    behind, the original is unchanged, and the RecordingError says what happened in one line.
+    A file that is already complete is left untouched (and nothing is written to `output`).
     """
-    files, bag_dir = resolve_files(path)
-    reports = []
-    for file in files:
-        problem = _file_problem(file)
-        if problem is None:
-            try:
-                Recording(file).verify()
-                reports.append(RepairReport(file, already_complete=True))
-                continue
-            except RecordingError:
-                pass  # complete in shape but damaged inside: rebuild what is good
-        elif not file.exists() or file.stat().st_size == 0:
-            raise RecordingError(f"{problem}; nothing to repair")
-        reports.append(_repair_file(file))
-    if bag_dir is not None:
-        recording = Recording(bag_dir if (bag_dir / METADATA_FILE).exists() else files[0])
-        write_metadata_yaml(bag_dir, bag_metadata(recording.topics.values(),
-                                                  recording.file_stats,
-                                                  recording.distro or ros_distro()))
+    try:
+        files, bag_dir = resolve_files(path)
+        target = None if output is None else Path(output)
+        if target is not None:
+            if len(files) != 1:
+                raise RecordingError(f"-o needs a recording of one file; {len(files)} given")
+            if target.exists():
+                raise RecordingError(f"-o {target} exists; choose a new file")
+        reports = []
+        for file in files:
+            problem = _file_problem(file)
+            if problem is None:
+                try:
+                    Recording(file).verify()
+                    reports.append(RepairReport(file, already_complete=True))
+                    continue
+                except RecordingError:
+                    pass  # complete in shape but damaged inside: rebuild what is good
+            elif not file.exists() or file.stat().st_size == 0:
+                raise RecordingError(f"{problem}; nothing to repair")
+            reports.append(_repair_file(file, target or file))
+        if bag_dir is not None and target is None and _is_bag(bag_dir, files):
+            recording = Recording(bag_dir)
+            write_metadata_yaml(bag_dir, bag_metadata(recording.topics.values(),
+                                                      recording.file_stats,
+                                                      recording.distro or ros_distro()))
+    except OSError as err:  # reading the original (writing is _repair_file's)
+        raise _unreadable(err, path) from None
     return reports
 
 
-def _repair_file(file: Path) -> RepairReport:
-    tmp = file.with_name(file.name + ".repair.tmp")
-    writer = RecordingWriter(tmp, overwrite=True)
+def _is_bag(folder: Path, files: list[Path]) -> bool:
+    """A rosbag2 bag folder: it has a metadata.yaml, or (its recorder was killed before
+    writing one) every file is named FOLDER_<k>.mcap."""
+    return (folder / METADATA_FILE).exists() or all(
+        re.fullmatch(re.escape(folder.name) + r"_\d+\.mcap", f.name) for f in files)
+
+
+def _repair_file(file: Path, target: Path) -> RepairReport:
+    """Rebuild `file` into `target` through a temporary file beside `target`."""
+    try:
+        handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".repair.tmp",
+                                        dir=target.parent)
+        os.close(handle)
+    except OSError as err:
+        raise RecordingError(f"cannot write the repaired copy of {file} in {target.parent}: "
+                             f"{err.strerror or err}; nothing written") from None
+    tmp = Path(name)
+    writer = None
+    try:
+        writer = RecordingWriter(tmp, overwrite=True)
+        report = _rewrite(file, writer)
+        writer.close()
+        os.chmod(tmp, stat.S_IMODE(file.stat().st_mode))  # the original's permissions
+        os.replace(tmp, target)
+        report.path = target
+        return report
+    except BaseException as err:
+        if writer is not None:
+            writer.abandon()
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            unchanged = f"; {file} is unchanged" if target == file else ""
+            raise RecordingError(f"cannot write the repaired copy of {file} ({target}): "
+                                 f"{err.strerror or err}; nothing written{unchanged}") from None
+        raise
+
+
+def _rewrite(file: Path, writer: RecordingWriter) -> RepairReport:
+    """Every message of every complete record of `file`, written to `writer`."""
     schemas: dict[int, Any] = {}
     channels: dict[int, int] = {}
     report = RepairReport(file, already_complete=False)
-    try:
-        # A file whose end is whole repeats every schema and channel in its summary: use them,
-        # so that messages after a damaged chunk (which may have held the channels) are kept.
-        for record in _summary_records(file):
+    # A file whose end is whole repeats every schema and channel in its summary: use them,
+    # so that messages after a damaged chunk (which may have held the channels) are kept.
+    for record in _summary_records(file):
+        _repair_record(record, schemas, channels, writer)
+    for kind, record in _scan(file):
+        if kind in ("schema", "channel"):
             _repair_record(record, schemas, channels, writer)
-        for kind, record in _scan(file):
-            if kind in ("schema", "channel"):
-                _repair_record(record, schemas, channels, writer)
-            elif kind == "message" and record.channel_id in channels:
-                writer.write(channels[record.channel_id], record.log_time, record.data,
-                             record.publish_time, record.sequence)
-                report.messages += 1
-            elif kind == "end":
-                good, reason, size = record
-                report.bytes_dropped = size - good
-                report.stopped_because = reason
-        report.topics = len(channels)
-        writer.close()
-    except BaseException:
-        writer.abandon()
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, file)
+        elif kind == "message" and record.channel_id in channels:
+            writer.write(channels[record.channel_id], record.log_time, record.data,
+                         record.publish_time, record.sequence)
+            report.messages += 1
+        elif kind == "end":
+            good, reason, size = record
+            report.bytes_dropped = size - good
+            report.stopped_because = reason
+    report.topics = len(channels)
     return report
 
 

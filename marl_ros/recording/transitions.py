@@ -236,23 +236,29 @@ class _ObservationRows:
     """Valid observations gathered from layout buffers and single decodes, then as arrays."""
 
     def __init__(self) -> None:
-        self.parts: list[tuple[np.ndarray, np.ndarray, Any]] = []  # (seq, values, layout)
+        # (seq, values of every message of a layout, the rows that are valid, the layout)
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, Any]] = []
         self.singles: list[tuple[int, Any]] = []  # (seq, Observation)
 
     def arrays(self, sizes: tuple[int, ...]) -> _Observations:
         """Everything gathered, in one set of arrays."""
         width, n = max(sizes), len(sizes)
         seq, keys, terminal, truncated, state, rewards, masks = [], [], [], [], [], [], []
-        for rows_seq, values, layout in self.parts:
-            seq.append(rows_seq)
-            keys.append(values[:, 0:3])
-            terminal.append(values[:, 3] == 1.0)
-            truncated.append(values[:, 4] == 1.0)
-            state.append(values[:, layout.state])
-            rewards.append(values[:, layout.reward])
-            padded = np.zeros((len(values), n, width), bool)
+        for rows_seq, values, ok, layout in self.parts:
+            rows = slice(None) if ok.all() else ok  # the usual case: no copy of the buffer
+
+            def column(at: int | slice, rows: Any = rows, values: np.ndarray = values) -> Any:
+                return values[rows, at]
+
+            seq.append(rows_seq[rows])
+            keys.append(column(slice(0, 3)))
+            terminal.append(column(3) == 1.0)
+            truncated.append(column(4) == 1.0)
+            state.append(column(layout.state))
+            rewards.append(column(layout.reward))
+            padded = np.zeros((len(seq[-1]), n, width), bool)
             for i, mask in enumerate(layout.masks):
-                padded[:, i, :mask.stop - mask.start] = values[:, mask] == 1.0
+                padded[:, i, :mask.stop - mask.start] = column(mask) == 1.0
             masks.append(padded)
         for s, obs in self.singles:
             seq.append(np.array([s]))
@@ -274,7 +280,12 @@ class _ObservationRows:
 
 
 def _cat(parts: list[np.ndarray], empty: tuple[int, ...], dtype: Any) -> np.ndarray:
-    return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(empty, dtype)
+    """The parts end to end (one part: itself, as `dtype`)."""
+    if not parts:
+        return np.zeros(empty, dtype)
+    if len(parts) == 1:  # a copy: the part may be a view of a buffer that is to go
+        return np.array(parts[0], dtype)
+    return np.concatenate(parts).astype(dtype, copy=False)
 
 
 def _as_keys(values: np.ndarray) -> np.ndarray:
@@ -342,7 +353,7 @@ def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
             if obs_layout is None:
                 continue  # every message of it is in `slow`
             if obs_layout.spec is spec or spec.same_shape(obs_layout.spec):
-                verdicts.rows.parts.append((seq[ok], layout.matrix()[ok], obs_layout))
+                verdicts.rows.parts.append((seq, layout.matrix(), ok, obs_layout))
             else:  # a different shape: refused as the decoder refuses it
                 verdicts.slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(ok)]
         for s, raw in verdicts.slow[decided:]:
@@ -384,17 +395,18 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
     def decode(message: Any) -> Any:
         return ifc.decode_command(message, names, sizes)
 
-    seqs, values, slow = [], [], list(messages.others)
+    seqs, keys, actions, slow = [], [], [], list(messages.others)
     for layout in messages.layout_groups():
         seq = np.frombuffer(layout.seq, np.int64)
         matrix = layout.matrix()
         good = spec is not None and not isinstance(
             _decode_one(layout.prefix + bytes(8 * layout.total), decode), str)
         ok = _commands_ok(matrix, sizes) if good else np.zeros(len(seq), bool)
-        seqs.append(seq[ok])
-        values.append(matrix[ok])
+        rows = slice(None) if ok.all() else ok  # the usual case: no copy of the buffer
+        seqs.append(seq[rows])
+        keys.append(_as_keys(matrix[rows, 0:3]))
+        actions.append(matrix[rows, 3:].astype(np.intp))
         slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~ok)]
-    n = len(sizes)
     for s, raw in slow:
         verdict = _decode_one(raw, decode) if spec is not None else (
             "cdr" if _decode_one(raw, lambda m: m) == "cdr" else None)
@@ -402,14 +414,13 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
             rejections.add(verdict)
         elif verdict is not None:
             seqs.append(np.array([s], np.int64))
-            values.append(np.array([[verdict.session, verdict.episode, verdict.step,
-                                     *verdict.actions]], float))
+            keys.append(_as_keys(np.array([verdict.key])))
+            actions.append(np.array([verdict.actions], np.intp))
     if spec is None:
         return np.zeros(0, np.int64), _as_keys(np.zeros((0, 3))), np.zeros((0, 0), np.intp)
-    matrix = np.concatenate(values) if values else np.zeros((0, 3 + n))
-    counts["commands"] += len(matrix)
-    return (np.concatenate(seqs) if seqs else np.zeros(0, np.int64),
-            _as_keys(matrix[:, 0:3].astype(np.int64)), matrix[:, 3:].astype(np.intp))
+    found = _cat(keys, (0,), _KEY)
+    counts["commands"] += len(found)
+    return _cat(seqs, (0,), np.int64), found, _cat(actions, (0, len(sizes)), np.intp)
 
 
 # ----- pairing ---------------------------------------------------------------------------------
@@ -535,10 +546,13 @@ def read_transitions(recording: Recording,
     rejections = ifc.Rejections()
     counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
     decoded, parts, used = _Decoded(), [], []
-    for namespace, stream in sorted(collected.items()):
+    for namespace in sorted(collected):
+        stream = collected.pop(namespace)  # its buffers go once its rows are made
         _resolve_infos(stream.infos, decoded, rejections)
         obs = _resolve_observations(stream.observations, decoded, rejections, counts)
+        del stream.observations  # the values buffers, now in `obs`
         commands = _resolve_commands(stream.commands, decoded.spec, rejections, counts)
+        del stream.commands
         if decoded.spec is None:
             continue
         used.append(namespace or "/")
@@ -557,7 +571,8 @@ def read_transitions(recording: Recording,
     parts = [p for p in parts if len(p.states)]
 
     def joined(name: str) -> np.ndarray:
-        return np.concatenate([getattr(p, name) for p in parts])
+        arrays = [getattr(p, name) for p in parts]
+        return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
     return LoggedTransitions(
         joined("states"), joined("actions"), joined("rewards"), joined("next_states"),
