@@ -193,7 +193,9 @@ class Ros2:
 
 def _answer(result: subprocess.CompletedProcess[str]) -> bool:
     """Whether a `ros2` query answered (not: node or topic not discovered yet; the topics
-    the tests ask about all have a publisher and a subscriber)."""
-    return result.returncode == 0 and bool(result.stdout.strip()) and not any(
+    the tests ask about all have a publisher and a subscriber; `ros2 param set` says a
+    refusal on stderr)."""
+    refused = result.stderr.startswith("Setting parameter failed: ")
+    return result.returncode == 0 and bool(result.stdout.strip() or refused) and not any(
         sign in result.stdout for sign in ("does not appear to be published yet",
                                            "Publisher count: 0", "Subscription count: 0"))

@@ -16,6 +16,7 @@ import yaml
 from mcap.reader import make_reader
 from ros2_cli_helpers import readme_params_file
 
+from marl_ros.core.agent import Agent
 from marl_ros.experiments.config import default_config
 from marl_ros.sims import DOMAINS
 
@@ -60,6 +61,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         "/**/helicopter_sim:\n  ros__parameters:\n    noise_level: 0.5\n")
     learner_file = tmp_path / "helicopter.params.yaml"
     learner_file.write_text(readme_params_file())
+    checkpoint = tmp_path / "heli.npz"  # checkpoint_every 0: written on ~/save_checkpoint
     started = {
         "/cli_grid/gridworld_sim": ros2.start(
             "run", "marl_ros", "gridworld_sim", "--ros-args", "--params-file", str(sims_file),
@@ -72,7 +74,8 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
             "--params-file", str(sims_file), name="helicopter"),
         "/learner": ros2.start(
             "run", "marl_ros", "learner", "--ros-args", "--params-file", str(learner_file),
-            "-p", "sims:=['/cli_heli']", name="learner"),
+            "-p", "sims:=['/cli_heli']", "-p", f"checkpoint:={checkpoint}", "-p",
+            "checkpoint_every:=0", name="learner"),
     }
     # the rate of the realtime pst sim, measured while the rest is checked
     hz = ros2.start("topic", "hz", "/cli_pst/observation", "--window", "40", name="hz")
@@ -114,6 +117,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
                      r"/cli_heli\n", command.stdout), command.stdout
     assert command.stdout.count("Reliability: RELIABLE") == 2
     assert _echoed(omega_sum.stdout)["data"] >= 1.0 - 1e-9  # sum|Omega| starts at 1 (I/N)
+    control_log_lines = _learner_control(ros2, checkpoint)
 
     log = ros2.wait_log(hz, "average rate", 30, count=3)
     rates = sorted(float(r) for r in re.findall(r"average rate: ([0-9.]+)", log))
@@ -125,6 +129,75 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         assert code == 0, ros2.log(proc)
         assert re.search(r"stopped .*after \d+ steps", ros2.log(proc)), (name, ros2.log(proc))
     assert "[WARN]" not in "".join(ros2.log(p) for p in started.values())
+    for line in control_log_lines:  # each change logged with its step
+        assert line in ros2.log(started["/learner"]), (line, ros2.log(started["/learner"]))
+
+
+def _response(out: str, kind: str) -> tuple[bool, str]:
+    """success and message of a `ros2 service call` of a std_srvs service `kind`."""
+    found = re.search(rf"response:\nstd_srvs\.srv\.{kind}_Response\(success=(True|False), "
+                      r"message='(.*)'\)\n", out)
+    assert found, out
+    return found.group(1) == "True", found.group(2)
+
+
+def _described(out: str) -> dict[str, str]:
+    """`ros2 param describe` of several parameters, by parameter name."""
+    parts = out.split("Parameter name: ")[1:]
+    return {part.split("\n")[0]: part for part in parts}
+
+
+def _learner_control(ros2, checkpoint: Path) -> list[str]:
+    """ros2 param set/get/describe, ros2 service call of the three services and the learner's
+    status on /diagnostics, against the running helicopter learner /learner; the log lines
+    the learner must have written."""
+    assert not checkpoint.exists()
+    wait = ("--timeout", "20")  # param set: wait for the node
+    # the helicopter config's epsilon is 0.05: 0.02 is a change
+    accepted, refused, described, deploy = ros2.answered(
+        ["param", "set", *SPIN, *wait, "/learner", "epsilon", "0.02"],
+        ["param", "set", *SPIN, *wait, "/learner", "epsilon", "2.0"],
+        ["param", "describe", *SPIN, "/learner", "epsilon", "seed"],
+        ["service", "call", "/learner/set_learning", "std_srvs/srv/SetBool", "{data: false}"])
+    assert accepted.stdout.strip() == "Set parameter successful", accepted.stdout
+    assert refused.stderr.strip() == ("Setting parameter failed: parameter 'epsilon' must be a "
+                                      "number in [0, 1], got 2.0"), refused.stderr
+    epsilon, seed = (_described(described.stdout)[name] for name in ("epsilon", "seed"))
+    assert "Type: double" in epsilon and "(runtime: ros2 param set)" in epsilon, epsilon
+    assert "Additional constraints: a number in [0, 1]" in epsilon and "Read only" not in epsilon
+    assert "Type: integer" in seed and "Read only: true" in seed, seed
+    assert "(read-only: the learner's generator is seeded when it is built)" in seed, seed
+    deployed, deploy_text = _response(deploy.stdout, "SetBool")
+    assert deployed and re.fullmatch(r"deploy \(greedy, no updates, no exploration\) from "
+                                     r"step \d+", deploy_text), deploy_text
+    got, saved, diagnostics = ros2.answered(
+        ["param", "get", *SPIN, "/learner", "epsilon"],
+        ["service", "call", "/learner/save_checkpoint", "std_srvs/srv/Trigger"],
+        ["topic", "echo", *ONCE, *SPIN, "--filter", "m.status[0].name == '/learner'",
+         "/diagnostics"])
+    assert _param_value(got.stdout) == "0.02"
+    saved_ok, saved_text = _response(saved.stdout, "Trigger")
+    assert saved_ok and re.fullmatch(rf"checkpoint {re.escape(str(checkpoint))} at step \d+",
+                                     saved_text), saved_text
+    assert Agent.load(checkpoint).learner.hyper["epsilon"] == 0.02  # the value set above
+    status = _echoed(diagnostics.stdout)["status"][0]
+    values = {pair["key"]: pair["value"] for pair in status["values"]}
+    # deployed (an OK level), as every status published after the call says
+    assert (status["level"], status["hardware_id"], status["message"]) == \
+        ("\0", "marl_ros", "deploy: greedy policy, no updates"), status
+    assert (values["state"], values["diverged"], values["checkpoint"]) == \
+        ("deploy", "no", str(checkpoint)), values
+    assert re.fullmatch(r"\d+ steps", values["sim /cli_heli"]), values
+    learning, reset = ros2.answered(
+        ["service", "call", "/learner/set_learning", "std_srvs/srv/SetBool", "{data: true}"],
+        ["service", "call", "/learner/reset", "std_srvs/srv/Trigger"])
+    learning_ok, learning_text = _response(learning.stdout, "SetBool")
+    assert learning_ok and re.fullmatch(r"learning from step \d+", learning_text), learning_text
+    reset_ok, reset_text = _response(reset.stdout, "Trigger")
+    assert reset_ok and re.fullmatch(r"a fresh Theta and Omega at step \d+", reset_text)
+    return [f"set_learning false: {deploy_text}", f"save_checkpoint: {saved_text}",
+            f"set_learning true: {learning_text}", f"reset: {reset_text}",
+            "parameter epsilon: 0.05 -> 0.02 at step "]
 
 
 def _channel_counts(path: Path) -> dict[str, int]:
