@@ -1,12 +1,14 @@
 """The launch files and README's parameter file, without the ros2 tools (test_ros2_cli.py
 runs them with `ros2 launch` and `ros2 run`): `colcon build` installs the launch files where
 `ros2 launch marl_ros FILE` looks, the XML files are well formed, train.launch.py and
-train.launch.xml take the same arguments with the same defaults, and README's
-helicopter.params.yaml holds the helicopter config's learner values."""
+train.launch.xml take the same arguments with the same defaults, README's optional
+helicopter.params.yaml (the learner takes configs/<domain>.yaml by itself) holds the helicopter
+config's learner values, and README lists the learner's runtime parameters and services."""
 
 from __future__ import annotations
 
 import ast
+import re
 import xml.etree.ElementTree as ET
 
 import yaml
@@ -14,6 +16,7 @@ from conftest import REPO_ROOT
 from ros2_cli_helpers import readme_params_file
 
 from marl_ros.experiments.config import default_config
+from marl_ros.ros.learner_control import RUNTIME_PARAMS
 
 LAUNCH = REPO_ROOT / "launch"
 FILES = ("train.launch.py", "train.launch.xml", "sim.launch.xml", "no_params.yaml")
@@ -56,3 +59,19 @@ def test_readme_params_file_is_the_helicopter_config():
     learner = yaml.safe_load(readme_params_file())["learner"]["ros__parameters"]
     assert learner == default_config("helicopter")["learners"]["gtd"]
     assert all(isinstance(v, float) for v in learner.values())  # rcl types them as doubles
+
+
+def test_readme_lists_the_runtime_parameters_and_a_call_of_each_service():
+    readme = (REPO_ROOT / "README.md").read_text()
+    section = readme[readme.index("## With the ros2 command line"):]
+    section = section[:section.index("\n## ")]
+    listed = re.search(r"`ros2 param set`\nchanges (.*?) \(checked", section, re.S)
+    assert listed, "README's ros2 section does not list the runtime parameters"
+    assert re.findall(r"`(\w+)`", listed.group(1)) == list(RUNTIME_PARAMS)
+    for service, kind in (("save_checkpoint", "Trigger"), ("set_learning", "SetBool"),
+                          ("reset", "Trigger")):
+        assert f"ros2 service call /learner/{service} std_srvs/srv/{kind}" in section, service
+    for doc in ("msg_docs/learner_control.md", "msg_docs/diagnostics.md"):
+        assert f"]({doc})" in section and (REPO_ROOT / doc).is_file(), doc
+    defaults = section[section.index("**Per-domain defaults.**"):].split("\n\n")[0]
+    assert "marl_ros/configs/<domain>.yaml" in defaults and "`--params-file`) win" in defaults

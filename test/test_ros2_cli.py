@@ -2,8 +2,9 @@
 launch_ros 0.26.6, from ../shared/ros2-tools), as a ROS user does after `colcon build` and
 `. install/setup.bash` (README "With the ros2 command line"): `ros2 run` of each sim and the
 learner with `--params-file` and `-r __ns:=`, `ros2 launch` of both launch files, `ros2 param
-get/describe`, `ros2 topic echo --once`, `topic hz` and `topic info -v`, `ros2 node list`,
-`ros2 interface show` and `ros2 pkg`. Every check reads the tools' output. conftest does not
+set/get/describe`, `ros2 service call` of the learner's three services, `ros2 topic echo
+--once` (/diagnostics too), `topic hz` and `topic info -v`, `ros2 node list`, `ros2 interface
+show` and `ros2 pkg`. Every check reads the tools' output. conftest does not
 collect this file where the tools are absent and says so in the summary."""
 
 from __future__ import annotations
