@@ -101,7 +101,6 @@ class GTDWork(NamedTuple):
     spectral: np.ndarray  # (N * N,): V diag(factors), column-major
     root: np.ndarray  # (N,)
     m: np.ndarray  # (N,)
-    acc: np.ndarray  # (N * N,)
     q_w: np.ndarray  # (A * N,): phi @ w (Greedy-GQ)
     greedy: np.ndarray  # int64 (N,): the greedy next indices (greedy target)
 
@@ -134,7 +133,7 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
                    np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
                    np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
-                   np.empty(n), np.empty(n * n), np.empty(k), np.zeros(n, np.int64))
+                   np.empty(n), np.empty(k), np.zeros(n, np.int64))
     return params, state, work
 
 
@@ -440,6 +439,6 @@ def refresh_step(p, st, w):
 def _gram(p, theta, w):
     """theta.T @ theta into w.gram (loops or BLAS, as planned)."""
     if p.loop_q:
-        gram_loop(theta, w.gram, p.loop_q, w.acc)
+        gram_loop(theta, w.gram, p.loop_q)
     else:
         gram(theta, w.gram)

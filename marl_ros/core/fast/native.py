@@ -248,22 +248,44 @@ def _block_end(start, k, q):
 
 
 @njit(cache=True)
-def gram_loop(theta, out, q, acc):
-    """`gram` as loops (see above); `acc` is N * N work."""
+def _gram3_block(theta, start, end):
+    """The six upper-triangle chains of a 3-column Theta over rows start..end-1 (scalars,
+    so the six chains run side by side)."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for k in range(start, end):
+        x0, x1, x2 = theta[k, 0], theta[k, 1], theta[k, 2]
+        a00 = fma(x0, x0, a00)
+        a01 = fma(x0, x1, a01)
+        a02 = fma(x0, x2, a02)
+        a11 = fma(x1, x1, a11)
+        a12 = fma(x1, x2, a12)
+        a22 = fma(x2, x2, a22)
+    return a00, a01, a02, a11, a12, a22
+
+
+@njit(cache=True)
+def gram_loop(theta, out, q):
+    """`gram` as loops (see above)."""
     d, n = theta.shape
     out[:, :] = 0.0
     start = 0
     while start < d:
         end = _block_end(start, d, q)
-        acc[:] = 0.0
-        for k in range(start, end):
+        if n == 3:
+            a00, a01, a02, a11, a12, a22 = _gram3_block(theta, start, end)
+            out[0, 0] += a00
+            out[0, 1] += a01
+            out[0, 2] += a02
+            out[1, 1] += a11
+            out[1, 2] += a12
+            out[2, 2] += a22
+        else:
             for i in range(n):
-                x = theta[k, i]
                 for j in range(i, n):
-                    acc[i * n + j] = fma(x, theta[k, j], acc[i * n + j])
-        for i in range(n):
-            for j in range(i, n):
-                out[i, j] = out[i, j] + acc[i * n + j]
+                    acc = 0.0
+                    for k in range(start, end):
+                        acc = fma(theta[k, i], theta[k, j], acc)
+                    out[i, j] += acc
         start = end
     for i in range(n):
         for j in range(i + 1, n):
@@ -275,6 +297,16 @@ def mat_mat_loop(a, b, out):
     """out (d, N) = a (d, K) @ b (K, N), K small (one block), as loops (see above)."""
     d, k = a.shape
     n = b.shape[1]
+    if k == 3 and n == 3:
+        b00, b01, b02 = b[0, 0], b[0, 1], b[0, 2]
+        b10, b11, b12 = b[1, 0], b[1, 1], b[1, 2]
+        b20, b21, b22 = b[2, 0], b[2, 1], b[2, 2]
+        for r in range(d):
+            x0, x1, x2 = a[r, 0], a[r, 1], a[r, 2]
+            out[r, 0] = 0.0 + fma(x2, b20, fma(x1, b10, fma(x0, b00, 0.0)))
+            out[r, 1] = 0.0 + fma(x2, b21, fma(x1, b11, fma(x0, b01, 0.0)))
+            out[r, 2] = 0.0 + fma(x2, b22, fma(x1, b12, fma(x0, b02, 0.0)))
+        return
     for r in range(d):
         for c in range(n):
             acc = 0.0
@@ -284,11 +316,11 @@ def mat_mat_loop(a, b, out):
 
 
 @njit(cache=True)
-def _loops_match(theta, step, q, acc):
+def _loops_match(theta, step, q):
     d, n = theta.shape
     g_blas, g_loop = np.empty((n, n)), np.empty((n, n))
     gram(theta, g_blas)
-    gram_loop(theta, g_loop, q, acc)
+    gram_loop(theta, g_loop, q)
     m_blas, m_loop = np.empty((d, n)), np.empty((d, n))
     mat_mat(theta, False, step, False, m_blas, d, n, n)
     mat_mat_loop(theta, step, m_loop)
@@ -306,9 +338,8 @@ def loop_plan(d: int, n: int, trials: int = 64) -> int:
     rng = np.random.default_rng(d * 1000 + n)
     cases = [(rng.standard_normal((d, n)) * 10.0 ** rng.integers(-8, 8),
               rng.standard_normal((n, n))) for _ in range(trials)]
-    acc = np.empty(n * n)
     for q in (384, 256, 320, 512, 192, 128, 640, 96, 64):
-        if all(_loops_match(theta, step, q, acc) for theta, step in cases):
+        if all(_loops_match(theta, step, q) for theta, step in cases):
             return q
     return 0
 
