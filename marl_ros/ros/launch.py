@@ -4,21 +4,41 @@ progress.
     marl-ros launch --domain gridworld --steps 30000
     marl-ros launch --domain pst --sims 2 --mode realtime --rate-hz 50 --steps 2000
     marl-ros launch --domain helicopter --episodes 5 --record run.mcap --out runs/heli
+    marl-ros launch --domain gridworld --steps 200000 --record run.mcap --respawn
 
 Each sim runs `python -m marl_ros.ros.sim_node DOMAIN --ros-args ...` (namespace `/sim<k>` when
-there
-are several, seed `seed + k`), the learner `python -m marl_ros.ros.learner_node --ros-args ...`
-serving them all, and with `--record` the MCAP recorder `python -m marl_ros.recording.recorder`
-on every topic of the run. The recorder starts first (until it subscribes), then the learner
-and the sims together: the sims hold their first observation until the learner and the recorder
-listen, and the learner does not act until this process and the recorder listen to its topics
-(`wait_for_subscribers`), so that nothing is missed. Their parameters go through
-a generated ROS parameter file (`OUT/params.yaml`: the domain's defaults from
-`marl_ros/configs/<domain>.yaml`, then `--set`); `--params-file` is passed after it, so its
-values win. Progress (steps/s, the mean of the last 10 returns, sum |Omega|) comes from the
-learner's `learner_stats` and `episodes` topics. At the end (the learner reached its step or
-episode count) or on Ctrl-C everything is stopped with SIGINT (the learner writes its final
-checkpoint, the recorder closes its file) and the outputs are listed.
+there are several, seed `seed + k`), the learner `python -m marl_ros.ros.learner_node
+--ros-args ...` serving them all, and with `--record` the MCAP recorder `python -m
+marl_ros.recording.recorder` on every topic of the run. The recorder starts first (until it
+subscribes), then the learner and the sims together: the sims hold their first observation
+until the learner and the recorder listen, and the learner does not act until this process and
+the recorder listen to its topics (`wait_for_subscribers`), so that nothing is missed. Their
+parameters go through a generated ROS parameter file (`OUT/params.yaml`: the domain's defaults
+from `marl_ros/configs/<domain>.yaml`, then `--set`); `--params-file` is passed after it, so its
+values win. Every parameter of every node is checked here before any node starts: rcl reads
+the parameter files as the nodes will, and each node's parameters are declared with the specs
+the nodes declare (so a bad value is one line naming the node and the parameter, at once).
+Progress (steps/s, the mean of the last 10 returns, sum |Omega|) comes from the learner's
+`learner_stats` and `episodes` topics.
+
+At the end (the learner reached its step or episode count), on Ctrl-C, SIGTERM or SIGHUP
+everything is stopped with SIGINT, the learner first (it writes its final checkpoint), the
+recorder last (it closes its file), then the summary is written (`OUT/summary.json`) and the
+outputs are listed.
+
+Dying children: without `--respawn`, a sim or the learner that dies ends the run (the rest is
+stopped as above). The recorder is an observer: when it dies, learning goes on, its file is
+repaired at the end (`marl-ros inspect --repair`) and the summary says where the recording
+stopped. With `--respawn [N]` a dead child is restarted, up to N times each (default 3): a sim
+with its parameters (a new session: the learner joins it), the learner from its last
+checkpoint (`resume_from`; from scratch before the first one), the recorder into the next
+part of a split recording (`run.mcap`, then `run_1.mcap`, `run_2.mcap`, ... as rosbag2 splits;
+`inspect`, `plot`, `replay` and `learn-offline` take the parts in order, or their folder). The
+summary lists every restart.
+
+Restarting the recorder only with `--respawn` (not always) keeps one rule for every child: a
+run never starts processes or writes files that were not asked for, and a recorder that died of
+a full disk would only die again.
 
 The run happens in the current ROS graph (ROS_DOMAIN_ID), so `marl-ros topic echo` works on it.
 """
@@ -29,7 +49,7 @@ import argparse
 import csv
 import json
 import math
-import signal
+import os
 import subprocess
 import sys
 import time
@@ -38,10 +58,13 @@ from pathlib import Path
 from typing import IO, Any
 
 from marl_ros.ros import procs
+from marl_ros.ros.supervisor import StopSignals, Supervisor
 
 DOMAINS = ("gridworld", "pst", "helicopter")
 STOP_TIMEOUT = 15.0
 RECORDER_READY_TIMEOUT = 15.0
+DEFAULT_RESPAWN = 3
+SPLIT_PARTS_CHECKED = 100  # --record X.mcap with --respawn: X_1.mcap .. must not exist
 
 
 def add_parser(subparsers: Any) -> None:
@@ -68,6 +91,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="learner hyper-parameter (YAML value), repeatable")
     p.add_argument("--out", help="output directory (default runs/launch-DOMAIN-TIME)")
+    p.add_argument("--respawn", nargs="?", type=int, const=DEFAULT_RESPAWN, default=0,
+                   metavar="N", help="restart a sim, the learner (from its last checkpoint) or "
+                   f"the recorder (into the next split file) that dies, up to N times each "
+                   f"(default {DEFAULT_RESPAWN})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=launch_command)
 
@@ -156,19 +183,18 @@ def run_topics(domain: str, namespaces: list[str]) -> list[str]:
 
 
 class _Monitor:
-    """Subscribes to the learner's statistics and episodes (in its own rclpy context)."""
+    """Subscribes to the learner's statistics and episodes (in this process's own rclpy
+    context), writes OUT/episodes.csv."""
 
-    def __init__(self, episodes_csv: Path) -> None:
+    def __init__(self, episodes_csv: Path, context: Any) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
-        from rclpy.signals import SignalHandlerOptions
 
         from marl_ros.ros import contract as ifc
 
         self.rclpy, self.ifc = rclpy, ifc
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.context = context  # initialized by `checked_context`
         self.node = Node("_marl_ros_launch", context=self.context,
                          start_parameter_services=False)
         self.stats: dict[str, float] = {}
@@ -217,130 +243,387 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def split_part(path: Path, index: int) -> Path:
+    """Part `index` of the split recording `path` (0: `path` itself): `run.mcap`, `run_1.mcap`,
+    `run_2.mcap`, ... (`marl_ros.recording.mcap_io.split_part_key` sorts them)."""
+    return path if index == 0 else path.with_name(f"{path.stem}_{index}{path.suffix}")
+
+
+def checked_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
+    """The output folder and the recording file; UserError naming the option and the path
+    unless they can be written (checked before anything starts)."""
+    from marl_ros.errors import UserError
+
+    out = Path(args.out or f"runs/launch-{args.domain}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {str(out)!r} is a file; give a folder (new or existing)")
+    if args.params_file and not Path(args.params_file).is_file():
+        raise UserError(f"--params-file {args.params_file!r} is not a file")
+    if args.respawn < 0:
+        raise UserError(f"--respawn must be >= 0, got {args.respawn}")
+    record = Path(args.record) if args.record else None
+    if record is None:
+        return out, None
+    if record.exists():
+        raise UserError(f"--record {str(record)!r} exists; choose a new file")
+    folder = record.parent
+    if not folder.is_dir():
+        raise UserError(f"--record {str(record)!r}: the folder {str(folder)!r} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError(f"--record {str(record)!r}: the folder {str(folder)!r} is not writable")
+    if args.respawn:
+        taken = [p for p in (split_part(record, k) for k in range(1, SPLIT_PARTS_CHECKED))
+                 if p.exists()]
+        if taken:
+            raise UserError(f"--record {str(record)!r} with --respawn: {str(taken[0])!r} "
+                            "exists (a part of an earlier split recording?); choose a new name")
+    return out, record
+
+
+def checked_context(args: argparse.Namespace, params: dict[str, Any],
+                    namespaces: list[str]) -> Any:
+    """A ROS context whose arguments are the parameter files the nodes get (rcl reads them
+    here as it will there), after every node's parameters were declared in it with the specs
+    the nodes declare; UserError (one line naming the node and the parameter) otherwise."""
+    import tempfile
+
+    import rclpy
+    import yaml
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from marl_ros.errors import UserError
+    from marl_ros.ros.node_common import ros_argument_problem
+
+    context = rclpy.Context()
+    with tempfile.TemporaryDirectory() as tmp:  # nothing is written to --out before the checks
+        generated = Path(tmp) / "params.yaml"
+        generated.write_text(yaml.safe_dump(params, sort_keys=False))
+        files = ["--params-file", str(generated)]
+        if args.params_file:
+            files += ["--params-file", args.params_file]
+        try:
+            rclpy.init(context=context, args=["marl-ros launch", "--ros-args", *files],
+                       signal_handler_options=SignalHandlerOptions.NO)
+        except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as err:
+            problem = ros_argument_problem(err).replace(str(generated), "(generated)")
+            raise UserError(problem) from None
+    try:
+        _declare_every_parameter(context, args.domain, namespaces)
+    except BaseException:
+        rclpy.try_shutdown(context=context)
+        raise
+    return context
+
+
+def _declare_every_parameter(context: Any, domain: str, namespaces: list[str]) -> None:
+    """Declare, on a stand-in of each node of the run (same name and namespace, so the same
+    parameters reach it), every parameter the node declares; UserError on the first refusal."""
+    from rclpy.node import Node
+
+    from marl_ros.core.learners import learner_params
+    from marl_ros.errors import UserError
+    from marl_ros.ros.learner_node import LEARNER_PARAMS
+    from marl_ros.ros.node_common import ParameterError, declare
+    from marl_ros.ros.sim_node import SIM_PARAMS
+    from marl_ros.sims import DOMAINS, make_domain
+
+    def learner(node: Any) -> None:
+        p = declare(node, LEARNER_PARAMS)
+        declare(node, learner_params(p["algo"]))
+
+    def sim(node: Any) -> None:
+        domain_params = declare(node, DOMAINS[domain].PARAMETERS)
+        declare(node, SIM_PARAMS)
+        make_domain(domain, **domain_params)
+
+    nodes = [("learner", "/", learner)] + [(f"{domain}_sim", ns or "/", sim) for ns in namespaces]
+    for name, namespace, check in nodes:
+        node = Node(name, namespace=namespace, context=context, start_parameter_services=False,
+                    enable_rosout=False)
+        try:
+            check(node)
+        except (ParameterError, ValueError) as err:
+            raise UserError(f"node {node.get_fully_qualified_name()}: {err}") from None
+        finally:
+            node.destroy_node()
+
+
+class _Run:
+    """One launch run: its children (`Supervisor`), the monitor, and what became of them."""
+
+    def __init__(self, args: argparse.Namespace, out: Path, params: dict[str, Any],
+                 namespaces: list[str], record: Path | None, context: Any,
+                 signals: StopSignals) -> None:
+        self.args, self.out, self.namespaces, self.record = args, out, namespaces, record
+        self.params_path = out / "params.yaml"
+        self.param_args = ["--params-file", str(self.params_path)]
+        if args.params_file:
+            self.param_args += ["--params-file", args.params_file]
+        self.started = time.monotonic()
+        self.supervisor = Supervisor(out / "logs", args.respawn, self.started)
+        self.signals = signals
+        self.monitor = _Monitor(out / "episodes.csv", context)
+        self.total = args.episodes or params["/learner"]["ros__parameters"]["max_steps"]
+        self.parts: list[Path] = []  # the recording, part after part
+        self.part_codes: dict[Path, int] = {}  # how the recorder of each part ended
+        self.recording_stopped = ""  # why the recording ended before the run
+
+    # ----- commands ----------------------------------------------------------------------------
+
+    def observers(self) -> int:
+        """Who must hear the first messages of a (re)started node: this monitor, and the
+        recorder while it runs."""
+        return 1 + (self.record is not None and self.supervisor.exited("recorder") is None)
+
+    def learner_cmd(self, resume: Path | None = None, restart: bool = False) -> list[str]:
+        """The learner's command line (a restart: from `resume`, the last checkpoint, if any;
+        -p after the parameter files wins over them)."""
+        extra = ["-p", f"wait_for_subscribers:={self.observers()}"] if restart else []
+        if resume is not None:
+            extra += ["-p", f"resume_from:={resume}"]
+        return procs.python_cmd("marl_ros.ros.learner_node", "--ros-args", *self.param_args,
+                                *extra)
+
+    def sim_cmd(self, namespace: str, restart: bool = False) -> list[str]:
+        """The command line of the sim in `namespace`."""
+        remap = ["-r", f"__ns:={namespace}"] if namespace else []
+        extra = ["-p", f"wait_for_subscribers:={self.observers()}"] if restart else []
+        return procs.python_cmd("marl_ros.ros.sim_node", self.args.domain, "--ros-args",
+                                *remap, *self.param_args, *extra)
+
+    def recorder_cmd(self) -> list[str]:
+        """The recorder's command line, into the next part of the recording."""
+        assert self.record is not None
+        part = split_part(self.record, len(self.parts))
+        self.parts.append(part)
+        return procs.python_cmd("marl_ros.recording.recorder", "-o", str(part), "--topics",
+                                *run_topics(self.args.domain, self.namespaces))
+
+    # ----- the run -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """The recorder (until it subscribes), then the learner and the sims together."""
+        from marl_ros.errors import UserError
+
+        if self.record is not None:
+            self.supervisor.start("recorder", self.recorder_cmd())
+            first = run_topics(self.args.domain, self.namespaces)[0]
+            try:
+                procs.wait_for(lambda: self.signals.received or _spin_check(
+                    self.monitor, lambda: self.monitor.subscribers(first)),
+                    RECORDER_READY_TIMEOUT, f"the recorder to subscribe to {first}")
+            except TimeoutError as err:
+                raise UserError(f"{err}; see {self.out / 'logs' / 'recorder.log'}") from None
+            if self.signals.received:
+                return
+        # The sims hold their first observation until the learner (and the recorder) listen,
+        # the learner holds until this process (and the recorder) listen to its episodes.
+        self.supervisor.start("learner", self.learner_cmd())
+        for k, ns in enumerate(self.namespaces):
+            self.supervisor.start(self.sim_name(k), self.sim_cmd(ns))
+
+    def sim_name(self, k: int) -> str:
+        """Sim k's name in the logs and the summary."""
+        return f"sim{k}" if self.namespaces[k] else "sim"
+
+    def watch(self) -> str:
+        """Follow the run until it ends; its status ('finished', 'interrupted by SIGTERM',
+        what died)."""
+        bar = None
+        if not self.args.quiet:
+            from tqdm import tqdm
+
+            a = self.args
+            bar = tqdm(total=self.total, unit="episode" if a.episodes else "step",
+                       desc=f"{a.domain} {a.algo}/{a.method}", dynamic_ncols=True)
+        try:
+            while True:
+                self.monitor.spin(0.1)
+                if self.signals.received is not None:
+                    return f"interrupted by {self.signals.name}"
+                ended = self.check_children()
+                if ended:
+                    return ended
+                if bar is not None:
+                    self.show(bar)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def check_children(self) -> str:
+        """Restart or report the children that died; the run's status if it is over, else ''."""
+        code = self.supervisor.exited("learner")
+        if code == 0:
+            return "finished"
+        if code is not None:
+            checkpoint = self.out / "checkpoint.npz"
+            resume = checkpoint if checkpoint.is_file() else None
+            detail = f"resumed from {resume}" if resume else "from scratch (no checkpoint yet)"
+            if not self.supervisor.restart("learner", self.learner_cmd(resume, restart=True),
+                                           detail):
+                return f"the learner exited with status {code}{self.gave_up('learner')}"
+        for k, ns in enumerate(self.namespaces):
+            name = self.sim_name(k)
+            code = self.supervisor.exited(name)
+            if code is not None and not self.supervisor.restart(
+                    name, self.sim_cmd(ns, restart=True), "a new session; the learner joins it"):
+                return f"{name} exited early (status {code}){self.gave_up(name)}"
+        code = self.supervisor.exited("recorder") if not self.recording_stopped else None
+        if code is not None:
+            self.part_codes[self.parts[-1]] = code
+            at = time.monotonic() - self.started
+            part = split_part(self.record, len(self.parts)) if self.record else None
+            if not self.supervisor.restart("recorder", self.recorder_cmd(), f"into {part}"):
+                self.parts.pop()  # the part it would have written
+                self.recording_stopped = (
+                    f"the recorder exited with status {code} at {at:.1f} s"
+                    f"{self.gave_up('recorder') or ' (--respawn restarts it into the next part)'}"
+                    "; learning went on without recording")
+        return ""
+
+    def gave_up(self, name: str) -> str:
+        """' (restarted N times)' once `name` used up its restarts ('' without --respawn)."""
+        restarts = self.supervisor.children[name].restarts
+        return f" (restarted {restarts} times)" if self.args.respawn else ""
+
+    def show(self, bar: Any) -> None:
+        """The progress bar: steps or episodes, steps/s, return(10), sum|Omega|."""
+        m = self.monitor
+        done = m.n_episodes if self.args.episodes else int(m.stats.get("steps", 0))
+        bar.update(max(0, min(self.total, done) - bar.n))
+        s = m.stats
+        bar.set_postfix_str(f"{_fmt(s.get('steps_per_second'), '.0f')} steps/s, return(10) "
+                            f"{_fmt(_mean(m.returns))}, sum|Omega| "
+                            f"{_fmt(s.get('omega_abs_sum'))}", refresh=False)
+
+    def stop(self) -> dict[str, int]:
+        """Stop every child: the learner first (its final checkpoint), the recorder last (it
+        closes its file); then the late statistics and episodes. Exit statuses by child."""
+        names = list(self.supervisor.children)
+        order = [n for n in ("learner", *names) if n in names and n != "recorder"]
+        order = list(dict.fromkeys(order)) + (["recorder"] if "recorder" in names else [])
+        codes = self.supervisor.stop(order, STOP_TIMEOUT, self.signals)
+        if self.parts and self.parts[-1] not in self.part_codes:
+            self.part_codes[self.parts[-1]] = codes.get("recorder", 0)
+        for _ in range(5):  # late statistics and episodes
+            self.monitor.spin(0.05)
+        return codes
+
+    def repair_parts(self) -> list[str]:
+        """Complete the parts whose recorder died (`marl-ros inspect --repair`, in a child:
+        the recording room is not imported here); one line per part."""
+        lines = []
+        for part, code in self.part_codes.items():
+            if code == 0 or not part.exists():
+                continue
+            try:
+                done = subprocess.run(procs.python_cmd("marl_ros.cli", "inspect", "--repair",
+                                                       str(part)),
+                                      capture_output=True, text=True, timeout=300)
+                lines.append((done.stdout or done.stderr).strip().splitlines()[-1])
+            except (subprocess.TimeoutExpired, IndexError):
+                lines.append(f"{part}: could not be repaired; `marl-ros inspect --repair "
+                             f"{part}` completes it")
+        return lines
+
+
 def launch_command(args: argparse.Namespace) -> int:
+    """`marl-ros launch`: check everything, run, stop, summarize; the exit status (0: the run
+    finished and every output is complete; 128 + N after signal N; 1 otherwise)."""
     import yaml
 
     from marl_ros.errors import UserError
 
-    out = Path(args.out or f"runs/launch-{args.domain}-{time.strftime('%Y%m%d-%H%M%S')}")
-    if args.params_file and not Path(args.params_file).is_file():
-        raise UserError(f"--params-file {args.params_file!r} is not a file")
-    record = Path(args.record) if args.record else None
-    if record is not None and record.exists():
-        raise UserError(f"--record {str(record)!r} exists; choose a new file")
+    out, record = checked_paths(args)
     try:
         params, namespaces = build_params(args, out)
     except ValueError as err:
         raise UserError(str(err)) from None
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    params_path = out / "params.yaml"
-    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
-    param_args = ["--params-file", str(params_path)]
-    if args.params_file:
-        param_args += ["--params-file", args.params_file]
-
-    children: dict[str, subprocess.Popen[str]] = {}
-    log_files: list[IO[str]] = []
-
-    def start(name: str, cmd: list[str]) -> subprocess.Popen[str]:
-        handle = (logs / f"{name}.log").open("w")
-        log_files.append(handle)
-        proc = procs.spawn(cmd, stdout=handle, stderr=subprocess.STDOUT)
-        children[name] = proc
-        return proc
-
-    monitor = _Monitor(out / "episodes.csv")
-    total = args.episodes or params["/learner"]["ros__parameters"]["max_steps"]
-    unit = "episode" if args.episodes else "step"
-    bar = None
-    status = "finished"
-    started = time.monotonic()
+    context = checked_context(args, params, namespaces)
     try:
-        if record is not None:
-            topics = run_topics(args.domain, namespaces)
-            start("recorder", procs.python_cmd("marl_ros.recording.recorder", "-o", str(record),
-                                               "--topics", *topics))
-            first = topics[0]
-            try:
-                procs.wait_for(lambda: _spin_check(monitor, lambda: monitor.subscribers(first)),
-                               RECORDER_READY_TIMEOUT, f"the recorder to subscribe to {first}")
-            except TimeoutError as err:
-                raise UserError(f"{err}; see {logs / 'recorder.log'}") from None
-        # The sims hold their first observation until the learner (and the recorder) listen,
-        # the learner holds until this process (and the recorder) listen to its episodes.
-        learner = start("learner", procs.python_cmd("marl_ros.ros.learner_node", "--ros-args",
-                                                    *param_args))
-        for k, ns in enumerate(namespaces):
-            remap = ["-r", f"__ns:={ns}"] if ns else []
-            start(f"sim{k}" if ns else "sim", procs.python_cmd(
-                "marl_ros.ros.sim_node", args.domain, "--ros-args", *remap, *param_args))
-        if not args.quiet:
-            from tqdm import tqdm
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        (out / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    except OSError as err:
+        context.try_shutdown()
+        raise UserError(f"--out {str(out)!r}: cannot write {err.filename}: "
+                        f"{err.strerror}") from None
+    with StopSignals() as signals:  # until the summary is written
+        run = _Run(args, out, params, namespaces, record, context, signals)
+        status = "finished"
+        try:
+            run.start()
+            status = run.watch()
+        finally:
+            codes = run.stop()
+            signals.stopping = False  # from here on a signal is only noted
+            interrupted = signals.received
+            run.supervisor.close()
+            final, returns, n_episodes = dict(run.monitor.stats), list(run.monitor.returns), \
+                run.monitor.n_episodes
+            run.monitor.close()
+        repaired = run.repair_parts()
+        summary = _summary(args, run, status, codes, final, returns, n_episodes, repaired)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    try:
+        _print_summary(run, summary)
+    except OSError:  # the terminal went away (SIGHUP): the summary file says it all
+        pass
+    if interrupted is not None:
+        return 128 + interrupted
+    complete = not run.recording_stopped and all(c == 0 for c in codes.values())
+    return 0 if status == "finished" and complete else 1
 
-            bar = tqdm(total=total, unit=unit, desc=f"{args.domain} {args.algo}/{args.method}",
-                       dynamic_ncols=True)
-        while learner.poll() is None:
-            monitor.spin(0.1)
-            dead = [n for n, p in children.items() if n != "learner" and p.poll() is not None]
-            if dead:
-                status = f"{', '.join(dead)} exited early"
-                break
-            if bar is not None:
-                done = monitor.n_episodes if args.episodes else int(monitor.stats.get("steps", 0))
-                bar.update(max(0, min(total, done) - bar.n))
-                s = monitor.stats
-                bar.set_postfix_str(
-                    f"{_fmt(s.get('steps_per_second'), '.0f')} steps/s, return(10) "
-                    f"{_fmt(_mean(monitor.returns))}, sum|Omega| "
-                    f"{_fmt(s.get('omega_abs_sum'))}", refresh=False)
-        if learner.poll() is not None and learner.returncode != 0:
-            status = f"the learner exited with status {learner.returncode}"
-    except KeyboardInterrupt:
-        status = "interrupted"
-    finally:
-        if bar is not None:
-            bar.close()
-        # The learner first (final checkpoint), then the sims, the recorder last.
-        order = ["learner"] + [n for n in children if n not in ("learner", "recorder")]
-        codes = {}
-        for name in order + (["recorder"] if "recorder" in children else []):
-            if name in children:
-                codes[name] = procs.stop(children[name], signal.SIGINT, STOP_TIMEOUT)
-        for _ in range(5):  # late statistics and episodes
-            monitor.spin(0.05)
-        final = dict(monitor.stats)
-        returns = list(monitor.returns)
-        n_episodes = monitor.n_episodes
-        monitor.close()
-        for handle in log_files:
-            handle.close()
+
+def _summary(args: argparse.Namespace, run: _Run, status: str, codes: dict[str, int],
+             final: dict[str, float], returns: list[float], n_episodes: int,
+             repaired: list[str]) -> dict[str, Any]:
+    """What OUT/summary.json holds."""
     summary = {
         "command": ["marl-ros", *sys.argv[1:]], "status": status, "domain": args.domain,
-        "algo": args.algo, "method": args.method, "mode": args.mode, "sims": namespaces,
-        "seed": args.seed, "wall_time_s": time.monotonic() - started,
+        "algo": args.algo, "method": args.method, "mode": args.mode, "sims": run.namespaces,
+        "seed": args.seed, "wall_time_s": time.monotonic() - run.started,
         "final_stats": final, "episodes_seen": n_episodes, "last_returns": returns,
         "exit_codes": codes,
+        "restarts": [vars(r) for r in run.supervisor.restarts],
+        "pids": {name: child.pids for name, child in run.supervisor.children.items()},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"{status}: {_fmt(final.get('steps'), '.0f')} steps, "
+    if run.record is not None:
+        summary["recording"] = {"parts": [str(p) for p in run.parts],
+                                "stopped": run.recording_stopped or None,
+                                "repaired": repaired}
+    return summary
+
+
+def _print_summary(run: _Run, summary: dict[str, Any]) -> None:
+    """The lines a person reads at the end of a run."""
+    final, returns = summary["final_stats"], summary["last_returns"]
+    print(f"{summary['status']}: {_fmt(final.get('steps'), '.0f')} steps, "
           f"{_fmt(final.get('episodes'), '.0f')} episodes, mean of the last returns "
           f"{_fmt(_mean(returns))}, sum|Omega| {_fmt(final.get('omega_abs_sum'))}")
-    first, last = _episode_means(out / "episodes.csv")
+    first, last = _episode_means(run.out / "episodes.csv")
     if first is not None:
         print(f"learning: the first {first[2]} episodes: mean return {first[0]:.4g}, mean "
               f"length {first[1]:.4g} steps; the last {last[2]}: {last[0]:.4g}, "
               f"{last[1]:.4g} steps")
-    print(f"outputs in {out}/:")
-    for path in (out / "checkpoint.npz", out / "episodes.csv", out / "summary.json",
-                 params_path, logs):
+    for r in run.supervisor.restarts:
+        print(f"restarted {r.node} at {r.at_s:.1f} s (it exited with status {r.exit_code}): "
+              f"{r.detail}")
+    recording = summary.get("recording")
+    if recording and recording["stopped"]:
+        print(f"recording STOPPED: {recording['stopped']}")
+    for line in (recording or {}).get("repaired", []):
+        print(f"recording: {line}")
+    print(f"outputs in {run.out}/:")
+    for path in (run.out / "checkpoint.npz", run.out / "episodes.csv", run.out / "summary.json",
+                 run.params_path, run.out / "logs"):
         if path.exists():
             print(f"  {path}")
-    if record is not None:
-        print(f"  recording: {record}")
-    if status == "interrupted":
-        return 130
-    return 0 if status == "finished" and all(c == 0 for c in codes.values()) else 1
+    if recording:
+        parts = recording["parts"]
+        split = f" (split in {len(parts)} parts: give them all, or their folder)" \
+            if len(parts) > 1 else ""
+        print(f"  recording: {', '.join(parts)}{split}")
 
 
 def _episode_means(path: Path) -> tuple[Any, Any]:
