@@ -135,10 +135,11 @@ def test_a_learner_learns_from_a_replayed_stream(gridworld_log, ros_env, tmp_pat
         # A replay cannot wait for the learner's commands as a lockstep sim does. The log starts
         # with the sim's start hold (its first observation, then about 3 s until its
         # subscribers acknowledge it), in which the learner builds its learner; after that the
-        # lockstep run was recorded at some 650 steps/s (LSPI refits): at half speed the
-        # learner never falls a queue depth behind.
+        # lockstep run was recorded at some 650 steps/s (LSPI refits): at a quarter speed the
+        # learner never falls a queue depth behind, even on a loaded machine (at half speed a
+        # 2-core machine running other tests beside it fell behind).
         replay = children.start(REPLAY, str(gridworld_log), "--topics", "/observation",
-                                "/sim_info", "-w", "1", "--rate", "0.5", name="replay")
+                                "/sim_info", "-w", "1", "--rate", "0.25", name="replay")
         assert children.finish(learner, timeout=60) == 0, children.log(learner)
         log = children.log(learner)
         assert "stopped (max_steps) after 400 steps" in log, log
