@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `marl-ros` parser with every sub-command of COMMAND_MODULES registered."""
     parser = argparse.ArgumentParser(
         prog="marl-ros",
         description="Multi-action RL with learned sub-action relationships, as a ROS 2 service.",
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one sub-command; a UserError is one line on stderr and exit status 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

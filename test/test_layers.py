@@ -90,3 +90,42 @@ def test_pure_layers_load_no_ros_at_run_time():
     names, ros_loaded = json.loads(run.stdout.strip().splitlines()[-1])
     assert "marl_ros.core.omega" in names and "marl_ros.sims.pst" in names
     assert ros_loaded == [], f"pure modules loaded {ros_loaded}"
+
+
+def public_definitions_without_docstring() -> list[str]:
+    """Every public function, class and method of marl_ros and sim_nodes that has no
+    docstring (property setters excepted: the getter documents the property)."""
+    import ast
+
+    missing = []
+    for path in sorted([*REPO_ROOT.glob("marl_ros/**/*.py"), *REPO_ROOT.glob("sim_nodes/*.py")]):
+        def visit(node: ast.AST, prefix: str, path: Path = path) -> None:
+            for child in ast.iter_child_nodes(node):
+                if not isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                    continue
+                if child.name.startswith("_"):
+                    continue
+                setter = any(isinstance(d, ast.Attribute) and d.attr == "setter"
+                             for d in getattr(child, "decorator_list", []))
+                if ast.get_docstring(child) is None and not setter:
+                    missing.append(f"{path.relative_to(REPO_ROOT)}:{child.lineno} "
+                                   f"{prefix}{child.name}")
+                if isinstance(child, ast.ClassDef):
+                    visit(child, f"{prefix}{child.name}.")
+        visit(ast.parse(path.read_text()), "")
+    return missing
+
+
+def test_every_public_definition_has_a_docstring():
+    assert public_definitions_without_docstring() == []
+
+
+def test_sim_nodes_is_the_facade_of_marl_ros_sims():
+    import marl_ros.sims
+    import sim_nodes
+
+    assert sim_nodes.make_domain is marl_ros.sims.make_domain
+    assert set(sim_nodes.__all__) <= set(dir(marl_ros.sims))
+    run = subprocess.run([sys.executable, "-m", "sim_nodes.node"], capture_output=True,
+                         text=True, timeout=60, cwd=REPO_ROOT)
+    assert run.returncode == 2 and "usage:" in run.stderr, run.stderr

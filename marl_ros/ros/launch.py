@@ -68,6 +68,7 @@ SPLIT_PARTS_CHECKED = 100  # --record X.mcap with --respawn: X_1.mcap .. must no
 
 
 def add_parser(subparsers: Any) -> None:
+    """Register `marl-ros launch`."""
     p = subparsers.add_parser(
         "launch", help="run sims and the learner as ROS nodes (separate processes), with "
         "live progress", description=(__doc__ or "").split("\n\n")[0],
@@ -194,7 +195,7 @@ class _Monitor:
         from marl_ros.ros import contract as ifc
 
         self.rclpy, self.ifc = rclpy, ifc
-        self.context = context  # initialized by `checked_context`
+        self.context = context  # this process's default context (`checked_context`)
         self.node = Node("_marl_ros_launch", context=self.context,
                          start_parameter_services=False)
         self.stats: dict[str, float] = {}
@@ -236,7 +237,7 @@ class _Monitor:
         self._csv_file.close()
         self.node.destroy_node()
         self.executor.shutdown()
-        self.rclpy.try_shutdown(context=self.context)
+        self.rclpy.try_shutdown()  # the default context (`checked_context`)
 
 
 def _fmt(x: float | None, spec: str = ".4g") -> str:
@@ -282,36 +283,33 @@ def checked_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
 
 def checked_context(args: argparse.Namespace, params: dict[str, Any],
                     namespaces: list[str]) -> Any:
-    """A ROS context whose arguments are the parameter files the nodes get (rcl reads them
-    here as it will there), after every node's parameters were declared in it with the specs
-    the nodes declare; UserError (one line naming the node and the parameter) otherwise."""
+    """This process's default ROS context, initialized with the parameter files the nodes get
+    (rcl reads them here as it will there), after every node's parameters were declared in it
+    with the specs the nodes declare; UserError (one line naming the node and the parameter)
+    otherwise."""
     import tempfile
 
     import rclpy
     import yaml
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from marl_ros.errors import UserError
-    from marl_ros.ros.node_common import ros_argument_problem
+    from marl_ros.ros.node_common import RosArgumentError, init_ros
 
-    context = rclpy.Context()
     with tempfile.TemporaryDirectory() as tmp:  # nothing is written to --out before the checks
         generated = Path(tmp) / "params.yaml"
         generated.write_text(yaml.safe_dump(params, sort_keys=False))
         files = ["--params-file", str(generated)]
         if args.params_file:
             files += ["--params-file", args.params_file]
-        try:
-            rclpy.init(context=context, args=["marl-ros launch", "--ros-args", *files],
-                       signal_handler_options=SignalHandlerOptions.NO)
-        except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as err:
-            problem = ros_argument_problem(err).replace(str(generated), "(generated)")
-            raise UserError(problem) from None
+        try:  # this process's default context (what rcl says about a bad file: one line)
+            init_ros(["marl-ros launch", "--ros-args", *files])
+        except RosArgumentError as err:
+            raise UserError(str(err).replace(str(generated), "(generated)")) from None
+    context = rclpy.get_default_context()
     try:
         _declare_every_parameter(context, args.domain, namespaces)
     except BaseException:
-        rclpy.try_shutdown(context=context)
+        rclpy.try_shutdown()  # the default context (a later init in this process gets a new one)
         raise
     return context
 
@@ -545,7 +543,9 @@ def launch_command(args: argparse.Namespace) -> int:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         (out / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     except OSError as err:
-        context.try_shutdown()
+        import rclpy
+
+        rclpy.try_shutdown()
         raise UserError(f"--out {str(out)!r}: cannot write {err.filename}: "
                         f"{err.strerror}") from None
     with StopSignals() as signals:  # until the summary is written

@@ -179,6 +179,7 @@ class ManagedNode(Node):
         self.exit_code = 0  # what the executable returns after a normal stop
 
     def stop(self, reason: str) -> None:
+        """End the spin (the first reason given is kept)."""
         if self.stop_reason is None:
             self.stop_reason = reason
 

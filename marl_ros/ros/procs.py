@@ -47,6 +47,7 @@ class DomainLease:
         self.env = isolated_ros_env(self.domain_id)
 
     def release(self) -> None:
+        """Give the domain id back (safe to call twice)."""
         if self._handle is not None:
             fcntl.flock(self._handle, fcntl.LOCK_UN)
             self._handle.close()

@@ -117,10 +117,12 @@ class Domain:
 
     @property
     def n_sub_actions(self) -> int:
+        """N, the number of sub-actions."""
         return len(self.sub_action_sizes)
 
     @property
     def state_dim(self) -> int:
+        """The length of the state vector."""
         return len(self.state_labels)
 
     @property
