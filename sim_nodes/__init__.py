@@ -9,30 +9,5 @@ The simulators live in `marl_ros.sims` (pure Python, no ROS) and their nodes in
 facade").
 """
 
-from marl_ros.sims import (
-    DEFAULT_SEED,
-    DOMAIN_NAMES,
-    DOMAINS,
-    PST,
-    Domain,
-    GridWorld,
-    Helicopter,
-    Parameter,
-    StepResult,
-    Substitution,
-    make_domain,
-)
-
-__all__ = [
-    "DEFAULT_SEED",
-    "DOMAINS",
-    "DOMAIN_NAMES",
-    "Domain",
-    "GridWorld",
-    "Helicopter",
-    "PST",
-    "Parameter",
-    "StepResult",
-    "Substitution",
-    "make_domain",
-]
+from marl_ros.sims import *  # noqa: F403 - the facade re-exports exactly marl_ros.sims
+from marl_ros.sims import __all__  # noqa: F401
