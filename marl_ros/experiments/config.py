@@ -20,6 +20,8 @@ from marl_ros.errors import UserError
 from marl_ros.sims import DOMAIN_NAMES
 
 RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds")
+#: the keys of a run configuration file (those of the shipped marl_ros/configs/<domain>.yaml)
+CONFIG_KEYS = ("default_algo", "domain_params", "features", "run", "learners")
 #: the defaults of a Gymnasium env's runs when no domain's are asked for (configs/gym.yaml)
 GYM_CONFIG = "gym"
 
@@ -60,6 +62,7 @@ def resolve_config(
         raise ValueError("a run needs a domain or a Gymnasium id")
     cfg = default_config(GYM_CONFIG if domain is None else domain)
     if file_config:
+        check_file_config(file_config)
         cfg = merge(cfg, file_config)
     algo = algo or cfg.get("default_algo", "gtd")
     if algo not in ALGOS:
@@ -81,6 +84,64 @@ def resolve_config(
         out["domain"] = out["gym_id"] = str(gym_id)
     check_run_config(out)
     return out
+
+
+def _unknown(keys: Iterable[Any], valid: Iterable[str], where: str) -> str:
+    """'where: unknown key 'x'; valid: a, b' for the keys not valid, '' when all are."""
+    valid = tuple(valid)
+    unknown = [k for k in keys if k not in valid]
+    if not unknown:
+        return ""
+    return (f"{where}: unknown key{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(repr(k) for k in unknown)}; valid: {', '.join(valid)}")
+
+
+def check_file_config(config: Mapping[str, Any], source: str = "the config") -> None:
+    """ValueError naming the key (and `source`, e.g. "--config run.yaml") unless `config`, a
+    run configuration file's mapping, has only the keys and shapes of the shipped configs:
+    `default_algo` (an algo), `domain_params` and `features` (mappings), `run` (a mapping of
+    RUN_KEYS) and `learners` (algo: mapping of that learner's hyper-parameters, each in its
+    range). A typo would otherwise be ignored without a word and the default used."""
+    problem = _unknown(config, CONFIG_KEYS, source)
+    if problem:
+        raise ValueError(problem)
+    if "default_algo" in config and config["default_algo"] not in ALGOS:
+        raise ValueError(f"{source}: 'default_algo' must be one of {', '.join(ALGOS)}, got "
+                         f"{config['default_algo']!r}")
+    shapes = {"domain_params": "a mapping of domain parameters (name: value)",
+              "features": "a mapping (name and feature parameters)",
+              "run": f"a mapping of {', '.join(RUN_KEYS)}",
+              "learners": "a mapping learner: {hyper-parameter: value}"}
+    for key, shape in shapes.items():
+        value = config.get(key)
+        if key in config and not isinstance(value, Mapping) and not (
+                value is None and key in ("domain_params", "features")):
+            raise ValueError(f"{source}: '{key}' must be {shape}, got {value!r}")
+    problem = _unknown(config.get("run") or {}, RUN_KEYS, f"{source}: 'run'")
+    if problem:
+        raise ValueError(problem)
+    _check_learners(config.get("learners") or {}, source)
+
+
+def _check_learners(learners: Mapping[Any, Any], source: str) -> None:
+    """Every `learners.<algo>.<name>` is a hyper-parameter of that algo, in its range."""
+    problem = _unknown(learners, ALGOS, f"{source}: 'learners'")
+    if problem:
+        raise ValueError(problem)
+    for algo, hyper in learners.items():
+        where = f"{source}: 'learners.{algo}'"
+        if not isinstance(hyper, Mapping):
+            raise ValueError(f"{where} must be a mapping of hyper-parameters, got {hyper!r}")
+        specs = {p.name: p for p in learner_params(algo)}
+        problem = _unknown(hyper, specs, where)
+        if problem:
+            raise ValueError(problem)
+        for name, value in hyper.items():
+            try:
+                specs[name].validate(value)
+            except ValueError:
+                raise ValueError(f"{source}: 'learners.{algo}.{name}' must be "
+                                 f"{specs[name].range_text()}, got {value!r}") from None
 
 
 def check_run_config(cfg: Mapping[str, Any]) -> None:

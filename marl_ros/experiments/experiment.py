@@ -33,6 +33,7 @@ from marl_ros.core.learners import ALGOS, METHODS
 from marl_ros.errors import UserError
 from marl_ros.experiments.config import (
     DOMAIN_NAMES,
+    check_file_config,
     package_versions,
     parse_sets,
     resolve_config,
@@ -242,12 +243,28 @@ def _file_config(path: str | None) -> dict[str, Any] | None:
         raise UserError(f"--config {path!r} is not valid YAML: {err}") from None
     if file_config is not None and not isinstance(file_config, dict):
         raise UserError(f"--config {path!r} must hold a YAML mapping")
+    try:
+        check_file_config(file_config or {}, f"--config {path!r}")
+    except ValueError as err:
+        raise UserError(str(err)) from None
     return file_config
+
+
+def _make_out(out: Path) -> None:
+    """Create the output folder; UserError naming it if the system refuses."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"--out {str(out)!r}: cannot create {err.filename}: "
+                        f"{err.strerror}") from None
 
 
 def run_command(args: argparse.Namespace) -> int:
     """`marl-ros experiment`: resolve the configuration, run, write the outputs, print a line
     per method."""
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {args.out!r} is a file; give a folder (new or existing)")
     file_config = _file_config(args.config)
     if args.domain is None and args.gym_id is None:
         raise UserError("give --domain or --gym-id")
@@ -261,6 +278,7 @@ def run_command(args: argparse.Namespace) -> int:
         cfg = resolve_config(args.domain, args.algo, file_config, run=run, gym_id=args.gym_id)
         cfg["hyper"].update(parse_sets(args.set, set_params(cfg["algo"])))
         seeds = list(range(args.seed_start, args.seed_start + cfg["seeds"]))
+        _make_out(out)  # before the runs: a folder that cannot be made is said at once
         result = run_experiment(cfg, args.method or list(DEFAULT_METHODS), seeds, args.jobs,
                                 show_progress=not args.quiet)
     except ValueError as err:
