@@ -20,6 +20,7 @@ import argparse
 import functools
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -250,21 +251,22 @@ def _file_config(path: str | None) -> dict[str, Any] | None:
     return file_config
 
 
-def _make_out(out: Path) -> None:
-    """Create the output folder; UserError naming it if the system refuses."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"--out {str(out)!r}: cannot create {err.filename}: "
-                        f"{err.strerror}") from None
+def _check_out(out: Path) -> None:
+    """UserError naming --out unless it is a folder, or one that can be made (its nearest
+    existing parent is a writable folder): said before the runs, not after them."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {str(out)!r} is a file; give a folder (new or existing)")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"--out {str(out)!r}: {str(parent)!r} is not a writable folder")
 
 
 def run_command(args: argparse.Namespace) -> int:
     """`marl-ros experiment`: resolve the configuration, run, write the outputs, print a line
     per method."""
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {args.out!r} is a file; give a folder (new or existing)")
+    _check_out(Path(args.out))
     file_config = _file_config(args.config)
     if args.domain is None and args.gym_id is None:
         raise UserError("give --domain or --gym-id")
@@ -278,7 +280,6 @@ def run_command(args: argparse.Namespace) -> int:
         cfg = resolve_config(args.domain, args.algo, file_config, run=run, gym_id=args.gym_id)
         cfg["hyper"].update(parse_sets(args.set, set_params(cfg["algo"])))
         seeds = list(range(args.seed_start, args.seed_start + cfg["seeds"]))
-        _make_out(out)  # before the runs: a folder that cannot be made is said at once
         result = run_experiment(cfg, args.method or list(DEFAULT_METHODS), seeds, args.jobs,
                                 show_progress=not args.quiet)
     except ValueError as err:
