@@ -16,6 +16,7 @@ from pathlib import Path
 
 from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
+from marl_ros.recording.plot import plot_recording
 from marl_ros.recording.transitions import read_transitions
 from marl_ros.ros.procs import DomainLease, python_cmd, spawn, wait_for
 
@@ -156,6 +157,8 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     split = read_transitions(open_recording(parts))  # the split set: its parts, or its folder
     assert len(split) > 500 and split.counts == read_transitions(
         open_recording(respawned.rec)).counts
+    assert tmp_path / "figures" / "learning_curve.png" in plot_recording(parts,
+                                                                        tmp_path / "figures")
     assert respawned.leftovers() == []
 
     # no --respawn: the killed recorder does not stop the run; its file is repaired

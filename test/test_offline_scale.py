@@ -7,7 +7,6 @@ models written are array for array those of fitting the reference's transitions 
 
 from __future__ import annotations
 
-import os
 import random
 import sys
 from collections.abc import Iterator
@@ -257,18 +256,27 @@ def test_models_are_those_of_fitting_the_reference_transitions(tmp_path, algo):
         assert np.array_equal(got[key], value), key
 
 
-def test_learn_offline_takes_the_parts_or_their_folder_and_shows_progress(tmp_path):
+def test_the_commands_take_a_split_recording_or_its_folder(tmp_path, ros_env):
+    """learn-offline (with its progress bar), inspect and replay read the parts of a split
+    recording in order, or their folder (run.mcap, run_1.mcap, ... in split order)."""
     messages = list(run_messages(SyntheticRun("gridworld", steps=600, seed=2)))
     folder = tmp_path / "split"
     folder.mkdir()
     write_messages(folder / "run.mcap", messages[:500])
     write_messages(folder / "run_1.mcap", messages[500:])
-    cli = [sys.executable, "-m", "marl_ros.cli", "learn-offline"]
-    parts, whole = run_all([
-        [*cli, str(folder / "run.mcap"), str(folder / "run_1.mcap"), "--out",
-         str(tmp_path / "a.npz")],
-        [*cli, str(folder), "--out", str(tmp_path / "b.npz"), "--quiet"]], env=dict(os.environ))
-    assert parts.returncode == 0 and whole.returncode == 0, parts.stderr + whole.stderr
-    assert "reading" in parts.stderr and "reading" not in whole.stderr  # the progress bar
+    parts = [str(folder / "run.mcap"), str(folder / "run_1.mcap")]
+    cli = [sys.executable, "-m", "marl_ros.cli"]
+    learned, quiet, inspected, replayed = run_all([
+        [*cli, "learn-offline", *parts, "--out", str(tmp_path / "a.npz")],
+        [*cli, "learn-offline", str(folder), "--out", str(tmp_path / "b.npz"), "--quiet"],
+        [*cli, "inspect", str(folder)],
+        [*cli, "replay", *parts, "--fast"]], env=ros_env)
+    for proc in (learned, quiet, inspected, replayed):
+        assert proc.returncode == 0, proc.stderr
+    assert "reading" in learned.stderr and "reading" not in quiet.stderr  # the progress bar
     with np.load(tmp_path / "a.npz") as a, np.load(tmp_path / "b.npz") as b:
         assert np.array_equal(a["learner_theta"], b["learner_theta"])
+    assert f"Messages:          {len(messages)}" in inspected.stdout
+    assert inspected.stdout.index("run.mcap") < inspected.stdout.index("run_1.mcap")
+    assert f"Replayed {len(messages)} messages from '{parts[0]} (+1 split part)'" in \
+        replayed.stderr

@@ -36,7 +36,10 @@ NODE_NAME = "replay"
 
 
 REPLAY_PARAMS = (
-    NodeParam("file", str, "", "the recording: an .mcap file or a rosbag2 bag folder"),
+    NodeParam("file", str, "", "the recording: an .mcap file, a rosbag2 bag folder, or the "
+              "folder of a split recording"),
+    NodeParam("parts", list, [""], "instead of file: the parts of a split recording, in order "
+              "('' entries are ignored)"),
     NodeParam("rate", float, 1.0, "playback speed factor (2.0 plays twice as fast)", 0.001,
               1000.0),
     NodeParam("start_offset", float, 0.0, "seconds into the recording to start from", 0.0),
@@ -90,12 +93,15 @@ def _make_node_class() -> type:
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
             self.p = declare(self, REPLAY_PARAMS)
-            if not self.p["file"]:
+            parts = [p for p in self.p["parts"] if p]
+            if parts and self.p["file"]:
+                raise ValueError("give parameter 'file' or 'parts', not both")
+            if not parts and not self.p["file"]:
                 raise ValueError("parameter 'file' is required (the recording to replay)")
-            self.recording = open_recording(self.p["file"])
+            self.recording = open_recording(parts or self.p["file"])
             recorded = self.recording.topics
             self.publishers_by_topic: dict[str, Any] = {}
-            for topic in wanted_topics(self.p["file"], recorded, self.p["topics"]):
+            for topic in wanted_topics(self.recording.label, recorded, self.p["topics"]):
                 info = recorded[topic]
                 if info.count == 0:
                     continue  # nothing to publish: no publisher to wait for either
@@ -156,7 +162,8 @@ def _make_node_class() -> type:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The replay's options (each also a ROS parameter) on `parser`."""
-    parser.add_argument("file", nargs="?", help="recording: .mcap file or rosbag2 bag folder")
+    parser.add_argument("file", nargs="*", help="recording: .mcap file, rosbag2 bag folder, or "
+                        "a split recording (its parts in order, or their folder)")
     parser.add_argument("-r", "--rate", type=float, help="playback speed factor (default 1.0)")
     parser.add_argument("--start-offset", type=float, metavar="SECONDS",
                         help="start this many seconds into the recording")
@@ -185,14 +192,19 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     try:
         try:
             init_ros(ros_args)  # a ROS argument rcl cannot parse: RosArgumentError, one line
-            overrides = parameter_overrides(args, REPLAY_PARAMS)
+            given = list(args.file or [])  # one recording, or the parts of a split one
+            options = argparse.Namespace(**vars(args))
+            options.file, options.parts = (given[0], None) if len(given) == 1 else \
+                (None, given or None)
+            overrides = parameter_overrides(options, REPLAY_PARAMS)
             node = _make_node_class()(parameter_overrides=overrides)
         except (ParameterException, ValueError) as err:
             raise UserError(str(err)) from None
         warn_unknown_parameters(node, NODE_NAME)
         node.wait_for_subscriptions(stop)
         node.play(stop)
-        node.get_logger().info(f"Replayed {node.published} messages from '{node.p['file']}'")
+        node.get_logger().info(f"Replayed {node.published} messages from "
+                               f"'{node.recording.label}'")
         return 0
     finally:
         if node is not None:
