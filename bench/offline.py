@@ -47,6 +47,7 @@ def measure(log: Path, algo: str, out: Path) -> tuple[float, float, float, int]:
 
 
 def main() -> int:
+    """Make (or take) the log, run learn-offline on it per algo, print the numbers."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=2_500_000)
     parser.add_argument("--algo", action="append", help="repeat (default: lspi and gtd)")

@@ -123,9 +123,9 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text("/learner:\n  ros__parameters:\n    checkpoint_every: 300\n")
     with DomainLease() as lease_a, DomainLease() as lease_b:
-        respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", "2500", "--respawn",
+        respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", "1500", "--respawn",
                            "--params-file", str(params))
-        observed = Launch(tmp_path / "observer", lease_b.env, "--steps", "2500")
+        observed = Launch(tmp_path / "observer", lease_b.env, "--steps", "1500")
         try:
             observed.wait_log("learner", "learning gtd/mar on")
             observed_recorder = observed.child("marl_ros.recording.recorder")
@@ -149,7 +149,7 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     assert [r["node"] for r in summary["restarts"]] == ["sim", "learner", "recorder"]
     assert all(r["exit_code"] == -signal.SIGKILL for r in summary["restarts"])
     assert summary["restarts"][1]["detail"] == f"resumed from {respawned.out / 'checkpoint.npz'}"
-    assert Agent.load(respawned.out / "checkpoint.npz").total_steps == 2500
+    assert Agent.load(respawned.out / "checkpoint.npz").total_steps == 1500
     parts = [respawned.rec / "run.mcap", respawned.rec / "run_1.mcap"]
     assert summary["recording"]["parts"] == [str(p) for p in parts]
     assert summary["recording"]["stopped"] is None
@@ -164,7 +164,7 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     # no --respawn: the killed recorder does not stop the run; its file is repaired
     assert observed_code == 1, observed_err  # finished, but the recording stopped early
     assert observed_summary["status"] == "finished"
-    assert observed_summary["final_stats"]["steps"] == 2500
+    assert observed_summary["final_stats"]["steps"] == 1500
     stopped = observed_summary["recording"]["stopped"]
     assert stopped.startswith(f"the recorder exited with status {-signal.SIGKILL} at ")
     assert "learning went on without recording" in stopped

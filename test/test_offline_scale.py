@@ -89,20 +89,7 @@ def reference_transitions(files: list[Path]) -> dict[str, Any]:
             commands.setdefault(command.key, command.actions)
         used.append(namespace or "/")
         episodes += len({(s, e) for s, e, _ in observations})
-        for key in sorted(observations):
-            obs = observations[key]
-            if obs.done:
-                continue
-            actions = commands.get(key)
-            if actions is None:
-                counts["unanswered"] += 1
-                continue
-            nxt = observations.get((key[0], key[1], key[2] + 1))
-            if nxt is None:
-                counts["no_successor"] += 1
-                continue
-            rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
-                         None if nxt.terminal else commands.get(nxt.key)))
+        rows += _reference_rows(observations, commands, counts)
     counts["rejected"] = rejections.total
     counts["transitions"] = len(rows)
     sizes = tuple(state["spec"].sub_action_sizes)
@@ -121,6 +108,25 @@ def reference_transitions(files: list[Path]) -> dict[str, Any]:
         "sizes": sizes, "info": state["info"], "streams": used, "episodes": episodes,
         "counts": counts, "rejections": rejections.counts,
     }
+
+
+def _reference_rows(observations: dict, commands: dict, counts: dict) -> list[tuple]:
+    rows = []
+    for key in sorted(observations):
+        obs = observations[key]
+        if obs.done:
+            continue
+        actions = commands.get(key)
+        if actions is None:
+            counts["unanswered"] += 1
+            continue
+        nxt = observations.get((key[0], key[1], key[2] + 1))
+        if nxt is None:
+            counts["no_successor"] += 1
+            continue
+        rows.append((obs.state, actions, nxt.rewards, nxt.state, nxt.terminal, nxt.masks,
+                     None if nxt.terminal else commands.get(nxt.key)))
+    return rows
 
 
 def assert_same_transitions(files: list[Path]) -> Any:

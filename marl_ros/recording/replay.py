@@ -77,6 +77,17 @@ def sleep_until(target: float, stop: threading.Event) -> bool:
     return True
 
 
+def recording_named(p: dict[str, Any]) -> str | list[str]:
+    """The recording the parameters name: `parts` (a split recording) or `file`; ValueError
+    for neither or both."""
+    parts = [part for part in p["parts"] if part]
+    if parts and p["file"]:
+        raise ValueError("give parameter 'file' or 'parts', not both")
+    if not parts and not p["file"]:
+        raise ValueError("parameter 'file' is required (the recording to replay)")
+    return parts or p["file"]
+
+
 def _make_node_class() -> type:
     """The Replay node class (made on first use: rclpy is imported only then)."""
     from rclpy.duration import Duration
@@ -93,12 +104,7 @@ def _make_node_class() -> type:
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
             self.p = declare(self, REPLAY_PARAMS)
-            parts = [p for p in self.p["parts"] if p]
-            if parts and self.p["file"]:
-                raise ValueError("give parameter 'file' or 'parts', not both")
-            if not parts and not self.p["file"]:
-                raise ValueError("parameter 'file' is required (the recording to replay)")
-            self.recording = open_recording(parts or self.p["file"])
+            self.recording = open_recording(recording_named(self.p))
             recorded = self.recording.topics
             self.publishers_by_topic: dict[str, Any] = {}
             for topic in wanted_topics(self.recording.label, recorded, self.p["topics"]):

@@ -228,12 +228,15 @@ class _Monitor:
                             for k in self.ifc.EPISODE_FIELDS])
 
     def subscribers(self, topic: str) -> int:
+        """Subscriptions to `topic` (the recorder's, while it starts)."""
         return self.node.count_subscribers(topic)
 
     def spin(self, seconds: float) -> None:
+        """Take the messages that came, waiting up to `seconds` for one."""
         self.executor.spin_once(timeout_sec=seconds)
 
     def close(self) -> None:
+        """Close episodes.csv, the node and the context."""
         self._csv_file.close()
         self.node.destroy_node()
         self.executor.shutdown()
