@@ -46,6 +46,7 @@ The run happens in the current ROS graph (ROS_DOMAIN_ID), so `marl-ros topic ech
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -447,10 +448,14 @@ class _Run:
                 if ended:
                     return ended
                 if bar is not None:
-                    self.show(bar)
+                    try:
+                        self.show(bar)
+                    except OSError:  # the terminal went away (SIGHUP): no more bar
+                        bar = None
         finally:
             if bar is not None:
-                bar.close()
+                with contextlib.suppress(OSError):
+                    bar.close()
 
     def check_children(self) -> str:
         """Restart or report the children that died; the run's status if it is over, else ''."""
