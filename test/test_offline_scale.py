@@ -137,7 +137,7 @@ def assert_same_transitions(files: list[Path]) -> Any:
                  "next_actions"):
         got = getattr(logged, name)
         assert got.dtype == expected[name].dtype and np.array_equal(got, expected[name]), name
-    for name in ("sizes", "info", "streams", "episodes", "counts"):
+    for name in ("sizes", "info", "streams", "episodes", "counts", "rejections"):
         assert getattr(logged, name) == expected[name], name
     return logged, expected
 
@@ -157,9 +157,11 @@ def hostile_messages() -> Iterator[tuple[str, bytes]]:
     wrong_shape = Record([Field("header", 5, ifc.OBS_HEADER), Field("state", 3),
                           Field("reward", 2), Field("mask.x", 3), Field("mask.y", 3)])
     for k, (topic, data) in enumerate(run_messages(run)):
-        if k == 5:  # before any valid observation: garbage, then a message of another shape
+        if k == 1:  # before any valid observation: garbage, and another shape with a NaN
+            # (refused as 'non-finite' here, where no shape is expected yet; as 'layout' later)
             yield "/sim0/observation", b"\x00\x01\x00\x00garbage"
-            yield "/sim0/observation", _values_message(wrong_shape, [0.0] * 5 + [1.0] * 10)
+            yield "/sim0/observation", _values_message(wrong_shape,
+                                                       [0.0] * 5 + [np.nan] + [1.0] * 9)
         yield topic, data
         kind = topic.rpartition("/")[2]
         if k % 97 == 50 and kind == ifc.OBSERVATION:  # the same layout, bad values

@@ -56,6 +56,7 @@ class LoggedTransitions:
     streams: list[str]
     episodes: int
     counts: dict[str, int] = field(default_factory=dict)
+    rejections: dict[str, int] = field(default_factory=dict)  # the malformed, by kind
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
@@ -577,4 +578,5 @@ def read_transitions(recording: Recording,
     return LoggedTransitions(
         joined("states"), joined("actions"), joined("rewards"), joined("next_states"),
         joined("terminals"), joined("next_masks"), joined("next_actions"),
-        tuple(decoded.spec.sub_action_sizes), decoded.info, used, episodes, counts)
+        tuple(decoded.spec.sub_action_sizes), decoded.info, used, episodes, counts,
+        dict(rejections.counts))
