@@ -84,7 +84,9 @@ def test_topic_list_and_echo_against_live_nodes(live):
     listing, obs, omega, pose, missing = cli_parallel(
         live, ("topic", "list"), ("topic", "echo", "/observation", "--once"),
         ("topic", "echo", "omega", "--once"), ("topic", "echo", "/pose", "--once"),
-        ("topic", "echo", "/nothing_here", "--timeout", "1"))
+        ("topic", "echo", "/nothing_here", "--timeout", "5"))
+    # (5 s: a fresh process on a loaded 2-core machine took more than 1 s to discover the
+    # live topics that the error message lists)
     for run in (listing, obs, omega, pose):
         assert run.returncode == 0, run.stdout + run.stderr
 
