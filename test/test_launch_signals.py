@@ -128,6 +128,8 @@ def test_dying_children_with_and_without_respawn(tmp_path):
         observed = Launch(tmp_path / "observer", lease_b.env, "--steps", "1500")
         try:
             observed.wait_log("learner", "learning gtd/mar on")
+            wait_for(lambda: (observed.rec / "run.mcap").stat().st_size > 4096, START_TIMEOUT,
+                     "the recorder's first chunk on disk")  # something to keep
             observed_recorder = observed.child("marl_ros.recording.recorder")
             os.kill(observed_recorder, signal.SIGKILL)
             respawned.wait_log("learner", "learning gtd/mar on")
