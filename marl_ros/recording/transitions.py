@@ -72,7 +72,11 @@ class _Layout:
     prefix: bytes
     total: int  # values per message
     values: bytearray = field(default_factory=bytearray)
+    length: int = 0  # of a whole message (set from prefix and total)
     seq: array.array = field(default_factory=lambda: array.array("q"))
+
+    def __post_init__(self) -> None:
+        self.length = len(self.prefix) + 8 * self.total
 
     def matrix(self) -> np.ndarray:
         """The values, one row per message (a view of the buffer)."""
@@ -90,15 +94,21 @@ class _Messages:
 
     def __init__(self) -> None:
         self.layouts: dict[int, list[_Layout]] = {}  # by message length
+        self._last: _Layout | None = None
         self.count = 0
         self.others: list[tuple[int, bytes]] = []  # (seq, raw)
 
     def add(self, seq: int, raw: bytes) -> None:
         """Keep one message (its values if its layout is known)."""
+        last = self._last  # the layout of the message before: almost always this one's
+        if last is not None and len(raw) == last.length and raw.startswith(last.prefix):
+            last.values += memoryview(raw)[len(last.prefix):]
+            last.seq.append(seq)
+            return
         for layout in self.layouts.get(len(raw), ()):
             if raw.startswith(layout.prefix):
-                layout.values += memoryview(raw)[len(layout.prefix):]
-                layout.seq.append(seq)
+                self._last = layout
+                self.add(seq, raw)
                 return
         layout = self._new_layout(raw)
         if layout is None:
