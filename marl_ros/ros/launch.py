@@ -272,7 +272,10 @@ def checked_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
     if record.exists():
         raise UserError(f"--record {str(record)!r} exists; choose a new file")
     folder = record.parent
-    if not folder.is_dir():
+    if folder.resolve() == out.resolve() and not folder.is_dir():
+        # the run makes its --out folder: recording into it is fine if it can be made
+        folder = next(p for p in folder.resolve().parents if p.is_dir())
+    elif not folder.is_dir():
         raise UserError(f"--record {str(record)!r}: the folder {str(folder)!r} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise UserError(f"--record {str(record)!r}: the folder {str(folder)!r} is not writable")
