@@ -82,11 +82,11 @@ def test_realtime_sim_keeps_rate_hz(live):
 
 def test_topic_list_and_echo_against_live_nodes(live):
     listing, obs, omega, pose, missing = cli_parallel(
-        live, ("topic", "list"), ("topic", "echo", "/observation", "--once"),
+        live, ("topic", "list", "--wait", "30"), ("topic", "echo", "/observation", "--once"),
         ("topic", "echo", "omega", "--once"), ("topic", "echo", "/pose", "--once"),
         ("topic", "echo", "/nothing_here", "--timeout", "5"))
-    # (5 s: a fresh process on a loaded 2-core machine took more than 1 s to discover the
-    # live topics that the error message lists)
+    # (a fresh process on a loaded 2-core machine took more than 2 s to discover the live
+    # topics: list waits up to 30 s, ending once its list is stable; the missing topic 5 s)
     for run in (listing, obs, omega, pose):
         assert run.returncode == 0, run.stdout + run.stderr
 

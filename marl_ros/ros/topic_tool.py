@@ -37,8 +37,9 @@ def add_parser(subparsers: Any) -> None:
     sub = p.add_subparsers(dest="topic_command", metavar="{list,echo,hz}", required=True)
 
     ls = sub.add_parser("list", help="topics and their types")
-    ls.add_argument("--wait", type=float, default=2.0, metavar="S",
-                    help="at most this long for discovery (default 2 s)")
+    ls.add_argument("--wait", type=float, default=5.0, metavar="S",
+                    help="at most this long for discovery; it ends sooner once the list has "
+                         "not changed for 1 s (default 5 s)")
     ls.add_argument("--no-types", action="store_true", help="names only")
     ls.set_defaults(func=list_command)
 
@@ -174,7 +175,7 @@ def list_command(args: argparse.Namespace) -> int:
             now = graph.topics()
             if now != seen:
                 seen, stable_since = now, time.monotonic()
-            elif set(seen) - own and time.monotonic() - stable_since > 0.5:
+            elif set(seen) - own and time.monotonic() - stable_since > 1.0:
                 break
         width = max((len(n) for n in seen), default=0)
         for name in sorted(seen):
