@@ -14,7 +14,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.experiments.demo",
     "marl_ros.experiments.experiment",
     "marl_ros.experiments.reproduce.command",
-    "marl_ros.recording.recorder",
+    "marl_ros.recording.record_command",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",
     "marl_ros.recording.offline",

@@ -11,11 +11,17 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
+
+def _is_bool(value: Any) -> bool:
+    """A Python or numpy bool. numpy is not imported for this (the command line builds its
+    parsers from these specs without it): a numpy bool exists only once numpy is loaded."""
+    numpy = sys.modules.get("numpy")
+    return isinstance(value, bool) or (numpy is not None and isinstance(value, numpy.bool_))
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,7 @@ class ParamSpec:
         not allowed (bools are not numbers here, NaN and inf are never allowed)."""
         problem = f"parameter '{self.name}' must be {self.range_text()}, got {value!r}"
         if self.kind is bool:
-            if isinstance(value, bool | np.bool_):
+            if _is_bool(value):
                 return bool(value)
             raise ValueError(problem)
         if self.kind is list:
@@ -77,7 +83,7 @@ class ParamSpec:
             ):
                 raise ValueError(problem)
             return value
-        if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        if _is_bool(value) or not isinstance(value, numbers.Real):
             raise ValueError(problem)
         if self.kind is int:
             if not isinstance(value, numbers.Integral):

@@ -14,10 +14,9 @@ from typing import Any
 
 import yaml
 
-from marl_ros.core.learners import ALGOS, learner_params
 from marl_ros.core.params import ParamSpec
 from marl_ros.errors import UserError
-from marl_ros.sims import DOMAIN_NAMES
+from marl_ros.names import ALGOS, DOMAIN_NAMES  # not the learners' and domains' modules: light
 
 RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds")
 #: the keys of a run configuration file (those of the shipped marl_ros/configs/<domain>.yaml)
@@ -125,6 +124,8 @@ def check_file_config(config: Mapping[str, Any], source: str = "the config") -> 
 
 def _check_learners(learners: Mapping[Any, Any], source: str) -> None:
     """Every `learners.<algo>.<name>` is a hyper-parameter of that algo, in its range."""
+    from marl_ros.core.learners import learner_params
+
     problem = _unknown(learners, ALGOS, f"{source}: 'learners'")
     if problem:
         raise ValueError(problem)
@@ -158,6 +159,8 @@ def check_run_config(cfg: Mapping[str, Any]) -> None:
 def set_params(algo: str) -> tuple[ParamSpec, ...]:
     """The hyper-parameters of learner `algo` that `--set` may change: all but `method`, which
     every command takes as its own option."""
+    from marl_ros.core.learners import learner_params
+
     return tuple(p for p in learner_params(algo) if p.name != "method")
 
 

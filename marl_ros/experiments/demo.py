@@ -7,13 +7,17 @@ from __future__ import annotations
 import argparse
 import textwrap
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from marl_ros.names import DOMAIN_NAMES
 
-from marl_ros.sims import DOMAIN_NAMES, make_domain
-from marl_ros.sims.domain import Domain, StepResult
-from marl_ros.sims.helicopter import terminal_reason
+if TYPE_CHECKING:
+    import numpy as np
+
+    from marl_ros.sims.domain import Domain, StepResult
+
+# numpy and the domains are imported where the demo runs: the parser is built for
+# `marl-ros --help` too, which should not load them.
 
 INTRO = (
     "marl_ros learns with several simultaneous sub-actions: each domain below takes one index "
@@ -47,12 +51,16 @@ def _end_of_episode(env: Domain, result: StepResult) -> str:
         return "reached the goal" if result.reward > 0 else "fell into a pit"
     if env.name == "pst":
         return "a UAV ran out of fuel (-50)"
+    from marl_ros.sims.helicopter import terminal_reason
+
     reason = terminal_reason(result.state, float(env.quaternion[0]))
     return "crashed: " + CRASH_WORDS.get(reason, str(reason))
 
 
 def random_legal_action(env: Domain, rng: np.random.Generator) -> list[int]:
     """One index per sub-action, uniformly among the indices legal now."""
+    import numpy as np
+
     choice = []
     for mask in env.valid_mask():
         legal = np.flatnonzero(mask)
@@ -63,6 +71,8 @@ def random_legal_action(env: Domain, rng: np.random.Generator) -> list[int]:
 def play(env: Domain, episodes: int, seed: int, max_steps: int,
          out: Printer = print) -> list[tuple[int, float]]:
     """Run `episodes` episodes; print one line each; return (length, return) pairs."""
+    import numpy as np
+
     rng = np.random.default_rng(seed + 1)
     env.reset(seed=seed)
     runs = []
@@ -88,6 +98,8 @@ def play(env: Domain, episodes: int, seed: int, max_steps: int,
 
 def describe(env: Domain, out: Printer = print) -> None:
     """Say what the domain is: its sub-actions, state, discount, episode cap and parameters."""
+    import numpy as np
+
     _say(out, f"{env.name}: {env.description}", "  ")
     subs = ", ".join(
         f"{name} ({'/'.join(choices)})"
@@ -107,6 +119,8 @@ def describe(env: Domain, out: Printer = print) -> None:
 def run_demo(domains: list[str], episodes: int, seed: int, max_steps: int,
              out: Printer = print) -> None:
     """The tour: for each domain its description and `episodes` random episodes."""
+    from marl_ros.sims import make_domain
+
     out(textwrap.fill(INTRO, WIDTH, break_on_hyphens=False))
     for name in domains:
         out("")

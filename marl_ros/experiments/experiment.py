@@ -25,12 +25,10 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import yaml
 
-from marl_ros.core.learners import ALGOS, METHODS
 from marl_ros.errors import UserError
 from marl_ros.experiments.config import (
     DOMAIN_NAMES,
@@ -41,16 +39,14 @@ from marl_ros.experiments.config import (
     set_params,
 )
 from marl_ros.experiments.groups import BATCH_SEEDS, group_cost, run_seed_group
-from marl_ros.experiments.plots import (
-    CURVE_COLUMNS,
-    curve_figure,
-    mean_ci,
-    omega_figure,
-    xlabel,
-)
-from marl_ros.experiments.runs import SeedRun, build_agent
-from marl_ros.experiments.scheduler import schedule
 from marl_ros.experiments.tables import csv_text
+from marl_ros.names import ALGOS, METHODS
+
+if TYPE_CHECKING:
+    from marl_ros.experiments.runs import SeedRun
+
+# numpy, the runners, the scheduler and the plots are imported where they are used: the
+# parser is built for `marl-ros --help` too, which should not load them.
 
 DEFAULT_METHODS = ("mar", "independent")
 
@@ -92,6 +88,9 @@ def run_experiment(
     The result does not depend on `jobs`."""
     from tqdm import tqdm
 
+    from marl_ros.experiments.runs import build_agent
+    from marl_ros.experiments.scheduler import schedule
+
     cfg = dict(cfg)
     seeds = list(range(int(cfg["seeds"]))) if seeds is None else [int(s) for s in seeds]
     methods = list(methods)
@@ -126,6 +125,10 @@ def summarize(
 ) -> dict[str, Any]:
     """summary.json content: every parameter, versions, wall time, and per method the final
     greedy return (mean and 95 % CI over seeds), the mean over the curve, sum|Omega|."""
+    import numpy as np
+
+    from marl_ros.experiments.plots import mean_ci, xlabel
+
     per_method: dict[str, Any] = {}
     finals: dict[str, dict[int, float]] = {}
     means: dict[str, dict[int, float]] = {}
@@ -181,6 +184,10 @@ def write_outputs(
     result: ExperimentResult, out: str | Path, arguments: Mapping[str, Any] | None = None
 ) -> dict[str, Path]:
     """curves.csv, omega.npz, summary.json, curve.png, omega.png in `out`."""
+    import numpy as np
+
+    from marl_ros.experiments.plots import CURVE_COLUMNS, curve_figure, omega_figure
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     records = result.records

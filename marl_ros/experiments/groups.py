@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
-from marl_ros.experiments.runs import SeedRun, run_seed
-from marl_ros.experiments.seed_batch import batchable, run_seeds
+if TYPE_CHECKING:
+    from marl_ros.experiments.runs import SeedRun
+
+# The runners are imported where they run: the command line takes BATCH_SEEDS from here and
+# should not load numpy and the learners for it (`marl-ros --help`).
 
 BATCH_SEEDS = 10  # seeds of one method run together as a seed batch (gtd)
 # Fewer seeds than this run one after another: a batch of 2 is slower than 2 single runs
@@ -27,11 +29,15 @@ OnStep = Callable[[int, int, Any], None]  # (seed index, step, StepResult) of ev
 
 def runs_as_batch(cfg: Mapping[str, Any], n_seeds: int) -> bool:
     """Whether a group of `n_seeds` seeds of this configuration runs as one seed batch."""
+    from marl_ros.experiments.seed_batch import batchable
+
     return batchable(cfg) and n_seeds >= MIN_BATCH_SEEDS
 
 
 def group_cost(cfg: Mapping[str, Any], method: str, n_seeds: int) -> float:
     """Rough seconds a group of `n_seeds` runs takes on one core (for longest-first order)."""
+    from marl_ros.experiments.fast_runs import fast_path_problem
+
     base = STEP_COST.get(cfg["domain"], 1e-4) * int(cfg["steps"])
     if fast_path_problem(cfg) is None:
         batched = FAST_SPEEDUP
@@ -54,6 +60,10 @@ def run_seed_group(
     another; the same numbers every way. `on_step(seed_index, step, StepResult)` sees every
     training step of every seed, or (fast path) only the multiples of `on_step_every` when that
     is > 0 (say so when only those are wanted)."""
+    from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
+    from marl_ros.experiments.runs import run_seed
+    from marl_ros.experiments.seed_batch import run_seeds
+
     if fast_path_problem(cfg, on_step, on_step_every) is None:
         return [run_seed_fast(cfg, method, seed, progress=progress, record_every=on_step_every,
                               on_step=None if on_step is None else functools.partial(on_step, k))

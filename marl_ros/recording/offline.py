@@ -30,14 +30,19 @@ import argparse
 import json
 import os
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from marl_ros.errors import UserError
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import RecordingPath, open_recording
-from marl_ros.recording.transitions import LoggedTransitions, read_transitions
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from marl_ros.recording.transitions import LoggedTransitions, read_transitions
+
+# numpy and `transitions` (numpy) are imported where they are used: the parser is built for
+# `marl-ros --help` too, which should not load numpy.
 
 __all__ = ["LoggedTransitions", "evaluate_model", "learn_offline", "model_meta",
            "read_transitions", "save_model"]
@@ -66,6 +71,10 @@ def learn_offline(
     set's folder or its parts in order) and save the agent to `out`; `progress` shows tqdm
     bars; gtd turns `fit_chunk` transitions into features at a time. Returns (model path, the
     transitions, the agent)."""
+    import numpy as np
+
+    from marl_ros.recording.transitions import read_transitions
+
     if algo not in OFFLINE_ALGOS:
         raise UserError(f"--algo must be one of {', '.join(OFFLINE_ALGOS)}, got {algo!r}")
     if method not in OFFLINE_METHODS:
@@ -167,11 +176,15 @@ def _bar(show: bool, total: int, what: str, unit: str) -> Any:
 
 def save_model(agent: Any, path: str | os.PathLike[str], meta: dict[str, Any]) -> Path:
     """The agent's checkpoint (`Agent.save`, atomic) plus its provenance under `offline_meta`."""
+    import numpy as np
+
     return agent.save(path, extra={META_KEY: np.array(json.dumps(meta))})
 
 
 def model_meta(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The `offline_meta` of a model file ({} for a plain agent checkpoint)."""
+    import numpy as np
+
     try:
         with np.load(path, allow_pickle=False) as data:
             return json.loads(str(data[META_KEY])) if META_KEY in data.files else {}
@@ -214,6 +227,8 @@ def evaluate_model(
 
 
 def _learn(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from marl_ros.experiments.config import parse_sets, set_params
 
     # keys and values checked against the learner's parameters (a bad --algo: learn_offline's)
@@ -232,6 +247,16 @@ def _learn(args: argparse.Namespace) -> int:
           f"{float(np.abs(agent.omega).sum()):.4f}")
     print(f"model written to {model} (Agent checkpoint; learner node: -p resume_from:={model})")
     return 0
+
+
+def __getattr__(name: str) -> Any:
+    """The re-exported `LoggedTransitions` and `read_transitions`, from `transitions` on first
+    use (PEP 562)."""
+    if name in ("LoggedTransitions", "read_transitions"):
+        from marl_ros.recording import transitions
+
+        return getattr(transitions, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _evaluate(args: argparse.Namespace) -> int:

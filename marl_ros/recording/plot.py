@@ -19,13 +19,16 @@ import argparse
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from marl_ros.experiments.plots import pyplot, save_figure
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, RecordingError, RecordingPath, open_recording
+
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy and the plots (numpy, matplotlib) are imported where they are used: the parser is built
+# for `marl-ros --help` too, which should not load them.
 
 
 @dataclass
@@ -44,6 +47,7 @@ class RunSeries:
 def read_series(recording: Recording) -> RunSeries:
     """Decode the learner's outputs and the poses of a recording (malformed messages are
     counted in `rejected` and skipped)."""
+    import numpy as np
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
 
@@ -87,6 +91,8 @@ def read_series(recording: Recording) -> RunSeries:
 
 def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Curve rows in the `marl_ros.experiments.plots` format (one 'seed': the recorded run)."""
+    import numpy as np
+
     base = {"domain": series.domain, "algo": "", "method": "recorded run", "seed": 0}
     curve = [dict(base, step=int(e["steps"]), eval_return=e["return"], eval_length=e["length"],
                   omega_abs_sum=float("nan")) for e in series.episodes]
@@ -98,6 +104,10 @@ def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]
 
 def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path:
     """Omega as a heatmap labelled with the sub-action names, saved to `path`."""
+    import numpy as np
+
+    from marl_ros.experiments.plots import pyplot, save_figure
+
     plt = pyplot()
 
     n = omega.shape[0]
@@ -118,6 +128,10 @@ def omega_heatmap(omega: np.ndarray, names: tuple[str, ...], path: Path) -> Path
 def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
     """Positions visited (paper Fig. 2): the horizontal plane, and altitude step by step. The
     pose is in the world NED frame, so altitude is -z."""
+    import numpy as np
+
+    from marl_ros.experiments.plots import pyplot, save_figure
+
     plt = pyplot()
 
     fig, (plane, height) = plt.subplots(1, 2, figsize=(10.0, 4.2))

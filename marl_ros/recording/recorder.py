@@ -32,6 +32,7 @@ import time
 from typing import Any
 
 from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE
+from marl_ros.recording.record_command import add_arguments, parameter_overrides
 from marl_ros.ros.node_common import (
     ManagedNode,
     NodeParam,
@@ -252,42 +253,6 @@ def _compile(name: str, pattern: str) -> re.Pattern[str] | None:
 # ----- command line --------------------------------------------------------------------------
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The recorder's options (each also a ROS parameter) on `parser`."""
-    parser.add_argument("-o", "--output", help="output .mcap file (or bag folder with --bag)")
-    parser.add_argument("-a", "--all", action="store_true",
-                        help="record every topic (the default without --topics/--regex)")
-    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="topics to record")
-    parser.add_argument("-e", "--regex", help="record topics whose name matches this regex")
-    parser.add_argument("-x", "--exclude-regex", help="skip topics whose name matches this regex")
-    parser.add_argument("--bag", action="store_true", default=None,
-                        help="write a rosbag2 bag folder instead of a single .mcap file")
-    parser.add_argument("--overwrite", action="store_true", default=None,
-                        help="replace an existing output")
-    parser.add_argument("--include-hidden-topics", action="store_true", default=None)
-    parser.add_argument("--chunk-size", type=int, metavar="BYTES")
-    parser.add_argument("--max-chunk-age", type=float, metavar="SECONDS")
-    parser.add_argument("--discovery-period", type=float, metavar="SECONDS")
-    parser.add_argument("--queue-depth", type=int)
-
-
-def parameter_overrides(args: argparse.Namespace, specs: tuple[NodeParam, ...]) -> list[Any]:
-    """ROS parameters for the options given on the command line (the others keep the
-    parameters' values from --ros-args or their defaults)."""
-    from rclpy.parameter import Parameter
-
-    out = []
-    for spec in specs:
-        value = getattr(args, spec.name, None)
-        if value is None:
-            continue
-        if spec.kind is list:
-            out.append(Parameter(spec.name, Parameter.Type.STRING_ARRAY, list(value)))
-        else:
-            out.append(Parameter(spec.name, value=spec.kind(value)))
-    return out
-
-
 def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     """Record until SIGINT/SIGTERM or a write error; the exit status."""
     # A file-size limit must surface as an OSError (EFBIG) that we report, not kill us.
@@ -311,16 +276,6 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(parser)
     args = parser.parse_args(non_ros_args(full))
     return run(args, full)
-
-
-def add_parser(subparsers: Any) -> None:
-    """`marl-ros record`: the recorder, in this process."""
-    parser = subparsers.add_parser(
-        "record", help="record topics to MCAP (the `recorder` executable)",
-        description="Record ROS 2 topics (raw CDR) to MCAP, like `ros2 bag record -s mcap`.",
-    )
-    add_arguments(parser)
-    parser.set_defaults(func=lambda args: run(args, None))
 
 
 if __name__ == "__main__":

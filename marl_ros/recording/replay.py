@@ -22,15 +22,10 @@ import threading
 import time
 from typing import Any
 
-from marl_ros.recording.recorder import parameter_overrides
-from marl_ros.ros.node_common import (
-    NodeParam,
-    declare,
-    init_ros,
-    non_ros_args,
-    parameter_list,
-    warn_unknown_parameters,
-)
+from marl_ros.core.params import ParamSpec as NodeParam  # node_common's NodeParam, no rclpy
+
+# node_common (rclpy) is imported where the node is made and run: the parser is built for
+# `marl-ros --help` too, which should not load rclpy.
 
 NODE_NAME = "replay"
 
@@ -97,6 +92,7 @@ def _make_node_class() -> type:
     from marl_ros.recording.mcap_io import open_recording
     from marl_ros.recording.msgdefs import message_class
     from marl_ros.recording.qos import offer_for_replay
+    from marl_ros.ros.node_common import declare
 
     class Replay(Node):
         """Publishes a recording's raw messages on their topics with their recorded timing."""
@@ -190,6 +186,8 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     from rclpy.exceptions import ParameterException
 
     from marl_ros.errors import UserError
+    from marl_ros.recording.record_command import parameter_overrides
+    from marl_ros.ros.node_common import init_ros, warn_unknown_parameters
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
@@ -223,6 +221,7 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `replay` executable."""
     from marl_ros.errors import UserError
+    from marl_ros.ros.node_common import non_ros_args, parameter_list
 
     full = [NODE_NAME, *(sys.argv[1:] if argv is None else argv)]
     parser = argparse.ArgumentParser(

@@ -28,10 +28,10 @@ import yaml
 from marl_ros.errors import UserError
 from marl_ros.experiments.config import package_versions
 from marl_ros.experiments.groups import BATCH_SEEDS
-from marl_ros.experiments.reproduce.execution import execute, write_csvs, write_parameters
-from marl_ros.experiments.reproduce.figures import plot_figures
 from marl_ros.experiments.reproduce.plan import PARTS, Task, load_paper, paper_text, plan
-from marl_ros.experiments.reproduce.report import write_results
+
+# execution, figures and report (numpy, the learners, matplotlib) are imported where they run:
+# the parser is built for `marl-ros --help` too.
 
 DESCRIPTION, EXAMPLES = (__doc__ or "").split("\n\n")[:2]
 
@@ -54,6 +54,10 @@ def reproduce(
     run together (gtd); the results do not depend on it. `report_only`: no training, only
     results.md, sweep_cells.csv and the PNGs again from the CSVs (and run.json, paper.yaml) in
     `out`."""
+    from marl_ros.experiments.reproduce.execution import execute, write_csvs, write_parameters
+    from marl_ros.experiments.reproduce.figures import plot_figures
+    from marl_ros.experiments.reproduce.report import write_results
+
     out = Path(out)
     if report_only:
         return report_again(out)
@@ -91,6 +95,9 @@ def reproduce(
 def report_again(out: Path) -> Path:
     """results.md, sweep_cells.csv and the PNGs again from a results directory's CSVs,
     run.json and paper.yaml (no training); returns results.md."""
+    from marl_ros.experiments.reproduce.figures import plot_figures
+    from marl_ros.experiments.reproduce.report import write_results
+
     if not (out / "run.json").is_file() or not (out / "paper.yaml").is_file():
         raise ValueError(f"{out} is not a results directory (no run.json / paper.yaml)")
     run_info = json.loads((out / "run.json").read_text())

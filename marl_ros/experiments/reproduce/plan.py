@@ -12,10 +12,9 @@ from typing import Any
 
 import yaml
 
-from marl_ros.core.learners import METHODS
 from marl_ros.experiments.config import DOMAIN_NAMES, check_run_config, merge
 from marl_ros.experiments.groups import BATCH_SEEDS, group_cost
-from marl_ros.experiments.runs import build_agent
+from marl_ros.names import METHODS  # not the learners' module: `marl-ros --help` stays light
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
 PARTS = (*FIGURES, "fig2", "fig3", "sweep")
@@ -145,6 +144,8 @@ def plan(paper: Mapping[str, Any], parts: Sequence[str],
          batch_seeds: int = BATCH_SEEDS) -> list[Task]:
     """Every run the selected parts need (Fig. 2 and 3 come from the Fig. 1 runs), the seeds of
     one method and configuration grouped `batch_seeds` at a time."""
+    from marl_ros.experiments.runs import build_agent
+
     if isinstance(batch_seeds, bool) or not isinstance(batch_seeds, int) or batch_seeds < 1:
         raise ValueError(f"--batch-seeds must be a positive integer, got {batch_seeds!r}")
     parts = set(parts)
