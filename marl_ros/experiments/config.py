@@ -56,12 +56,16 @@ def resolve_config(
     """The flat run configuration `run_seed` takes: domain, domain_params, features, algo, hyper
     (the learner's hyper-parameters), steps, eval_every, eval_episodes, eval_max_steps, seeds.
     With `gym_id` the run is on that Gymnasium env (`gym_id` and `domain` both name it;
-    `domain_params` are its make kwargs), with the defaults of `domain` (None: configs/gym.yaml)."""
+    `domain_params` are its make kwargs), with the defaults of `domain` (None: configs/gym.yaml).
+    A file's `features` that names another basis replaces the defaults' block, not merges."""
     if domain is None and gym_id is None:
         raise ValueError("a run needs a domain or a Gymnasium id")
     cfg = default_config(GYM_CONFIG if domain is None else domain)
     if file_config:
         check_file_config(file_config)
+        named = (file_config.get("features") or {}).get("name")
+        if named is not None and named != (cfg.get("features") or {}).get("name", domain):
+            cfg["features"] = {}  # the defaults' feature parameters are another basis'
         cfg = merge(cfg, file_config)
     algo = algo or cfg.get("default_algo", "gtd")
     if algo not in ALGOS:
