@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 
 from marl_ros.core.agent import evaluation_rng, evaluation_seed
-from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.experiments.runs import (
+    SeedRun,
+    build_agent,
+    evaluation_points,
+    features_for,
+    make_env,
+)
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
@@ -44,7 +50,14 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return "one sub-action: numpy's products take other BLAS routines"
     from marl_ros.core.fast import unavailable_reason
 
-    return unavailable_reason()
+    problem = unavailable_reason()
+    if problem is None:
+        from marl_ros.core.fast.basis import compiled_features
+
+        features = features_for(env, cfg["features"])
+        if not compiled_features(features):
+            return f"features {features.name!r} have no compiled twin (the Python path runs them)"
+    return problem
 
 
 # ----- the domains, packed --------------------------------------------------------------------
