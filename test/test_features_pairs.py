@@ -272,7 +272,7 @@ def test_a_config_file_selects_them_and_run_seed_runs_on_the_python_path(
     assert cfg["features"] == features  # the defaults' RBF parameters are not merged in
     agent = build_agent(cfg, "mar", 0)
     assert agent.features.spec() == make_features(**features).spec()
-    reason = fast_path_problem(cfg, method="mar")
+    reason = fast_path_problem(cfg)
     assert reason is not None
     if unavailable_reason() is None:
         assert reason == (f"features {features['name']!r} have no compiled twin (the Python "
