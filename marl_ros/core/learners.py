@@ -10,8 +10,10 @@ Algorithms (`algo`):
 
 Methods (`method`): `mar` learns Omega; `independent` freezes Omega at I/N; `plain` sets
 lambda2 = 0 (`marl_ros.core.learner_base`, which holds what every learner shares: Theta, Omega,
-acting, checkpoints). Acting (epsilon-greedy among the legal indices, drawing a fixed number of
-uniforms) is `marl_ros.core.acting`; the transition records are `marl_ros.core.transitions`.
+acting, checkpoints); `joint` is one Q over the product of the sub-action indices on the summed
+reward, with no relationship (`marl_ros.core.joint.JointLearner`, around the same algorithm).
+Acting (epsilon-greedy among the legal indices, drawing a fixed number of uniforms) is
+`marl_ros.core.acting`; the transition records are `marl_ros.core.transitions`.
 
 Numerical safety: inputs are checked to be finite; a TD update whose TD error is not finite is
 rejected (`n_rejected` counts it), so NaN never enters Theta or Omega.
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from marl_ros.core.joint import JointLearner
 from marl_ros.core.learner_base import METHODS, Hyper, Learner
 from marl_ros.core.lspi import LSPI, LSTDQ
 from marl_ros.core.td import GTD, GreedyGQ
@@ -38,13 +41,16 @@ def make_learner(
     gamma: float = 0.9,
     seed: int = 0,
     **hyper: Any,
-) -> Learner:
+) -> Learner | JointLearner:
     """A learner by name: `algo` in ALGOS, `method` in METHODS, the feature length F, the
     sub-action sizes, the discount, the run seed and the algorithm's hyper-parameters (see each
-    class's PARAMS). Bad values raise ValueError naming the parameter and its range."""
+    class's PARAMS). Bad values raise ValueError naming the parameter and its range. Method
+    `joint` gives a `JointLearner` around `algo`."""
     cls = _CLASSES.get(algo) if isinstance(algo, str) else None
     if cls is None:
         raise ValueError(f"parameter 'algo' must be one of {', '.join(ALGOS)}, got {algo!r}")
+    if method == "joint":
+        return JointLearner(cls, n_features, sub_action_sizes, gamma, seed, **hyper)
     return cls(n_features, sub_action_sizes, gamma, seed, method=method, **hyper)
 
 

@@ -34,11 +34,13 @@ from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
 
-def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0
-                      ) -> str | None:
-    """None when `run_seed_fast(cfg, ...)` can run this configuration, else why not."""
+def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0,
+                      method: str | None = None) -> str | None:
+    """None when `run_seed_fast(cfg, ..., method)` can run this configuration, else why not."""
     if os.environ.get("MARL_ROS_FAST", "1") == "0":
         return "MARL_ROS_FAST=0"
+    if method == "joint":
+        return "method joint runs on the Python path"
     if cfg.get("algo") not in ("gtd", "gq"):
         return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
     if on_step is not None and record_every < 1:
@@ -187,7 +189,7 @@ def run_seed_fast(
     """`run_seed(cfg, method, seed, progress)` in compiled code (see the module docstring);
     `on_step(step, StepResult)` sees the steps that are multiples of `record_every` (> 0).
     `perturb=(k, rel)` (tests only) scales Theta's largest entry by 1 + rel after update k."""
-    problem = fast_path_problem(cfg, on_step, record_every)
+    problem = fast_path_problem(cfg, on_step, record_every, method)
     if problem is not None:
         raise ValueError(f"the fast path cannot run this configuration: {problem}")
     run = _Run(cfg, method, seed, perturb)

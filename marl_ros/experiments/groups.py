@@ -27,11 +27,12 @@ Progress = Callable[[int], None]  # called with how many more training steps are
 OnStep = Callable[[int, int, Any], None]  # (seed index, step, StepResult) of every step
 
 
-def runs_as_batch(cfg: Mapping[str, Any], n_seeds: int) -> bool:
-    """Whether a group of `n_seeds` seeds of this configuration runs as one seed batch."""
+def runs_as_batch(cfg: Mapping[str, Any], n_seeds: int, method: str | None = None) -> bool:
+    """Whether a group of `n_seeds` seeds of this configuration and method runs as one seed
+    batch."""
     from marl_ros.experiments.seed_batch import batchable
 
-    return batchable(cfg) and n_seeds >= MIN_BATCH_SEEDS
+    return batchable(cfg, method) and n_seeds >= MIN_BATCH_SEEDS
 
 
 def group_cost(cfg: Mapping[str, Any], method: str, n_seeds: int) -> float:
@@ -39,10 +40,10 @@ def group_cost(cfg: Mapping[str, Any], method: str, n_seeds: int) -> float:
     from marl_ros.experiments.fast_runs import fast_path_problem
 
     base = STEP_COST.get(cfg["domain"], 1e-4) * int(cfg["steps"])
-    if fast_path_problem(cfg) is None:
+    if fast_path_problem(cfg, method=method) is None:
         batched = FAST_SPEEDUP
     else:
-        batched = BATCH_SPEEDUP if runs_as_batch(cfg, n_seeds) else 1.0
+        batched = BATCH_SPEEDUP if runs_as_batch(cfg, n_seeds, method) else 1.0
     return base * (1.6 if method == "mar" else 1.0) * n_seeds / batched
 
 
@@ -64,11 +65,11 @@ def run_seed_group(
     from marl_ros.experiments.runs import run_seed
     from marl_ros.experiments.seed_batch import run_seeds
 
-    if fast_path_problem(cfg, on_step, on_step_every) is None:
+    if fast_path_problem(cfg, on_step, on_step_every, method) is None:
         return [run_seed_fast(cfg, method, seed, progress=progress, record_every=on_step_every,
                               on_step=None if on_step is None else functools.partial(on_step, k))
                 for k, seed in enumerate(seeds)]
-    if runs_as_batch(cfg, len(seeds)):
+    if runs_as_batch(cfg, len(seeds), method):
         return run_seeds(cfg, method, seeds, progress=progress, on_step=on_step)
     return [run_seed(cfg, method, seed, progress=progress,
                      on_step=None if on_step is None else functools.partial(on_step, k))

@@ -25,6 +25,7 @@ import numpy as np
 from marl_ros.core.acting import LegalMasks, epsilon_greedy
 from marl_ros.core.agent import Agent, evaluation_rng, evaluation_seed, make_agent
 from marl_ros.core.features import Features, domain_features
+from marl_ros.core.joint import JointActions, JointLearner
 from marl_ros.core.learner_base import Learner
 from marl_ros.sims import make_domain  # the runner is the one place that knows both sides
 
@@ -67,7 +68,9 @@ def build_agent(cfg: Mapping[str, Any], method: str, seed: int, env: Any = None)
 
 class GreedyPolicy:
     """The greedy composite policy of a d x N Theta (or of an Agent / Learner): per sub-action
-    the legal index with the largest Q_i, ties broken by the given generator."""
+    the legal index with the largest Q_i, ties broken by the given generator. A joint Theta
+    ((F * J) x 1, method joint): the legal joint action with the largest Q (as
+    `JointLearner.act`)."""
 
     def __init__(
         self, theta: np.ndarray, features: Features, sub_action_sizes: Sequence[int]
@@ -77,7 +80,10 @@ class GreedyPolicy:
         self.legal = LegalMasks(self.sizes)
         n, a, f = len(self.sizes), self.legal.padding.shape[1], features.n_features
         theta = np.asarray(theta, dtype=float)
-        if theta.shape != (f * a, n):
+        self.joint = JointActions.of_theta(theta.shape, f, self.sizes)
+        if self.joint is not None:  # one row of J joint Q values
+            a, n = self.joint.size, 1
+        elif theta.shape != (f * a, n):
             raise ValueError(f"theta must have shape {(f * a, n)}, got {theta.shape}")
         if not np.all(np.isfinite(theta)):
             raise ValueError("theta has NaN or infinite entries")
@@ -90,7 +96,7 @@ class GreedyPolicy:
         """The greedy policy of an Agent, or of a Learner or Theta with its `features`."""
         if isinstance(policy, Agent):
             return cls(policy.theta, policy.features, sizes)
-        if isinstance(policy, Learner):
+        if isinstance(policy, Learner | JointLearner):
             if features is None:
                 raise ValueError("evaluating a Learner needs its features")
             return cls(policy.theta, features, sizes)
@@ -100,6 +106,9 @@ class GreedyPolicy:
 
     def __call__(self, state: np.ndarray, masks: Any, rng: np.random.Generator) -> np.ndarray:
         q = (self.features(state) @ self._t2).reshape(self._shape).T
+        if self.joint is not None:
+            joint = epsilon_greedy(q, self.joint.legal(self.legal(masks)), 0.0, rng)
+            return self.joint.composite(joint[0])
         return epsilon_greedy(q, self.legal(masks), 0.0, rng)
 
 

@@ -19,7 +19,8 @@ Why it is the same computation:
   protocol: the lane's own evaluation domain and tie-break generator, re-created at every
   evaluation.
 
-Only the `gtd` learner is batched (the paper's TD experiments); `batchable(cfg)` says whether a
+Only the `gtd` learner is batched (the paper's TD experiments), and not method `joint` (a
+`JointLearner` has no `td_state` of the N sub-actions); `batchable(cfg, method)` says whether a
 run configuration qualifies, and the reproduction runs the others (LSPI) one seed at a time.
 """
 
@@ -39,9 +40,10 @@ from marl_ros.core.transitions import Transition
 from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
 
 
-def batchable(cfg: Mapping[str, Any]) -> bool:
-    """Whether `run_seeds` can run this configuration (the `gtd` learner)."""
-    return cfg.get("algo") == "gtd"
+def batchable(cfg: Mapping[str, Any], method: str | None = None) -> bool:
+    """Whether `run_seeds` can run this configuration (the `gtd` learner) and method (not
+    `joint`: its seeds run one after another)."""
+    return cfg.get("algo") == "gtd" and method != "joint"
 
 
 class SeedBatch:
@@ -230,8 +232,9 @@ def run_seeds(
     """`[run_seed(cfg, method, s) for s in seeds]` for a `gtd` configuration, the seeds in
     lockstep. `progress(k)`: k more seed-steps done; `on_step(seed_index, step, StepResult)` sees
     every training step of every seed (e.g. to record the states visited)."""
-    if not batchable(cfg):
-        raise ValueError(f"run_seeds batches the gtd learner only, not {cfg.get('algo')!r}")
+    if not batchable(cfg, method):
+        raise ValueError(f"run_seeds batches the gtd learner only (not method joint), not "
+                         f"{cfg.get('algo')!r}/{method!r}")
     seeds = [int(s) for s in seeds]
     count = len(seeds)
     lanes = _Lanes(cfg, method, seeds)

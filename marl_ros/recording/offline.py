@@ -48,7 +48,7 @@ __all__ = ["LoggedTransitions", "evaluate_model", "learn_offline", "model_meta",
            "read_transitions", "save_model"]
 
 OFFLINE_ALGOS = ("lspi", "lstdq", "gtd")
-OFFLINE_METHODS = ("mar", "independent")
+OFFLINE_METHODS = ("mar", "independent", "joint")
 META_KEY = "offline_meta"
 
 
