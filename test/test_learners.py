@@ -249,7 +249,7 @@ def test_acting_draws_a_fixed_number_of_uniforms() -> None:
         ("gtd", dict(omega_every=0), "omega_every"),
         ("gtd", dict(omega_floor=0.5), "omega_floor"),
         ("gtd", dict(regularizer_step="both"), "regularizer_step"),
-        ("gtd", dict(method="joint"), "method"),
+        ("gtd", dict(method="jointly"), "method"),
         ("gtd", dict(alpha=float("nan")), "alpha"),
         ("gtd", dict(alpha="0.1"), "alpha"),
         ("gq", dict(beta=0.0), "beta"),
