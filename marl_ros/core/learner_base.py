@@ -9,8 +9,7 @@ Theta (d = F * A, A the largest sub-action size; row f * A + a belongs to featur
 `omega` is the N x N relationship. Initially Theta = 0 and Omega = I/N.
 
 Methods (`method`): `mar` learns Omega; `independent` freezes Omega at I/N (same regularization
-strength, no learned relationship: the fair ablation); `plain` sets lambda2 = 0; `joint` is one
-Q over the joint actions (`marl_ros.core.joint`, built by `make_learner`, not by these classes).
+strength, no learned relationship: the fair ablation); `plain` sets lambda2 = 0.
 
 Randomness: a learner's only randomness is its own generator, `learner_rng(seed)` =
 `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))` (stream 0 of the seed; see
@@ -30,7 +29,7 @@ from marl_ros.core.acting import LegalMasks, epsilon_greedy, padding_mask
 from marl_ros.core.params import ParamSpec, validate_all
 from marl_ros.core.transitions import Transition, Transitions
 
-METHODS = ("mar", "independent", "plain", "joint")
+METHODS = ("mar", "independent", "plain")
 LEARNER_STREAM = 0  # spawn key of the learner's generator under the run seed
 
 
@@ -53,6 +52,9 @@ COMMON = (
     Hyper("omega_eps", float, om.DEFAULT_EPS, "eps * I added to Theta^T Theta in Eq. 11", 0.0),
     Hyper("omega_floor", float, om.DEFAULT_FLOOR, "lower bound on Omega's eigenvalues", 0.0,
           low_open=True),
+    Hyper("reward_scale", float, 1.0, "the rewards are multiplied by this before learning "
+          "(their numeric range; see marl_ros.core.td for what it does not change)",
+          0.0, low_open=True),
 )
 
 
@@ -83,8 +85,6 @@ class Learner:
         self.gamma = Hyper("gamma", float, 0.9, "discount", 0.0, 1.0).validate(gamma)
         self.seed = Hyper("seed", int, 0, "run seed", 0).validate(seed)
         self.hyper = self.validate_hyper(hyper)
-        if self.hyper["method"] == "joint":
-            raise ValueError("method 'joint' is a JointLearner: build it with make_learner")
         for key, value in self.hyper.items():
             setattr(self, key, value)
         om.check_omega_params(self.omega_eps, self.omega_floor, len(sizes))
@@ -299,7 +299,9 @@ class Learner:
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         """Restore what `state_dict` returned (ValueError if it belongs to another learner)."""
         try:
-            config = json.loads(str(state["config"]))
+            # a parameter newer than the checkpoint had its default (the behaviour then)
+            config = {**{spec.name: spec.default for spec in self.PARAMS},
+                      **json.loads(str(state["config"]))}
             if config != self.config():
                 raise ValueError(
                     f"checkpoint is for learner {config}, not for {self.config()}"

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -89,13 +90,21 @@ class LSPI(Learner):
         minimizing Eq. 8 (alternating Theta- and Omega-steps), make the policy greedy in the new
         Theta, repeat until Theta changes by less than `policy_tol` (relative) or
         `policy_iterations` times. `last_report` records the objectives."""
-        batch = self.check_batch(batch)
+        batch = self.learning_batch(batch)
         report = FitReport()
         with threadpool_limits(1, user_api="blas"):  # small systems: threads only contend
             self._policy_iteration(batch, report)
         self.last_report = report
         self.n_fits += 1
         return self
+
+    def learning_batch(self, batch: Transitions) -> Transitions:
+        """The batch as the least-squares fits learn from it: checked (`check_batch`), the
+        rewards multiplied by `reward_scale`."""
+        batch = self.check_batch(batch)
+        if self.reward_scale != 1.0:
+            batch = dataclasses.replace(batch, rewards=batch.rewards * self.reward_scale)
+        return batch
 
     def _policy_iteration(self, batch: Transitions, report: FitReport) -> None:
         for _ in range(self.policy_iterations):
@@ -175,7 +184,7 @@ class LSPI(Learner):
     def objective(self, batch: Transitions) -> float:
         """Eq. 8 (with the eps smoothing of `marl_ros.core.omega`) at the current Theta and Omega,
         for the greedy policy of the current Theta."""
-        batch = self.check_batch(batch)
+        batch = self.learning_batch(batch)
         t = len(batch)
         resid = sum(
             float(np.sum((batch.rewards[:, i] - p @ self._theta[:, i]) ** 2))

@@ -13,6 +13,45 @@ step size; `auto` (default) uses the explicit step while `alpha * ||M||_2 <= AUT
 implicit step the TD part is applied first (forward-backward splitting). `M` and both step
 matrices are spectral functions of Omega, computed from Omega's eigendecomposition.
 
+Beyond Algorithm 4 (issue 12; every default leaves Algorithm 4 exactly as it is, bit for bit):
+
+- `step_size`: `constant` (default) is alpha at every update. `boyan` is RLPy's decaying
+  schedule `alpha_t = alpha (N0 + 1) / (N0 + (episodes + 1)^1.1) / norm(phi(s))`, N0 =
+  `boyan_n0` (default 1000), `episodes` the episodes this learner (seed) has ended so far:
+  as in RLPy, the terminal transitions it has learned from (an episode cut by a step cap ends
+  without the learner seeing it and does not count), the transition that ends an episode still
+  taking the step of that episode. `normalized` is `alpha_t = alpha / norm(phi(s))`. The norm
+  is `step_norm`: `l1` = sum|phi(s)| (RLPy's), `l2_squared` = phi(s) . phi(s) (normalized LMS);
+  phi_i(s, a_i) = phi(s) (x) e_{a_i} has the same norms as phi(s). alpha_t replaces alpha in the
+  whole of Eq. 10, the regularizer step too: scaling only the TD part would let the
+  regularizer's relative weight grow as alpha_t decays, shrinking Theta towards 0 in the long
+  run. Greedy-GQ's beta is scaled the same way, `beta_t = beta alpha_t / alpha` (RLPy's GQ
+  takes its secondary step as a fixed multiple of the learning rate): the two time scales
+  keep their ratio, and the w update, a least-mean-squares fit of delta on phi, gets the same
+  normalization by the features' magnitude that keeps it stable. The episode count is
+  checkpointed (`n_episodes`, counted for boyan only).
+- `reward_scale` (every algorithm, `marl_ros.core.learner_base`): the rewards are multiplied by
+  it before learning (the TD errors and Greedy-GQ's w; LSPI's systems), e.g. to keep the
+  helicopter's -1e7-scale crash penalties and the TD errors in a moderate numeric range. Note
+  what it cannot do: from Theta = 0 every update here is linear in (rewards, Theta) jointly and
+  Eq. 11 and the argmax are scale-free, so a uniform scale c gives c Theta up to rounding and
+  `omega_eps`, and the same actions (measured: 5,000 steps of PST at c = 1e-3 and of the
+  helicopter at c = 1e-6 took exactly the unscaled runs' actions). It does not change the
+  crash penalty's weight relative to the other rewards; it matters for the numeric range
+  (non-finite updates are rejected), `omega_eps`' relative size, warm starts and absolute
+  thresholds such as the learner node's divergence checks.
+- `hysteresis` in (0, 1] (default 1: none): a sub-action's TD error that is negative is
+  multiplied by it in the Theta step (the TD part; Greedy-GQ's w and its gradient correction
+  use the plain delta_i). This is hysteretic Q-learning (Matignon, Laurent and Le Fort-Piat
+  2007), a fix for the relative overgeneralization of decomposed learners: in a game where
+  the sub-actions cooperate to gain (PST's surveillance pays only while one UAV is at comms
+  AND one at surveillance), each independent Q_i averages its action's payoff over what the
+  partners happen to do, and while they explore or have not learned their part, the action
+  that needs them earns mostly penalties (fuel) and is undervalued: learners whose partners'
+  mistakes count fully never find the joint action. Learning less from disappointments
+  (negative delta) keeps the value an action earns when the partners do act; the paper's
+  Algorithm 4 is hysteresis 1, the default of its figures.
+
 Numerical safety: an update whose TD error is not finite is rejected (Theta and Omega are left
 unchanged and `n_rejected` counts it), so NaN never enters Theta or Omega.
 
@@ -28,8 +67,11 @@ and every product is a stacked `np.matmul`, which gives each seed's slice the sa
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
@@ -42,12 +84,33 @@ from marl_ros.core.transitions import Transition, Transitions
 
 AUTO_EXPLICIT_LIMIT = 0.05
 
+STEP_SIZES = ("constant", "boyan", "normalized")
+BOYAN_POWER = 1.1  # RLPy's exponent of the episode count in the boyan schedule
+
 TD_PARAMS = (
     Hyper("alpha", float, 0.1, "step size", 0.0, low_open=True),
     Hyper("omega_every", int, 1, "update Omega (Eq. 11) every this many updates", 1),
     Hyper("regularizer_step", str, "auto", "explicit (Eq. 10) or implicit (proximal) step",
           choices=("auto", "explicit", "implicit")),
+    Hyper("step_size", str, "constant", "step size schedule: constant alpha (Algorithm 4), "
+          "boyan (RLPy's: alpha (N0 + 1) / (N0 + (episodes + 1)^1.1) / norm(phi(s))) or "
+          "normalized (alpha / norm(phi(s)))", choices=STEP_SIZES),
+    Hyper("boyan_n0", float, 1000.0, "N0 of the boyan step size schedule", 0.0),
+    Hyper("step_norm", str, "l1", "the features' norm the boyan and normalized step sizes "
+          "divide by: l1 = sum|phi(s)|, l2_squared = phi(s) . phi(s)",
+          choices=("l1", "l2_squared")),
+    Hyper("hysteresis", float, 1.0, "factor on negative TD errors in the Theta step "
+          "(hysteretic learning, Matignon et al. 2007; 1: none)", 0.0, 1.0, low_open=True),
 )
+
+
+def python_only_options(hyper: Mapping[str, Any]) -> list[str]:
+    """The options of a TD learner's hyper-parameters (given, unvalidated) that change
+    Algorithm 4 as the compiled fast path (`marl_ros.core.fast`) implements it: a step size
+    schedule, reward scaling, hysteresis (as `name=value`; empty: the fast path can run it)."""
+    differs = {"step_size": "constant", "reward_scale": 1.0, "hysteresis": 1.0}
+    return [f"{name}={hyper[name]!r}" for name, default in differs.items()
+            if name in hyper and hyper[name] != default]
 
 
 # ----- the kernel -------------------------------------------------------------------------------
@@ -58,7 +121,9 @@ class TDParams:
     """What the kernel needs besides the arrays, the same for every seed of a batch: the sizes
     F, A, N, the hyper-parameters (`lambda2` the effective one: 0 for method plain), `beta`
     (Greedy-GQ's secondary step size; None for gtd), the padding mask `keep` (d x N, None: no
-    padding) and, when M is a multiple of I, the scalar regularizer step."""
+    padding), when M is a multiple of I the scalar regularizer step, and the options beyond
+    Algorithm 4 (`reward_scale`, the step size schedule, `hysteresis`), whose defaults leave
+    Algorithm 4 exactly as it is."""
 
     n_features: int
     n_indices: int
@@ -77,6 +142,12 @@ class TDParams:
     keep: np.ndarray | None
     step_scalar: float | None
     scalar_explicit: bool
+    reward_scale: float = 1.0
+    step_size: str = "constant"
+    boyan_n0: float = 1000.0
+    step_norm: str = "l1"
+    hysteresis: float = 1.0
+    counts_episodes: bool = False  # the boyan schedule needs the episode count
 
 
 @dataclass(eq=False)
@@ -86,7 +157,8 @@ class TDState:
     (stored transposed, so that each V is column-major as LAPACK returns it) and w = weights[s],
     the regularizer step Theta <- Theta R (R = step_matrices[s], N x N, unused when the step is
     a scalar; `explicit[s]`: explicit or implicit), the counters (S,), the last accepted TD
-    errors (S, N) and, for Greedy-GQ, the secondary weights w (S, d, N)."""
+    errors (S, N), for Greedy-GQ the secondary weights w (S, d, N), and the episodes ended so
+    far (S,) (the terminal transitions learned from, counted for the boyan step size only)."""
 
     theta: np.ndarray
     vectors_t: np.ndarray
@@ -98,12 +170,15 @@ class TDState:
     n_omega_updates: np.ndarray
     last_td_error: np.ndarray
     secondary: np.ndarray | None = None
+    n_episodes: np.ndarray | None = None  # None: zeros
 
     ARRAYS = ("theta", "vectors_t", "weights", "step_matrices", "explicit", "n_updates",
-              "n_rejected", "n_omega_updates", "last_td_error", "secondary")
+              "n_rejected", "n_omega_updates", "last_td_error", "secondary", "n_episodes")
 
     def __post_init__(self) -> None:
         self.n_seeds = int(self.theta.shape[0])  # S, the length of the seed axis
+        if self.n_episodes is None:
+            self.n_episodes = np.zeros(self.n_seeds, np.int64)
         self._blocks: dict[tuple[str, int], np.ndarray] = {}
         # The kernel updates Theta through flat views (reshape must not copy).
         for array in (self.theta, self.secondary):
@@ -259,12 +334,19 @@ def add_blocks(
     array.reshape(-1)[where] += steps[..., :, None] * x[..., None, :]
 
 
-def regularize(params: TDParams, state: TDState, rows: np.ndarray | None) -> None:
-    """The regularizer step Theta <- Theta R (a scalar, or each seed's N x N R) for the seeds
-    `rows` (None: all)."""
+def regularize(params: TDParams, state: TDState, rows: np.ndarray | None,
+               scalars: np.ndarray | None = None) -> None:
+    """The regularizer step Theta <- Theta R (a scalar, each seed's scalar `scalars[s]` when
+    given, or each seed's N x N R) for the seeds `rows` (None: all)."""
     if rows is not None and not len(rows):
         return
     theta = state.theta
+    if scalars is not None:
+        if rows is None:
+            theta *= scalars[:, None, None]
+        else:
+            theta[rows] *= scalars[rows, None, None]
+        return
     if params.step_scalar is not None:
         if params.step_scalar != 1.0:
             if rows is None:
@@ -301,11 +383,12 @@ def step_factors(
 
 def refresh_step(
     params: TDParams, state: TDState, rows: np.ndarray | None,
-    weights: list[list[float]] | None = None,
+    weights: list[list[float]] | None = None, alphas: list[float] | None = None,
 ) -> None:
     """The regularizer step of the seeds `rows` (None: all) from their current Omega (whose
     eigenvalues `weights` the caller may already have as lists): R = V diag(factors) V^T (a
-    scalar step does not depend on Omega and stays as it is)."""
+    scalar step does not depend on Omega and stays as it is), at the step size alpha or, per
+    seed of `rows`, `alphas`."""
     if params.step_scalar is not None:
         state.explicit[slice(None) if rows is None else rows] = params.scalar_explicit
         return
@@ -313,9 +396,10 @@ def refresh_step(
     if weights is None:
         weights = state.weights.tolist() if rows is None else state.weights[rows].tolist()
     factors = []
-    for s, w in zip(seeds, weights, strict=True):
-        state.explicit[s], values = step_factors(w, params.alpha, params.lambda1,
-                                                 params.lambda2, params.step_setting)
+    for k, (s, w) in enumerate(zip(seeds, weights, strict=True)):
+        alpha = params.alpha if alphas is None else alphas[k]
+        state.explicit[s], values = step_factors(w, alpha, params.lambda1, params.lambda2,
+                                                 params.step_setting)
         factors.append([values])
     v_t = state.vectors_t if rows is None else state.vectors_t[rows]
     v = v_t.transpose(0, 2, 1)  # each slice column-major, as LAPACK returned it
@@ -340,18 +424,79 @@ def refresh_omega(params: TDParams, state: TDState, rows: np.ndarray | None) -> 
     return weights
 
 
+def step_sizes(params: TDParams, state: TDState, phi: np.ndarray) -> np.ndarray | None:
+    """This update's step size alpha_t per seed (S,) for the states' features phi (S, F) (or
+    (F,) for one seed); None for the constant alpha of Algorithm 4. `boyan`: alpha (N0 + 1) /
+    (N0 + (episodes + 1)^1.1) / norm(phi(s)), `normalized`: alpha / norm(phi(s)), norm the
+    `step_norm` (sum|phi(s)| or phi(s) . phi(s)); a zero norm (every feature zero, so the TD
+    part is zero anyway) divides by 1. Each seed's norm is a reduction of its own row, the
+    decay plain Python per seed: a seed's numbers do not depend on S."""
+    if params.step_size == "constant":
+        return None
+    magnitudes = np.abs(phi) if params.step_norm == "l1" else phi * phi
+    norms = np.add.reduce(magnitudes, axis=-1)
+    norms = np.where(norms > 0.0, norms, 1.0).reshape(-1)
+    if params.step_size == "normalized":
+        return params.alpha / norms
+    n0 = params.boyan_n0
+    decay = [params.alpha * (n0 + 1.0) / (n0 + (episodes + 1) ** BOYAN_POWER)
+             for episodes in state.n_episodes.tolist()]
+    return np.array(decay) / norms
+
+
+def _per_seed(values: np.ndarray, like: np.ndarray) -> Any:
+    """Per-seed `values` (S,) shaped to multiply `like` (S, N), or (N,) for one seed."""
+    return values[:, None] if like.ndim == 2 else values[0]
+
+
+def theta_steps(params: TDParams, delta: np.ndarray, alphas: np.ndarray | None) -> np.ndarray:
+    """The TD part's steps alpha_t delta_i (the shape of delta), a negative delta_i multiplied
+    by `hysteresis` first (hysteretic learning: see the module docstring)."""
+    if params.hysteresis != 1.0:
+        delta = np.where(delta < 0.0, params.hysteresis * delta, delta)
+    if alphas is None:
+        return params.alpha * delta
+    return _per_seed(alphas, delta) * delta
+
+
+def scheduled_step(params: TDParams, state: TDState, rows: np.ndarray | None,
+                   alphas: np.ndarray) -> np.ndarray | None:
+    """The regularizer step of the seeds `rows` (None: all) at this update's step sizes
+    `alphas` (S,) (alpha_t replaces alpha in the whole of Eq. 10): each seed's explicit flag,
+    and its R, from Omega into `step_matrices`, or, where M is a multiple of I, as the scalars
+    (S,) returned."""
+    seeds = range(state.n_seeds) if rows is None else rows.tolist()
+    values = alphas.tolist()
+    if params.step_scalar is None:
+        refresh_step(params, state, rows, alphas=[values[s] for s in seeds])
+        return None
+    n = params.n_sub_actions
+    scalars = np.ones(state.n_seeds)
+    for s in seeds:
+        state.explicit[s], factors = step_factors([1.0 / n] * n, values[s], params.lambda1,
+                                                  params.lambda2, params.step_setting)
+        scalars[s] = factors[0]
+    return scalars
+
+
 def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
     """One update of every seed from its transition (fields with the leading seed axis, or, for
     one seed, without it; next_phi zero where terminal): Eq. 10's TD part and the regularizer
     step (explicit: before the TD part, on the old Theta; implicit: after it), for Greedy-GQ
     also the secondary weights and the gradient correction, then every `omega_every` updates
     Eq. 11 and the new regularizer step. A seed whose TD error is not finite is left unchanged
-    (`n_rejected` counts it)."""
+    (`n_rejected` counts it). The rewards are multiplied by `reward_scale` first; the step size
+    is alpha or the schedule's alpha_t (`step_sizes`)."""
     s, f, a, n = state.theta.shape[0], params.n_features, params.n_indices, params.n_sub_actions
     index = index_arrays(s, f, a, n)
+    if params.reward_scale != 1.0:  # every term of the update sees the scaled rewards
+        tr = dataclasses.replace(tr, rewards=tr.rewards * params.reward_scale)
     chosen = tr.actions * n + index.columns
     delta, greedy = td_errors(params, state.blocks("theta", f), tr, chosen, index)
-    steps = params.alpha * delta
+    alphas = step_sizes(params, state, tr.phi)  # None: the constant alpha
+    if params.counts_episodes:  # after alpha_t: an episode counts from its next update on
+        state.n_episodes += tr.terminal
+    steps = theta_steps(params, delta, alphas)
     rows = None  # the seeds updated (None: all of them, the usual case, without gathers)
     if not all(map(math.isfinite, steps.ravel().tolist())):  # S * N numbers: plain Python
         accepted = np.isfinite(steps).all(axis=-1)
@@ -363,24 +508,36 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
         state.last_td_error[...] = delta
     else:
         state.last_td_error[rows] = delta[rows]
-    explicit, implicit = _split_by_step(params, state, rows)
-    regularize(params, state, explicit)  # Eq. 10 with the old Theta in both terms
+    scalars = None if alphas is None else scheduled_step(params, state, rows, alphas)
+    explicit, implicit = _split_by_step(params, state, rows, alphas is not None)
+    regularize(params, state, explicit, scalars)  # Eq. 10 with the old Theta in both terms
     where = block_index(chosen, rows, index.starts)
     add_blocks(state.theta, where, steps, tr.phi, rows)
     if params.beta is not None:  # after the TD part: both may touch the same entries
-        _secondary_terms(params, state, tr, (chosen, where), delta, greedy, rows, index)
-    regularize(params, state, implicit)  # the proximal step after the TD part
+        _secondary_terms(params, state, tr, (chosen, where), (delta, alphas), greedy, rows,
+                         index)
+    regularize(params, state, implicit, scalars)  # the proximal step after the TD part
     _count(state.n_updates, rows)
     if params.learns_omega:
-        due = rows
-        if params.omega_every > 1:
-            counts = state.n_updates if rows is None else state.n_updates[rows]
-            due = np.flatnonzero(counts % params.omega_every == 0)
-            due = due if rows is None else rows[due]
-            if len(due) == s:
-                due = None
-        if due is None or len(due):
-            refresh_step(params, state, due, refresh_omega(params, state, due))
+        _omega_step(params, state, rows, alphas is None)
+
+
+def _omega_step(params: TDParams, state: TDState, rows: np.ndarray | None, refresh: bool
+                ) -> None:
+    """Eq. 11 for the seeds of `rows` (None: all) that are due (every `omega_every` updates),
+    and their new regularizer step when `refresh` (a schedule computes its own at every
+    update)."""
+    due = rows
+    if params.omega_every > 1:
+        counts = state.n_updates if rows is None else state.n_updates[rows]
+        due = np.flatnonzero(counts % params.omega_every == 0)
+        due = due if rows is None else rows[due]
+        if len(due) == state.n_seeds:
+            due = None
+    if due is None or len(due):
+        weights = refresh_omega(params, state, due)
+        if refresh:
+            refresh_step(params, state, due, weights)
 
 
 _NONE = np.zeros(0, np.intp)  # no seeds
@@ -398,11 +555,12 @@ def _count(counters: np.ndarray, rows: np.ndarray | None) -> None:
 
 
 def _split_by_step(
-    params: TDParams, state: TDState, rows: np.ndarray | None
+    params: TDParams, state: TDState, rows: np.ndarray | None, scheduled: bool = False
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The seeds of `rows` (None: all) that take the explicit step, and those that take the
-    implicit one (None: all, an empty array: none)."""
-    if params.step_scalar is not None:
+    implicit one (None: all, an empty array: none); `scheduled`: from each seed's flag even
+    for a scalar step (its alpha_t decides)."""
+    if params.step_scalar is not None and not scheduled:
         return (rows, _NONE) if params.scalar_explicit else (_NONE, rows)
     modes = state.explicit if rows is None else state.explicit[rows]
     flags = modes.tolist()  # S flags: plain Python
@@ -416,16 +574,22 @@ def _split_by_step(
 
 def _secondary_terms(
     params: TDParams, state: TDState, tr: Transition, taken: tuple[np.ndarray, np.ndarray],
-    delta: np.ndarray, greedy: np.ndarray | None, rows: np.ndarray | None, index: Index,
+    errors: tuple[np.ndarray, np.ndarray | None], greedy: np.ndarray | None,
+    rows: np.ndarray | None, index: Index,
 ) -> None:
     """Greedy-GQ's extra terms: w_i <- w_i + beta (delta_i - w_i . phi_i) phi_i and the
     correction theta_i <- theta_i - alpha gamma (w_i . phi_i) phi'_i (phi'_i at the greedy next
     index; none where terminal), with w_i . phi_i taken before w changes. `taken`: the chosen
-    columns and their `block_index`."""
+    columns and their `block_index`; `errors`: delta and the step sizes alpha_t (None: alpha);
+    with a schedule, alpha_t replaces alpha and beta alpha_t / alpha replaces beta."""
     s, n = state.n_seeds, params.n_sub_actions
     chosen, where = taken
+    delta, alphas = errors
+    alpha, beta = params.alpha, params.beta
+    if alphas is not None:
+        alpha, beta = _per_seed(alphas, delta), _per_seed(params.beta * (alphas / alpha), delta)
     w_phi = q_at(tr.phi, state.blocks("secondary", params.n_features), chosen, index.offsets)
-    add_blocks(state.secondary, where, params.beta * (delta - w_phi), tr.phi, rows)
+    add_blocks(state.secondary, where, beta * (delta - w_phi), tr.phi, rows)
     if greedy is None:  # every seed ended
         return
     going = rows
@@ -434,7 +598,7 @@ def _secondary_terms(
         going = everyone[~tr.terminal[everyone]]
     if going is None or len(going):
         # theta - c x is theta + (-c) x exactly: negation is exact in IEEE arithmetic
-        correction = -(params.alpha * params.gamma * w_phi)
+        correction = -(alpha * params.gamma * w_phi)
         going = None if going is None or len(going) == s else going
         where = block_index(greedy * n + index.columns, going, index.starts)
         add_blocks(state.theta, where, correction, tr.next_phi, going)
@@ -478,6 +642,7 @@ class GTD(Learner):
     n_rejected: ClassVar[_SeedZero] = _SeedZero("n_rejected", int)
     n_omega_updates: ClassVar[_SeedZero] = _SeedZero("n_omega_updates", int)
     last_td_error: ClassVar[_SeedZero] = _SeedZero("last_td_error", np.copy)
+    n_episodes: ClassVar[_SeedZero] = _SeedZero("n_episodes", int)
 
     RUNTIME_HYPER = (*Learner.RUNTIME_HYPER, "alpha")
 
@@ -500,6 +665,9 @@ class GTD(Learner):
             omega_eps=self.omega_eps, omega_floor=self.omega_floor,
             step_setting=self.regularizer_step, keep=self._keep,
             step_scalar=factors[0] if scalar else None, scalar_explicit=explicit,
+            reward_scale=self.reward_scale, step_size=self.step_size, boyan_n0=self.boyan_n0,
+            step_norm=self.step_norm, hysteresis=self.hysteresis,
+            counts_episodes=self.step_size == "boyan",
         )
 
     def _hyper_changed(self) -> None:
@@ -560,6 +728,13 @@ class GTD(Learner):
             for t in range(len(batch)):
                 self.update(batch[t])
         return self
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """`Learner.state_dict`, the episode count among the counters (boyan's episodes)."""
+        state = super().state_dict()
+        counters = {**json.loads(str(state["counters"])), "n_episodes": self.n_episodes}
+        state["counters"] = np.array(json.dumps(counters))
+        return state
 
     def _after_load(self, state: dict[str, np.ndarray]) -> None:
         self._refresh()
