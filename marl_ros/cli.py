@@ -14,6 +14,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.experiments.demo",
     "marl_ros.experiments.experiment",
     "marl_ros.experiments.reproduce.command",
+    "marl_ros.experiments.tuning",
     "marl_ros.recording.record_command",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",

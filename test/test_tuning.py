@@ -1,0 +1,86 @@
+"""The tuning protocol (`marl-ros tune`): the same grid for every method on the tuning seeds, the
+scores written per point and seed, and the best point chosen from them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from marl_ros.experiments.reproduce.plan import figure_config, load_paper
+from marl_ros.experiments.runs import run_seed
+from marl_ros.experiments.tables import read_csv
+from marl_ros.experiments.tuning import apply_settings, grid_points, run_score, tune
+
+STUDY = {
+    "figure": "fig1b",
+    "methods": ["mar", "independent"],
+    "set": {"features": {"name": "pst_pairs", "pairs": ["locations"]}, "steps": 600,
+            "eval_every": 300, "eval_episodes": 2, "eval_max_steps": 50},
+    "method_set": {"independent": {"hyper.target": "greedy"}},
+    "grid": {"hyper.alpha": [0.01, 0.03], "hyper.epsilon": [0.1, 0.3]},
+}
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("tuning")
+    config = out / "tuning.yaml"
+    config.write_text(yaml.safe_dump({"seed_start": 100, "seeds": 2, "score_points": 2,
+                                      "studies": {"toy": STUDY}}))
+    return out, tune(out, config=config)
+
+
+def test_every_method_gets_the_same_grid_on_the_tuning_seeds(tuned):
+    out, chosen = tuned
+    rows = read_csv(out / "tuning_toy.csv")
+    assert len(rows) == 2 * 4 * 2  # methods x points x seeds
+    for method in STUDY["methods"]:
+        mine = [r for r in rows if r["method"] == method]
+        assert sorted({r["seed"] for r in mine}) == ["100", "101"]
+        assert sorted({r["params"] for r in mine}) == sorted(
+            json.dumps(p, sort_keys=True) for p in grid_points(STUDY["grid"]))
+    assert chosen["seeds"] == [100, 101]
+
+
+def test_the_best_point_is_the_highest_mean_score(tuned):
+    out, chosen = tuned
+    rows = read_csv(out / "tuning_toy.csv")
+    for method, best in chosen["studies"]["toy"].items():
+        means = {}
+        for r in rows:
+            if r["method"] == method:
+                means.setdefault(int(r["point"]), []).append(float(r["score"]))
+        means = {k: sum(v) / len(v) for k, v in means.items()}
+        assert best["best_point"] == max(sorted(means), key=lambda k: means[k])
+        assert best["best_score"] == pytest.approx(means[best["best_point"]], rel=1e-12)
+    assert json.loads((out / "tuning.json").read_text()) == chosen
+
+
+def test_a_score_is_the_run_the_settings_describe(tuned):
+    out, _ = tuned
+    row = next(r for r in read_csv(out / "tuning_toy.csv")
+               if r["method"] == "independent" and r["point"] == "3" and r["seed"] == "101")
+    cfg = apply_settings(figure_config(load_paper(), "fig1b"), STUDY["set"])
+    cfg = apply_settings(cfg, {**STUDY["method_set"]["independent"], **json.loads(row["params"])})
+    run = run_seed(cfg, "independent", 101)
+    assert float(row["score"]) == run_score(run.records, 2)
+    assert cfg["hyper"]["target"] == "greedy" and cfg["hyper"]["alpha"] == 0.03
+
+
+def test_bad_settings_are_one_line_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"studies": {"x": {**STUDY, "grid": {"hyper.nosuch": [1]}}}}))
+    marl = [sys.executable, "-m", "marl_ros.cli", "tune", "--out", str(tmp_path / "o")]
+    for extra, needle in (([], "nosuch"), (["--only", "y"], "unknown tuning study y")):
+        done = subprocess.run([*marl, "--config", str(bad), *extra], capture_output=True,
+                              text=True, timeout=120)
+        assert done.returncode == 2, done.stderr
+        assert needle in done.stderr and "Traceback" not in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    with pytest.raises(ValueError, match="unknown tuning setting 'nosuch.x'"):
+        apply_settings({"hyper": {}}, {"nosuch.x": 1})
