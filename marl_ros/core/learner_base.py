@@ -9,7 +9,8 @@ Theta (d = F * A, A the largest sub-action size; row f * A + a belongs to featur
 `omega` is the N x N relationship. Initially Theta = 0 and Omega = I/N.
 
 Methods (`method`): `mar` learns Omega; `independent` freezes Omega at I/N (same regularization
-strength, no learned relationship: the fair ablation); `plain` sets lambda2 = 0.
+strength, no learned relationship: the fair ablation); `plain` sets lambda2 = 0; `joint` is one
+Q over the joint actions (`marl_ros.core.joint`, built by `make_learner`, not by these classes).
 
 Randomness: a learner's only randomness is its own generator, `learner_rng(seed)` =
 `numpy.random.default_rng(SeedSequence(seed, spawn_key=(0,)))` (stream 0 of the seed; see
@@ -29,7 +30,7 @@ from marl_ros.core.acting import LegalMasks, epsilon_greedy, padding_mask
 from marl_ros.core.params import ParamSpec, validate_all
 from marl_ros.core.transitions import Transition, Transitions
 
-METHODS = ("mar", "independent", "plain")
+METHODS = ("mar", "independent", "plain", "joint")
 LEARNER_STREAM = 0  # spawn key of the learner's generator under the run seed
 
 
@@ -85,6 +86,8 @@ class Learner:
         self.gamma = Hyper("gamma", float, 0.9, "discount", 0.0, 1.0).validate(gamma)
         self.seed = Hyper("seed", int, 0, "run seed", 0).validate(seed)
         self.hyper = self.validate_hyper(hyper)
+        if self.hyper["method"] == "joint":
+            raise ValueError("method 'joint' is a JointLearner: build it with make_learner")
         for key, value in self.hyper.items():
             setattr(self, key, value)
         om.check_omega_params(self.omega_eps, self.omega_floor, len(sizes))

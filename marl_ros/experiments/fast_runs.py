@@ -24,16 +24,24 @@ import numpy as np
 
 from marl_ros.core.agent import evaluation_rng, evaluation_seed
 from marl_ros.core.td import python_only_options
-from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.experiments.runs import (
+    SeedRun,
+    build_agent,
+    evaluation_points,
+    features_for,
+    make_env,
+)
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
 
-def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0
-                      ) -> str | None:
-    """None when `run_seed_fast(cfg, ...)` can run this configuration, else why not."""
+def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0,
+                      method: str | None = None) -> str | None:
+    """None when `run_seed_fast(cfg, ..., method)` can run this configuration, else why not."""
     if os.environ.get("MARL_ROS_FAST", "1") == "0":
         return "MARL_ROS_FAST=0"
+    if method == "joint":
+        return "method joint runs on the Python path"
     if cfg.get("algo") not in ("gtd", "gq"):
         return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
     options = python_only_options(cfg.get("hyper") or {})
@@ -49,7 +57,14 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return "one sub-action: numpy's products take other BLAS routines"
     from marl_ros.core.fast import unavailable_reason
 
-    return unavailable_reason()
+    problem = unavailable_reason()
+    if problem is None:
+        from marl_ros.core.fast.basis import compiled_features
+
+        features = features_for(env, cfg["features"])
+        if not compiled_features(features):
+            return f"features {features.name!r} have no compiled twin (the Python path runs them)"
+    return problem
 
 
 # ----- the domains, packed --------------------------------------------------------------------
@@ -179,7 +194,7 @@ def run_seed_fast(
     """`run_seed(cfg, method, seed, progress)` in compiled code (see the module docstring);
     `on_step(step, StepResult)` sees the steps that are multiples of `record_every` (> 0).
     `perturb=(k, rel)` (tests only) scales Theta's largest entry by 1 + rel after update k."""
-    problem = fast_path_problem(cfg, on_step, record_every)
+    problem = fast_path_problem(cfg, on_step, record_every, method)
     if problem is not None:
         raise ValueError(f"the fast path cannot run this configuration: {problem}")
     run = _Run(cfg, method, seed, perturb)
