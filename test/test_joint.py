@@ -17,6 +17,7 @@ import pytest
 import yaml
 from ros_helpers import in_process_run, same_arrays, start_learner, start_sim
 from std_msgs.msg import Float64MultiArray
+from test_agent import train  # the runner's loop with the seeding protocol
 
 from marl_ros.cli import main as marl_ros_main
 from marl_ros.core.agent import Agent, make_agent
@@ -268,31 +269,18 @@ def test_epsilon_is_one_coin_for_a_uniformly_random_legal_joint_action():
 # ----- checkpoints -------------------------------------------------------------------------------
 
 
-def drive(agent: Agent, env, steps: int, actions: np.ndarray | None = None) -> np.ndarray:
-    """`steps` steps of the runner's loop (a new first episode when `actions` is None)."""
-    if actions is None:
-        actions = agent.begin_episode(env.reset(seed=9), env.valid_mask())
-    for _ in range(steps):
-        result = env.step(actions.tolist())
-        actions = agent.step(result.rewards, result.state, result.terminal, result.truncated,
-                             env.valid_mask())
-        if actions is None:
-            actions = agent.begin_episode(env.reset(), env.valid_mask())
-    return actions
-
-
 @pytest.mark.parametrize("algo, hyper", [("gtd", {}), ("gq", {}),
                                          ("lspi", {"lambda1": 1e-4, "batch_size": 300})])
 def test_checkpoint_resume_is_bit_identical(algo, hyper, tmp_path):
     env_a, straight = pst_parts(algo, **hyper)
     env_b, first = pst_parts(algo, **hyper)
-    end_a = drive(straight, env_a, 1500)
-    pending = drive(first, env_b, 700)
+    end_a, _ = train(straight, env_a, 1500, 9)
+    pending, _ = train(first, env_b, 700, 9)
     first.save(tmp_path / "ckpt.npz")
     resumed = Agent.load(tmp_path / "ckpt.npz")
     assert isinstance(resumed.learner, JointLearner)
     assert resumed.learner.config() == straight.learner.config()
-    end_b = drive(resumed, env_b, 800, pending)
+    end_b, _ = train(resumed, env_b, 800, None, pending)
     assert np.array_equal(end_a, end_b)
     a, b = straight.learner.state_dict(), resumed.learner.state_dict()
     assert a.keys() == b.keys()
