@@ -21,6 +21,7 @@ from test_agent import train  # the runner's loop with the seeding protocol
 
 from marl_ros.cli import main as marl_ros_main
 from marl_ros.core.agent import Agent, make_agent
+from marl_ros.core.deploy import FrozenPolicy
 from marl_ros.core.divergence import DivergenceWatch, likely_cause
 from marl_ros.core.joint import JointActions, JointLearner
 from marl_ros.core.learners import make_learner
@@ -241,6 +242,17 @@ def test_an_illegal_joint_action_is_never_taken_on_pst(epsilon):
             assert legal_action(env, chosen)
         result = env.step(learner.act(phi, legal, greedy=True).tolist())
         state = env.reset() if result.terminal or result.truncated else result.state
+    # deploy (the learner node's greedy policy without updates): legal, and nothing learned
+    deployed = Agent(FrozenPolicy(learner, np.random.default_rng(1)), agent.features)
+    actions = deployed.begin_episode(env.reset(seed=3), env.valid_mask())
+    for _ in range(300):
+        assert legal_action(env, actions)
+        result = env.step(actions.tolist())
+        actions = deployed.step(result.rewards, result.state, result.terminal, result.truncated,
+                                env.valid_mask())
+        if actions is None:
+            actions = deployed.begin_episode(env.reset(), env.valid_mask())
+    assert np.array_equal(learner.theta, theta) and deployed.total_steps == 300
 
 
 def test_epsilon_is_one_coin_for_a_uniformly_random_legal_joint_action():
