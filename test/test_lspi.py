@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from marl_ros.core import lspi
 from marl_ros.core import omega as om
 from marl_ros.core.features import sub_action_features
 from marl_ros.core.learners import make_learner
-from marl_ros.core.lspi import solve_theta_step
+from marl_ros.core.lspi import PsiRows, solve_theta_step
 from marl_ros.core.transitions import Transitions
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import evaluate_greedy, run_seed
@@ -148,6 +149,122 @@ def test_lstdq_reaches_its_regularized_fixed_point() -> None:
         theta_i = learner.theta[:, i]
         resid = a_mat @ theta_i + (lambda1 + lambda2 * 3) * theta_i - b
         assert np.linalg.norm(resid) < 1e-10 * np.linalg.norm(b)
+
+
+def whole_batch_psi(batch: Transitions, theta: np.ndarray, gamma: float) -> list[np.ndarray]:
+    """Psi_i made as the whole-batch formulas made it before the fits went chunk by chunk
+    (zeros, phi at a_t^i, minus the discounted next phi at pi_i): the bit-for-bit reference."""
+    t, n, a = len(batch), len(SIZES), 3
+    q_next = np.swapaxes((batch.next_phi @ theta.reshape(F, a * n)).reshape(t, a, n), 1, 2)
+    pi = np.argmax(np.where(batch.next_legal, q_next, -np.inf), axis=-1)
+    discount = np.where(batch.terminal, 0.0, gamma)[:, None] * batch.next_phi
+    out = []
+    for i in range(n):
+        psi = np.zeros((t, F, a))
+        psi[np.arange(t), :, batch.actions[:, i]] = batch.phi
+        psi[np.arange(t), :, pi[:, i]] -= discount
+        out.append(psi.reshape(t, F * a))
+    return out
+
+
+def test_one_chunk_gives_the_whole_batch_products_bit_for_bit() -> None:
+    """A batch of at most PSI_CHUNK rows: Psi, Psi^T Psi, Psi^T r, LSTD-Q's A and b and the
+    squared residuals are exactly the whole-batch products."""
+    rng = np.random.default_rng(26)
+    batch = random_batch(rng, 300)
+    learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
+    theta = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta)
+    rows = PsiRows(learner, batch)
+    assert len(rows.bounds) == 1
+    ref = whole_batch_psi(batch, theta, 0.9)
+    for i, ((gram, rhs), (a_i, b_i)) in enumerate(zip(rows.normal_sums(), rows.lstdq_sums(),
+                                                      strict=True)):
+        p, r = ref[i], batch.rewards[:, i]
+        assert rows.psi(i, 0, len(batch)).tobytes() == p.tobytes()
+        assert gram.tobytes() == (p.T @ p).tobytes() and rhs.tobytes() == (p.T @ r).tobytes()
+        phi_i = np.zeros((len(batch), F, 3))
+        phi_i[np.arange(len(batch)), :, batch.actions[:, i]] = batch.phi
+        phi_i = phi_i.reshape(len(batch), F * 3)
+        assert a_i.tobytes() == (phi_i.T @ p).tobytes()
+        assert b_i.tobytes() == (phi_i.T @ r).tobytes()
+    resid = sum(float(np.sum((batch.rewards[:, i] - p @ theta[:, i]) ** 2))
+                for i, p in enumerate(ref))
+    assert rows.squared_residuals(theta) == resid
+
+
+@pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])
+@pytest.mark.parametrize("method", ["mar", "independent"])
+@pytest.mark.parametrize("algo", ["lspi", "lstdq"])
+def test_fits_chunk_by_chunk_agree_with_one_chunk(algo: str, method: str, keep_bytes: int,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Six chunks of 256 rows against one chunk: the chunks' sums differ from the whole-batch
+    products in the last bits only, so Theta agrees to 1e-12 (relative; seen: a few 1e-15),
+    with the same greedy policy, the same number of steps, and the same report: LSPI's
+    objectives to 1e-12 relative, LSTD-Q's relative Theta changes to 1e-12 absolute."""
+    rng = np.random.default_rng(27)
+    batch = random_batch(rng, 1500)
+    hyper = dict(lambda1=1e-3, lambda2=1e-3, policy_iterations=3, alternations=20)
+
+    def fitted() -> tuple:
+        learner = make_learner(algo, method, F, SIZES, 0.9, **hyper)
+        learner.fit(batch)
+        return learner.theta, learner.last_report, PsiRows(learner, batch).pi
+
+    theta, report, policy = fitted()
+    monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
+    monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", keep_bytes)
+    chunked, chunked_report, chunked_policy = fitted()
+    assert np.abs(chunked - theta).max() <= 1e-12 * np.abs(theta).max()
+    assert chunked.tobytes() != theta.tobytes()  # really another summation
+    assert np.array_equal(chunked_policy, policy)
+    assert [len(o) for o in chunked_report.objectives] == [len(o) for o in report.objectives]
+    tolerance = {"rtol": 1e-12, "atol": 0.0} if algo == "lspi" else {"rtol": 0.0, "atol": 1e-12}
+    np.testing.assert_allclose(np.concatenate(chunked_report.objectives),
+                               np.concatenate(report.objectives), **tolerance)
+
+
+def test_kept_chunks_give_the_whole_batch_residuals(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Residuals from kept chunks of a multiple of 64 rows are the whole batch's, bit for bit
+    (the data term of a kept Psi does not depend on the chunking)."""
+    rng = np.random.default_rng(28)
+    batch = random_batch(rng, 1500)
+    learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
+    theta = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta)
+    whole = PsiRows(learner, batch).squared_residuals(theta)
+    monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
+    rows = PsiRows(learner, batch)
+    assert len(rows.bounds) == 6
+    assert rows.squared_residuals(theta) == whole
+
+
+def test_a_fit_holds_a_chunk_of_psi_not_all_of_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Memory of a fit on 20000 samples (d = 120, N = 3) with chunks of 1024 rows remade each
+    pass: the peak of what it allocates (tracemalloc, which sees numpy's arrays) stays under a
+    quarter of one whole Psi (57.6 MB for all three), while the whole-batch formulas held all
+    of Psi at once."""
+    import tracemalloc
+
+    rng = np.random.default_rng(29)
+    features, t = 40, 20000
+    legal = np.ones((t, 3, 3), bool)
+    batch = Transitions(phi=rng.normal(size=(t, features)), actions=rng.integers(0, 3, (t, 3)),
+                        rewards=rng.normal(size=(t, 3)), next_phi=rng.normal(size=(t, features)),
+                        terminal=rng.random(t) < 0.1, next_legal=legal)
+    monkeypatch.setattr(lspi, "PSI_CHUNK", 1024)
+    monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", 0)
+    learner = make_learner("lspi", "mar", features, SIZES, 0.9, lambda1=1e-3, lambda2=1e-3,
+                           policy_iterations=2, alternations=5)
+    tracemalloc.start()
+    try:
+        learner.fit(batch)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    whole_psi = 3 * t * features * 3 * 8
+    assert peak < whole_psi / 4, f"peak {peak / 2**20:.1f} MiB"
+    assert np.all(np.isfinite(learner.theta))
 
 
 def test_relationship_helpers_agree_with_the_objective() -> None:

@@ -6,11 +6,20 @@
   relative decrease is below `alternation_tol`.
 - `lstdq`: the standard LSTD-Q fixed point (Lagoudakis and Parr) with the same regularizer and
   alternation (a non-symmetric system, LU).
+
+The sums over the batch (Psi_i^T Psi_i, Psi_i^T r^i, the squared residuals of Eq. 8; LSTDQ's
+A_i and b_i) are accumulated `PSI_CHUNK` rows at a time (`PsiRows`), so a fit's memory beyond the
+batch is bounded whatever its size (an offline log of millions of transitions). A batch of at
+most `PSI_CHUNK` rows is one chunk: the very products of the whole-batch formulas, bit for bit.
+A longer batch adds the chunks' products in order; the sums then differ from whole-batch
+products in the last bits only (a few 1e-16 relative on A and b; test_lspi bounds Theta's
+relative change by 1e-9 and asks for the same greedy policy).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -120,34 +129,22 @@ class LSPI(Learner):
 
     def psi_matrices(self, batch: Transitions) -> list[np.ndarray]:
         """Psi_i (T, d): rows psi_i^t = phi_i(s_t, a_t^i) - gamma phi_i(s'_t, pi_i(s'_t)), the
-        second term zero when s'_t is terminal, pi_i greedy in the current theta_i."""
-        t, f, a, n = len(batch), self.n_features, self.n_indices, self.n_sub_actions
-        q_next = (batch.next_phi @ self._theta.reshape(f, a * n)).reshape(t, a, n)
-        pi, _ = greedy_values(np.swapaxes(q_next, 1, 2), batch.next_legal)  # (T, N)
-        discount = np.where(batch.terminal, 0.0, self.gamma)[:, None] * batch.next_phi
-        rows = np.arange(t)
-        out = []
-        for i in range(n):
-            psi = np.zeros((t, f, a))
-            psi[rows, :, batch.actions[:, i]] = batch.phi
-            psi[rows, :, pi[:, i]] -= discount
-            out.append(psi.reshape(t, f * a))
-        return out
+        second term zero when s'_t is terminal, pi_i greedy in the current theta_i (whole
+        matrices: the fits use `PsiRows` chunk by chunk)."""
+        psi = PsiRows(self, batch)
+        return [psi.psi(i, 0, len(batch)) for i in range(self.n_sub_actions)]
 
     def _evaluate_policy(self, batch: Transitions) -> list[float]:
-        psis = self.psi_matrices(batch)
+        psi = PsiRows(self, batch)
         t = len(batch)
         scale = 2.0 / (t * t)
-        grams = [scale * (p.T @ p) for p in psis]
-        rhs = np.stack([scale * (p.T @ batch.rewards[:, i]) for i, p in enumerate(psis)], axis=1)
+        sums = psi.normal_sums()
+        grams = [scale * gram for gram, _ in sums]
+        rhs = np.stack([scale * b for _, b in sums], axis=1)
 
         def data_term(theta: np.ndarray) -> float:
             """Eq. 8's squared Bellman residuals over the batch, / T^2."""
-            resid = sum(
-                float(np.sum((batch.rewards[:, i] - p @ theta[:, i]) ** 2))
-                for i, p in enumerate(psis)
-            )
-            return resid / (t * t)
+            return psi.squared_residuals(theta) / (t * t)
 
         def objective(data: float) -> float:
             """Eq. 8: the data term plus the regularizer at the current Theta and Omega."""
@@ -186,10 +183,7 @@ class LSPI(Learner):
         for the greedy policy of the current Theta."""
         batch = self.learning_batch(batch)
         t = len(batch)
-        resid = sum(
-            float(np.sum((batch.rewards[:, i] - p @ self._theta[:, i]) ** 2))
-            for i, p in enumerate(self.psi_matrices(batch))
-        )
+        resid = PsiRows(self, batch).squared_residuals(self._theta)
         return resid / (t * t) + om.regularizer_objective(
             self._theta, self._rel, self.lambda1, self.lambda2_eff, self.omega_eps
         )
@@ -219,17 +213,10 @@ class LSTDQ(LSPI):
     algo = "lstdq"
 
     def _evaluate_policy(self, batch: Transitions) -> list[float]:
-        psis = self.psi_matrices(batch)
-        t, f, a = len(batch), self.n_features, self.n_indices
-        rows = np.arange(t)
-        mats, rhs = [], []
-        for i, psi in enumerate(psis):
-            phi_i = np.zeros((t, f, a))
-            phi_i[rows, :, batch.actions[:, i]] = batch.phi
-            phi_i = phi_i.reshape(t, f * a)
-            mats.append(phi_i.T @ psi / t)
-            rhs.append(phi_i.T @ batch.rewards[:, i] / t)
-        rhs_m = np.stack(rhs, axis=1)
+        t = len(batch)
+        sums = PsiRows(self, batch).lstdq_sums()
+        mats = [a_i / t for a_i, _ in sums]
+        rhs_m = np.stack([b_i / t for _, b_i in sums], axis=1)
         changes = []
         for _ in range(self.alternations):
             old = self._theta
@@ -293,6 +280,124 @@ def _solve(k: np.ndarray, b: np.ndarray, symmetric: bool) -> np.ndarray:
     if symmetric:
         return scipy.linalg.cho_solve(scipy.linalg.cho_factor(k, lower=True), b)
     return scipy.linalg.lu_solve(scipy.linalg.lu_factor(k), b)
+
+
+PSI_CHUNK = 16384  # rows of Psi_i made at a time (a multiple of 64: see `PsiRows`)
+PSI_KEEP_BYTES = 256 * 2**20  # Psi kept between the passes of one evaluation up to this size
+
+
+class PsiRows:
+    """The rows psi_i^t of Eq. 8 for a batch and the greedy policy of a learner's current
+    Theta, made `PSI_CHUNK` rows at a time, and the sums over the batch that the fits need,
+    chunk after chunk.
+
+    When all of Psi takes at most `PSI_KEEP_BYTES` (always for a single chunk), the chunks are
+    kept for the data term of every alternation. Else memory is a chunk at a time: Psi is made
+    once per policy evaluation (for Psi^T Psi and Psi^T r), and the data term's residuals come
+    from their two parts, r^i_t - (theta_i(s_t, a^i_t) - gamma theta_i(s'_t, pi_i(s'_t))),
+    without Psi (the same numbers up to the last bits: products over phi's f entries instead of
+    psi's f x A).
+
+    Same bits as the whole-batch formulas wherever the operation order allows: every element
+    of Psi comes from the same operations (phi, 0.0 - discount, phi - discount, 0.0), the
+    products of one chunk are the whole-batch products for a batch of one chunk, and a residual
+    from kept chunks does not depend on the chunking (the matrix-vector product works row by
+    row, in groups of rows that a multiple of 64 does not split)."""
+
+    def __init__(self, learner: LSPI, batch: Transitions) -> None:
+        t, f, a, n = len(batch), learner.n_features, learner.n_indices, learner.n_sub_actions
+        q_next = (batch.next_phi @ learner.theta.reshape(f, a * n)).reshape(t, a, n)
+        self.pi, _ = greedy_values(np.swapaxes(q_next, 1, 2), batch.next_legal)  # (T, N)
+        self.discount = np.where(batch.terminal, 0.0, learner.gamma)  # (T,)
+        self.batch, self.f, self.a, self.n = batch, f, a, n
+        self.bounds = [(s, min(s + PSI_CHUNK, t)) for s in range(0, t, PSI_CHUNK)]
+        # flat position of (row r, feature j, index 0) in a chunk; index k is at + k
+        rows = min(t, PSI_CHUNK)
+        self._at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
+        keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
+        self._kept: dict[tuple[int, int], np.ndarray] | None = {} if keep else None
+
+    def phi(self, i: int, start: int, stop: int) -> np.ndarray:
+        """phi_i(s_t, a_t^i) for rows start..stop-1, (rows, f * a): phi in the columns of the
+        row's index a_t^i, 0.0 elsewhere."""
+        out = np.zeros((stop - start) * self.f * self.a)
+        np.put(out, self._at[:stop - start] + self.batch.actions[start:stop, i, None],
+               self.batch.phi[start:stop])
+        return out.reshape(stop - start, self.f * self.a)
+
+    def _discounted_next(self, start: int, stop: int) -> np.ndarray:
+        """gamma phi(s'_t) for rows start..stop-1 (0.0 where s'_t is terminal)."""
+        return self.discount[start:stop, None] * self.batch.next_phi[start:stop]
+
+    def psi(self, i: int, start: int, stop: int) -> np.ndarray:
+        """psi_i^t = phi_i(s_t, a_t^i) - gamma phi_i(s'_t, pi_i(s'_t)) for rows start..stop-1
+        (the second term 0 at a terminal s'_t), (rows, f * a)."""
+        out = self.phi(i, start, stop)
+        flat = out.reshape(-1)
+        at = self._at[:stop - start] + self.pi[start:stop, i, None]
+        np.put(flat, at, np.take(flat, at) - self._discounted_next(start, stop))
+        return out
+
+    def chunks(self, i: int) -> Iterator[tuple[int, int, np.ndarray]]:
+        """(start, stop, Psi_i rows start..stop-1) for the chunks in order."""
+        for start, stop in self.bounds:
+            kept = None if self._kept is None else self._kept.get((i, start))
+            if kept is None:
+                kept = self.psi(i, start, stop)
+                if self._kept is not None:
+                    self._kept[(i, start)] = kept
+            yield start, stop, kept
+
+    def normal_sums(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per sub-action (Psi_i^T Psi_i, Psi_i^T r^i), summed chunk by chunk."""
+        out = []
+        for i in range(self.n):
+            gram = rhs = None
+            for start, stop, p in self.chunks(i):
+                part_gram, part_rhs = p.T @ p, p.T @ self.batch.rewards[start:stop, i]
+                gram = part_gram if gram is None else gram + part_gram
+                rhs = part_rhs if rhs is None else rhs + part_rhs
+            out.append((gram, rhs))
+        return out
+
+    def lstdq_sums(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per sub-action LSTD-Q's (A_i, b_i) = (Phi_i^T Psi_i, Phi_i^T r^i), chunk by chunk."""
+        out = []
+        for i in range(self.n):
+            a_i = b_i = None
+            for start, stop, p in self.chunks(i):
+                phi_i = self.phi(i, start, stop)
+                part_a, part_b = phi_i.T @ p, phi_i.T @ self.batch.rewards[start:stop, i]
+                a_i = part_a if a_i is None else a_i + part_a
+                b_i = part_b if b_i is None else b_i + part_b
+            out.append((a_i, b_i))
+        return out
+
+    def _residuals(self, theta: np.ndarray, start: int, stop: int) -> np.ndarray:
+        """r^i_t - psi_i^t theta_i for rows start..stop-1 and every i, (rows, N), from psi's
+        two parts (no Psi): Q of a^i_t in s_t minus the discounted Q of pi_i(s'_t) in s'_t."""
+        by_index = theta.reshape(self.f, self.a * self.n)  # row f * A + a: feature f, index a
+        rows, subs = np.arange(stop - start)[:, None], np.arange(self.n)[None, :]
+        now = (self.batch.phi[start:stop] @ by_index).reshape(-1, self.a, self.n)
+        later = (self.batch.next_phi[start:stop] @ by_index).reshape(-1, self.a, self.n)
+        now = now[rows, self.batch.actions[start:stop], subs]
+        later = self.discount[start:stop, None] * later[rows, self.pi[start:stop], subs]
+        return self.batch.rewards[start:stop] - (now - later)
+
+    def squared_residuals(self, theta: np.ndarray) -> float:
+        """sum_i sum_t (r^i_t - psi_i^t theta_i)^2 (Eq. 8's data term times T^2): a
+        sub-action's residuals made chunk by chunk into one vector, then squared and summed."""
+        residuals = np.empty((self.n, len(self.batch)))
+        if self._kept is None:
+            for start, stop in self.bounds:
+                residuals[:, start:stop] = self._residuals(theta, start, stop).T
+        total = 0.0
+        for i, residual in enumerate(residuals):
+            if self._kept is not None:
+                for start, stop, p in self.chunks(i):
+                    residual[start:stop] = self.batch.rewards[start:stop, i] - p @ theta[:, i]
+            total += float(np.sum(residual ** 2))
+        return total
 
 
 class _Buffer:
