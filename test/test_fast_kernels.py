@@ -33,8 +33,9 @@ def test_bindings_equal_numpy_and_scipy() -> None:
 
 
 def test_loop_products_are_planned_for_the_domains_shapes() -> None:
-    # d x N of PST (174 x 3), GridWorld (162 x 2), the helicopter (436 x 3 and 436 x 4)
-    for d, n in ((174, 3), (162, 2), (436, 3), (436, 4), (900, 3)):
+    # d x N of PST (174 x 3), GridWorld (162 x 2), the helicopter (436 x 3 and 436 x 4), PST
+    # pairs [locations, uav] (1290 x 3: syrk's halved remainder 261 is odd) and all (4395 x 3)
+    for d, n in ((174, 3), (162, 2), (436, 3), (436, 4), (900, 3), (1290, 3), (4395, 3)):
         assert native.loop_plan(d, n) > 0
 
 
@@ -81,10 +82,17 @@ def test_domain_steps_equal_python(name: str) -> None:
     assert ended > 0
 
 
-@pytest.mark.parametrize("spec", [{"name": "gridworld"}, {"name": "pst"}, {"name": "helicopter"},
-                                  {"name": "rbf", "centers": 4, "scales": 3.0}])
+PST_CARDS = [4] * 3 + [11] * 3 + [2] * 3 + [2] * 3
+
+
+@pytest.mark.parametrize("spec", [
+    {"name": "gridworld"}, {"name": "pst"}, {"name": "helicopter"},
+    {"name": "rbf", "centers": 4, "scales": 3.0}, {"name": "pst_pairs"},
+    {"name": "pst_pairs", "pairs": ["locations", "uav"]},
+    {"name": "discrete_pairs", "cardinalities": PST_CARDS, "pairs": [[0, 5], [1, 2], [3, 11]],
+     "bias": False}])
 def test_features_equal_python(spec: dict) -> None:
-    domain = {"gridworld": "gridworld", "rbf": "pst"}.get(spec["name"], spec["name"])
+    domain = {"gridworld": "gridworld", "helicopter": "helicopter"}.get(spec["name"], "pst")
     cfg = resolve_config(domain, "gtd", {"features": spec}, {}, {"seeds": 1})
     agent = build_agent(cfg, "mar", 0)
     env = make_domain(domain)

@@ -1,6 +1,7 @@
 """State features phi(s), compiled: `GridOneHot`, `IndependentDiscretization` (so
-`PSTDiscretization`) and `RBF` (so `HelicopterRBF`) of `marl_ros.core.features`, the same
-operations in the same order (numpy's own `exp` loop for the RBFs), so the same bits.
+`PSTDiscretization`), `PairwiseDiscretization` (so `PSTPairs`) and `RBF` (so `HelicopterRBF`) of
+`marl_ros.core.features`, the same operations in the same order (numpy's own `exp` loop for the
+RBFs), so the same bits.
 
 `pack_features(features)` turns a features object into its parameter tuple; `phi_into(basis,
 state, phi)` dispatches on the tuple's type when compiling.
@@ -27,9 +28,14 @@ class GridBasis(NamedTuple):
 
 
 class DiscreteBasis(NamedTuple):
-    """`IndependentDiscretization`: one-hot per state entry, plus a bias."""
+    """The binary bases of a discrete state (`IndependentDiscretization`,
+    `PairwiseDiscretization`): feature s[first_k] * mult_k + s[second_k] + base_k is 1 for
+    every k (mult_k = 0 for the one-hot of a single entry), plus a bias."""
 
-    offsets: np.ndarray  # int64 (D,)
+    first: np.ndarray  # int64 (K,)
+    second: np.ndarray  # int64 (K,)
+    mult: np.ndarray  # int64 (K,)
+    base: np.ndarray  # int64 (K,)
     cards: np.ndarray  # int64 (D,)
     bias: bool
 
@@ -49,8 +55,14 @@ def pack_features(features: feats.Features) -> GridBasis | DiscreteBasis | RBFBa
     if isinstance(features, feats.GridOneHot):
         return GridBasis(features.rows, features.cols)
     if isinstance(features, feats.IndependentDiscretization):
-        return DiscreteBasis(features.offsets.astype(np.int64),
+        singles = np.arange(features.state_dim, dtype=np.int64)
+        return DiscreteBasis(singles, singles, np.zeros_like(singles),
+                             features.offsets.astype(np.int64),
                              features.cardinalities.astype(np.int64), features.bias)
+    if isinstance(features, feats.PairwiseDiscretization):
+        return DiscreteBasis(*(x.astype(np.int64) for x in (
+            features._first, features._second, features._mult, features._base,
+            features.cardinalities)), features.bias)
     if isinstance(features, feats.RBF):
         return RBFBasis(features._centers.copy(), features._inv_sigma.copy(), features._repeat,
                         np.empty(features._centers.shape[0]), np.zeros(5, np.int64))
@@ -59,7 +71,8 @@ def pack_features(features: feats.Features) -> GridBasis | DiscreteBasis | RBFBa
 
 def compiled_features(features: Any) -> bool:
     """Whether `pack_features` has a compiled twin of this features object."""
-    return isinstance(features, feats.GridOneHot | feats.IndependentDiscretization | feats.RBF)
+    return isinstance(features, feats.GridOneHot | feats.IndependentDiscretization
+                      | feats.PairwiseDiscretization | feats.RBF)
 
 
 @njit(cache=True)
@@ -74,13 +87,14 @@ def grid_phi(basis, state, phi):
 
 @njit(cache=True)
 def discrete_phi(basis, state, phi):
-    """`IndependentDiscretization.__call__`."""
+    """`_DiscreteOneHots.__call__` (`IndependentDiscretization`, `PairwiseDiscretization`)."""
     phi[:] = 0.0
     for j in range(basis.cards.shape[0]):
-        value = int(state[j])
-        if not 0 <= value < basis.cards[j]:
+        if not 0 <= int(state[j]) < basis.cards[j]:
             raise ValueError("discrete features: a state entry is outside its value range")
-        phi[basis.offsets[j] + value] = 1.0
+    for k in range(basis.first.shape[0]):
+        phi[int(state[basis.first[k]]) * basis.mult[k] + int(state[basis.second[k]])
+            + basis.base[k]] = 1.0
     if basis.bias:
         phi[phi.shape[0] - 1] = 1.0
 

@@ -237,13 +237,14 @@ def fma(typingctx, x, y, z):
 
 @njit(cache=True)
 def _block_end(start, k, q):
-    """End of the K block starting at `start`: OpenBLAS's level-3 driver rule (GEMM_Q = q;
-    a remainder between q and 2q is halved, rounded up to an even length)."""
+    """End of the K block starting at `start`: OpenBLAS's syrk driver rule (GEMM_Q = q; a
+    remainder between q and 2q is halved, rounded up: (rest + 1) / 2, so an odd d such as
+    PST pairs' 1290 = 384 + 384 + 261 + 261 has odd blocks)."""
     rest = k - start
     if rest >= 2 * q:
         return start + q
     if rest > q:
-        return start + (rest // 2 + 1) // 2 * 2
+        return start + (rest + 1) // 2
     return k
 
 
