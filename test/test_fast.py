@@ -28,9 +28,12 @@ RUNS = {
 EVAL_CAP = 150
 
 
-def config(domain: str, algo: str = "gtd", **hyper: object) -> dict:
-    """A TD run of `domain` with short evaluations and the given hyper-parameters."""
-    cfg = resolve_config(domain, algo, None, hyper, RUNS[domain])
+def config(domain: str, algo: str = "gtd", features: dict | None = None, **hyper: object
+           ) -> dict:
+    """A TD run of `domain` with short evaluations, the given features (None: the domain's)
+    and hyper-parameters."""
+    file_cfg = None if features is None else {"features": features}
+    cfg = resolve_config(domain, algo, file_cfg, hyper, RUNS[domain])
     cfg["eval_max_steps"] = EVAL_CAP
     return cfg
 
@@ -56,8 +59,9 @@ def assert_same_run(fast: object, ref: object) -> None:
     assert fast.method == ref.method and fast.seed == ref.seed
     assert [sorted(r.items()) for r in fast.records] == [sorted(r.items()) for r in
                                                         ref.records], "records"
-    assert [bits(r["eval_return"]) for r in fast.records] == [
-        bits(r["eval_return"]) for r in ref.records], "eval_return bits"
+    for key in ("eval_return", "reached_cap"):
+        assert [bits(r[key]) for r in fast.records] == [bits(r[key]) for r in ref.records], \
+            f"{key} bits"
     assert bits(fast.steps) == bits(ref.steps), "evaluation steps"
     assert fast.omegas.shape == ref.omegas.shape and bits(fast.omegas) == bits(ref.omegas), \
         "Omega"
@@ -112,6 +116,40 @@ def test_fast_run_equals_python_edge_settings(domain: str) -> None:
                  regularizer_step="auto")
     fast, ref = compare(cfg, "mar", seed=5)
     assert_same_run(fast, ref)
+
+
+PST_PAIRS = [{"name": "pst_pairs", "pairs": ["locations", "uav"]}, {"name": "pst_pairs"}]
+
+
+@pytest.mark.parametrize(("features", "algo", "method"), list(itertools.product(
+    PST_PAIRS, ("gtd", "gq"), ("mar", "independent"))))
+def test_fast_pst_pairs_equal_python(features: dict, algo: str, method: str) -> None:
+    """PST's pairwise features (F = 430 and 1465: other shapes of the products, 34 and 79
+    active features)."""
+    fast, ref = compare(config("pst", algo, features), method)
+    assert_same_run(fast, ref)
+    assert fast.theta.shape == ((430 if "pairs" in features else 1465) * 3, 3)
+
+
+def test_fast_discrete_pairs_equal_python() -> None:
+    """The generic pairwise basis, without a bias, on PST's state."""
+    features = {"name": "discrete_pairs", "cardinalities": [4] * 3 + [11] * 3 + [2] * 6,
+                "pairs": [[0, 3], [1, 4], [2, 5], [0, 1]], "bias": False}
+    fast, ref = compare(config("pst", features=features, target="greedy"), "mar")
+    assert_same_run(fast, ref)
+
+
+@pytest.mark.parametrize(("domain", "cap"), [("pst", 40), ("helicopter", 30)])
+def test_fast_reached_cap_equals_python(domain: str, cap: int) -> None:
+    """The fraction of greedy episodes that reached the cap, with a cap short enough that some
+    episodes end by it and others in a terminal state (crash) in one evaluation."""
+    cfg = config(domain)
+    cfg["eval_max_steps"], cfg["eval_episodes"] = cap, 4
+    fast, ref = compare(cfg, "mar")
+    assert_same_run(fast, ref)
+    fractions = [r["reached_cap"] for r in ref.records]
+    assert any(0.0 < f < 1.0 for f in fractions), fractions
+    assert all(f * 4 == int(f * 4) for f in fractions)  # whole episodes out of 4
 
 
 def test_fast_run_equals_python_when_diverging() -> None:

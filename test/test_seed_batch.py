@@ -1,7 +1,7 @@
 """The seed-batched runner is the per-seed runner, bit for bit: `run_seeds` gives exactly the
 records, Omegas, Theta and counters of `run_seed` for every seed, in every domain, for every
 method, with both TD targets, with both regularizer steps and with seeds whose episodes end at
-different times; its greedy evaluation lanes equal `evaluate_greedy`."""
+different times; its greedy evaluation lanes equal `greedy_evaluation`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from marl_ros.experiments.config import resolve_config
-from marl_ros.experiments.runs import evaluate_greedy, make_env, run_seed
+from marl_ros.experiments.runs import greedy_evaluation, make_env, run_seed
 from marl_ros.experiments.seed_batch import SeedBatch, batchable, evaluate_greedy_lanes, run_seeds
 
 SEEDS = (0, 1, 5)
@@ -72,7 +72,7 @@ def test_a_diverging_step_size_rejects_the_same_updates_one_by_one() -> None:
         assert_same_runs(cfg, "mar")
 
 
-def test_evaluation_lanes_equal_evaluate_greedy() -> None:
+def test_evaluation_lanes_equal_greedy_evaluation() -> None:
     cfg = small("pst", 600)
     runs = [run_seed(cfg, "mar", s) for s in SEEDS]
     thetas = np.stack([r.theta for r in runs])
@@ -82,8 +82,8 @@ def test_evaluation_lanes_equal_evaluate_greedy() -> None:
     features = features_for(envs[0], cfg["features"])
     lanes = evaluate_greedy_lanes(thetas, features, envs, SEEDS, episodes=3, max_steps=120)
     for theta, seed, lane in zip(thetas, SEEDS, lanes, strict=True):
-        assert lane == evaluate_greedy(theta, "pst", cfg["domain_params"], seed=seed,
-                                       episodes=3, max_steps=120, features=features)
+        assert lane == greedy_evaluation(theta, "pst", cfg["domain_params"], seed=seed,
+                                         episodes=3, max_steps=120, features=features)
 
 
 def test_batch_refuses_what_it_cannot_run() -> None:

@@ -27,9 +27,11 @@ from marl_ros.core.td import python_only_options
 from marl_ros.experiments.runs import (
     SeedRun,
     build_agent,
+    curve_record,
     evaluation_points,
     features_for,
     make_env,
+    summarize_episodes,
 )
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
@@ -134,23 +136,20 @@ class _Run:
         cap = cfg.get("eval_max_steps")
         self.eval_cap = env.episode_cap if cap is None else min(int(cap), env.episode_cap)
         self.returns, self.lengths = np.zeros(episodes), np.zeros(episodes, np.int64)
+        self.reached = np.zeros(episodes, np.int64)
         self.records: list[dict[str, Any]] = []
         self.omegas: list[np.ndarray] = []
 
     def evaluate(self, step: int) -> None:
-        """`evaluate_greedy` at a point, with freshly made evaluation generators."""
+        """`greedy_evaluation` at a point, with freshly made evaluation generators."""
         self.loop.evaluate(
             self.sim, self.eval_state, self.eval_basis, self.params, self.state.theta,
             self.work, self.eval_lane, np.random.default_rng(evaluation_seed(self.seed)),
-            evaluation_rng(self.seed), self.eval_cap, self.returns, self.lengths)
+            evaluation_rng(self.seed), self.eval_cap, self.returns, self.lengths, self.reached)
         omega = self.gtd.relationship(self.state).omega
         self.omegas.append(omega)
-        self.records.append({
-            "domain": self.cfg["domain"], "algo": self.cfg["algo"], "method": self.method,
-            "seed": self.seed, "step": step, "eval_return": float(np.mean(self.returns)),
-            "eval_length": float(np.mean(self.lengths)),
-            "omega_abs_sum": float(np.abs(omega).sum()),
-        })
+        ev = summarize_episodes(self.returns, self.lengths, self.reached)
+        self.records.append(curve_record(self.cfg, self.method, self.seed, step, ev, omega))
 
     def train(self, first: int, last: int, env_rng: np.random.Generator, record_every: int,
               rows: np.ndarray) -> None:

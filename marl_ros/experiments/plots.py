@@ -15,14 +15,18 @@ import numpy as np
 
 from marl_ros.experiments.tables import read_csv
 
+#: reached_cap: the fraction of the evaluation's greedy episodes that ended by the episode cap
+#: (eval_max_steps or the domain's), not by a terminal state (for the helicopter, the hover rate)
 CURVE_COLUMNS = (
     "domain", "algo", "method", "seed", "step", "eval_return", "eval_length", "omega_abs_sum",
+    "reached_cap",
 )
 SAMPLE_ALGOS = ("lspi", "lstdq")  # batch learners: their steps count samples collected
 METHOD_LABELS = {
     "mar": "with relationship (mar)",
     "independent": "ignoring it (Omega = I/N)",
     "plain": "no relationship term (lambda2 = 0)",
+    "joint": "joint actions (one Q over their product)",
 }
 
 
@@ -52,13 +56,15 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]
 
 
 def read_curves(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Rows of a curves.csv with numbers converted."""
+    """Rows of a curves.csv with numbers converted (a file written before the reached_cap
+    column has none)."""
     rows: list[dict[str, Any]] = list(read_csv(path))
     for row in rows:
         row["seed"] = int(row["seed"])
         row["step"] = int(row["step"])
-        for key in ("eval_return", "eval_length", "omega_abs_sum"):
-            row[key] = float(row[key])
+        for key in ("eval_return", "eval_length", "omega_abs_sum", "reached_cap"):
+            if key in row:
+                row[key] = float(row[key])
     return rows
 
 

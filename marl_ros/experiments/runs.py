@@ -2,15 +2,18 @@
 
 `run_seed(config, method, seed)` trains one agent on the flat run configuration of
 `marl_ros.experiments.config.resolve_config` and returns the records of its curve (`SeedRun`);
-`evaluate_greedy(policy, ...)` evaluates an Agent, a Learner or a Theta snapshot greedily.
+`greedy_evaluation(policy, ...)` evaluates an Agent, a Learner or a Theta snapshot greedily
+(`evaluate_greedy`: its mean return and length).
 
 Evaluation protocol (RLPy's): at step 0 and every `eval_every` training steps (for LSPI: samples
 collected), `eval_episodes` episodes of the greedy policy (epsilon 0, no learning) on a separate
 copy of the domain, which is reset with `evaluation_seed(seed)` at the start of every evaluation
 and breaks greedy ties with its own generator `evaluation_rng(seed)` (see `marl_ros.core.agent` for
 the seeding protocol). Recorded: the mean global return (sum over sub-actions and steps of the
-rewards), the mean episode length, Omega and the sum of |Omega| entries. Evaluation episodes stop
-at the domain's episode cap or at `eval_max_steps` if the config sets it.
+rewards), the mean episode length, the fraction of episodes that reached the episode cap (ended
+without a terminal state: for the helicopter, the hover rate), Omega and the sum of |Omega|
+entries. Evaluation episodes stop at the domain's episode cap or at `eval_max_steps` if the config
+sets it.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -112,7 +115,15 @@ class GreedyPolicy:
         return epsilon_greedy(q, self.legal(masks), 0.0, rng)
 
 
-def evaluate_greedy(
+class GreedyEvaluation(NamedTuple):
+    """What one greedy evaluation measured, as means over its episodes."""
+
+    mean_return: float
+    mean_length: float
+    reached_cap: float  # the fraction of episodes that ended by the cap, not by a terminal
+
+
+def greedy_evaluation(
     policy: Agent | Learner | np.ndarray,
     domain: str,
     domain_params: Mapping[str, Any] | None = None,
@@ -121,17 +132,18 @@ def evaluate_greedy(
     max_steps: int | None = None,
     features: Features | None = None,
     env: Any = None,
-) -> tuple[float, float]:
-    """(mean return, mean length) of `episodes` greedy episodes on an evaluation copy of the
-    domain reset with `evaluation_seed(seed)`, ties broken by `evaluation_rng(seed)`: the same
-    numbers for the same Theta, whatever ran before. `policy` is an Agent, a Learner (with
-    `features`) or a d x N Theta snapshot (with `features`, e.g. from a ROS run)."""
+) -> GreedyEvaluation:
+    """Mean return, mean length and the fraction of episodes that reached the cap (ended
+    without a terminal state) of `episodes` greedy episodes on an evaluation copy of the domain
+    reset with `evaluation_seed(seed)`, ties broken by `evaluation_rng(seed)`: the same numbers
+    for the same Theta, whatever ran before. `policy` is an Agent, a Learner (with `features`)
+    or a d x N Theta snapshot (with `features`, e.g. from a ROS run)."""
     if env is None:
         env = make_domain(domain, **(domain_params or {}))
     greedy = GreedyPolicy.of(policy, features, env.sub_action_sizes)
     rng = evaluation_rng(seed)
     cap = env.episode_cap if max_steps is None else min(int(max_steps), env.episode_cap)
-    returns, lengths = [], []
+    returns, lengths, reached = [], [], []
     for episode in range(int(episodes)):
         state = env.reset(seed=evaluation_seed(seed)) if episode == 0 else env.reset()
         total, steps = 0.0, 0
@@ -144,7 +156,22 @@ def evaluate_greedy(
             state = result.state
         returns.append(total)
         lengths.append(steps)
-    return float(np.mean(returns)), float(np.mean(lengths))
+        reached.append(0 if result.terminal else 1)
+    return summarize_episodes(returns, lengths, reached)
+
+
+def summarize_episodes(returns: Sequence[float], lengths: Sequence[int],
+                       reached: Sequence[int]) -> GreedyEvaluation:
+    """The means of an evaluation's episodes (`reached`: 1 for an episode that reached the
+    cap, 0 for one that ended in a terminal state); every runner's evaluation ends here."""
+    return GreedyEvaluation(float(np.mean(returns)), float(np.mean(lengths)),
+                            float(np.mean(reached)))
+
+
+def evaluate_greedy(*args: Any, **kwargs: Any) -> tuple[float, float]:
+    """(mean return, mean length) of `greedy_evaluation(*args, **kwargs)` (its arguments)."""
+    ev = greedy_evaluation(*args, **kwargs)
+    return ev.mean_return, ev.mean_length
 
 
 # ----- one run -----------------------------------------------------------------------------------
@@ -162,6 +189,17 @@ class SeedRun:
     omegas: np.ndarray  # (points, N, N)
     theta: np.ndarray  # Theta (d x N) at the end of training
     stats: dict[str, Any] = field(default_factory=dict)
+
+
+def curve_record(cfg: Mapping[str, Any], method: str, seed: int, step: int,
+                 ev: GreedyEvaluation, omega: np.ndarray) -> dict[str, Any]:
+    """One evaluation point of a run: the curves.csv columns
+    (`marl_ros.experiments.plots.CURVE_COLUMNS`)."""
+    return {
+        "domain": cfg["domain"], "algo": cfg["algo"], "method": method, "seed": int(seed),
+        "step": int(step), "eval_return": ev.mean_return, "eval_length": ev.mean_length,
+        "omega_abs_sum": float(np.abs(omega).sum()), "reached_cap": ev.reached_cap,
+    }
 
 
 def evaluation_points(steps: int, eval_every: int) -> list[int]:
@@ -193,17 +231,13 @@ def run_seed(
     report_every = max(1, total // 200)
 
     def evaluate(step: int) -> None:
-        ret, length = evaluate_greedy(
+        ev = greedy_evaluation(
             agent, cfg["domain"], seed=seed, episodes=int(cfg["eval_episodes"]),
             max_steps=cfg.get("eval_max_steps"), env=eval_env,
         )
         omega = agent.omega
         omegas.append(omega)
-        records.append({
-            "domain": cfg["domain"], "algo": cfg["algo"], "method": method, "seed": int(seed),
-            "step": step, "eval_return": ret, "eval_length": length,
-            "omega_abs_sum": float(np.abs(omega).sum()),
-        })
+        records.append(curve_record(cfg, method, seed, step, ev, omega))
 
     evaluate(0)
     started = time.perf_counter()

@@ -15,7 +15,7 @@ Why it is the same computation:
   per-seed protocol (`marl_ros.core.agent`): the next action before the update, then the first
   action of a new episode;
 - domains and features stay per seed (they are Python objects with their own generators);
-- evaluation (`evaluate_greedy_lanes`) runs one lane per seed through `evaluate_greedy`'s
+- evaluation (`evaluate_greedy_lanes`) runs one lane per seed through `greedy_evaluation`'s
   protocol: the lane's own evaluation domain and tie-break generator, re-created at every
   evaluation.
 
@@ -37,7 +37,15 @@ from marl_ros.core.agent import evaluation_rng, evaluation_seed
 from marl_ros.core.features import Features
 from marl_ros.core.td import GTD, TDState, q_rows, td_update
 from marl_ros.core.transitions import Transition
-from marl_ros.experiments.runs import SeedRun, build_agent, evaluation_points, make_env
+from marl_ros.experiments.runs import (
+    GreedyEvaluation,
+    SeedRun,
+    build_agent,
+    curve_record,
+    evaluation_points,
+    make_env,
+    summarize_episodes,
+)
 
 
 def batchable(cfg: Mapping[str, Any], method: str | None = None) -> bool:
@@ -111,11 +119,10 @@ def evaluate_greedy_lanes(
     seeds: Sequence[int],
     episodes: int,
     max_steps: int | None = None,
-) -> list[tuple[float, float]]:
-    """`marl_ros.experiments.experiment.evaluate_greedy` of each Theta in `thetas` (S, d, N) on
-    its own
-    evaluation domain `envs[s]` for run seed `seeds[s]`, all lanes stepped together: per lane
-    (mean return, mean length), the same numbers as one `evaluate_greedy` per seed."""
+) -> list[GreedyEvaluation]:
+    """`marl_ros.experiments.runs.greedy_evaluation` of each Theta in `thetas` (S, d, N) on
+    its own evaluation domain `envs[s]` for run seed `seeds[s]`, all lanes stepped together:
+    per lane the same numbers as one `greedy_evaluation` per seed."""
     thetas = np.asarray(thetas, dtype=float)
     n_lanes = len(envs)
     sizes = envs[0].sub_action_sizes
@@ -132,6 +139,7 @@ def evaluate_greedy_lanes(
     states = [env.reset(seed=evaluation_seed(s)) for env, s in zip(envs, seeds, strict=True)]
     returns: list[list[float]] = [[] for _ in envs]
     lengths: list[list[int]] = [[] for _ in envs]
+    reached: list[list[int]] = [[] for _ in envs]
     totals, counts = [0.0] * n_lanes, [0] * n_lanes
     active = list(range(n_lanes)) if episodes > 0 else []
     while active:
@@ -149,6 +157,7 @@ def evaluate_greedy_lanes(
             if result.terminal or result.truncated or counts[k] >= caps[k]:
                 returns[k].append(totals[k])
                 lengths[k].append(counts[k])
+                reached[k].append(0 if result.terminal else 1)
                 totals[k], counts[k] = 0.0, 0
                 if len(returns[k]) == episodes:
                     continue
@@ -157,8 +166,7 @@ def evaluate_greedy_lanes(
                 states[k] = result.state
             still.append(k)
         active = still
-    return [(float(np.mean(r)), float(np.mean(le))) for r, le in zip(returns, lengths,
-                                                                       strict=True)]
+    return [summarize_episodes(*lane) for lane in zip(returns, lengths, reached, strict=True)]
 
 
 class _Lanes:
@@ -249,14 +257,10 @@ def run_seeds(
         """Evaluate every seed's greedy policy and record it with its Omega."""
         outcomes = evaluate_greedy_lanes(lanes.batch.theta, lanes.features, eval_envs, seeds,
                                          int(cfg["eval_episodes"]), cfg.get("eval_max_steps"))
-        for k, (ret, length) in enumerate(outcomes):
+        for k, ev in enumerate(outcomes):
             omega = lanes.batch.omega(k)
             omegas[k].append(omega)
-            records[k].append({
-                "domain": cfg["domain"], "algo": cfg["algo"], "method": method,
-                "seed": seeds[k], "step": step, "eval_return": ret, "eval_length": length,
-                "omega_abs_sum": float(np.abs(omega).sum()),
-            })
+            records[k].append(curve_record(cfg, method, seeds[k], step, ev, omega))
 
     evaluate(0)
     started = time.perf_counter()

@@ -4,7 +4,7 @@ only between segments (at evaluation points and progress reports).
 `train` is `marl_ros.core.agent.Agent.step` in the loop of the in-process runner
 (`run_seed`): step the domain, choose a' in s' with the current Theta (before the update), learn
 from (s, a, r, s', a'), and on the episode's end reset the domain and choose the first action of
-the next one. `evaluate` is `evaluate_greedy`: greedy episodes on the evaluation copy of the
+the next one. `evaluate` is `greedy_evaluation`: greedy episodes on the evaluation copy of the
 domain with its own generators (the caller passes them freshly made, as the protocol wants).
 """
 
@@ -101,9 +101,10 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
 
 @njit(cache=True)
 def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, cap, returns,
-             lengths):
-    """`evaluate_greedy`: len(returns) greedy episodes of at most `cap` steps; per episode the
-    return (numpy's sum of each step's rewards, added up) and the length."""
+             lengths, reached):
+    """`greedy_evaluation`: len(returns) greedy episodes of at most `cap` steps; per episode the
+    return (numpy's sum of each step's rewards, added up), the length, and 1 in `reached` when
+    it ended by the cap (no terminal state), else 0."""
     for episode in range(returns.shape[0]):
         sim_reset(sim_p, sim_s, lane.obs)
         total, count = 0.0, 0
@@ -118,6 +119,7 @@ def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, ca
                 break
         returns[episode] = total
         lengths[episode] = count
+        reached[episode] = 0 if terminal else 1
 
 
 # ----- single calls (the tests, and whoever steps a compiled domain from Python) -------------
