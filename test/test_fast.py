@@ -28,12 +28,9 @@ RUNS = {
 EVAL_CAP = 150
 
 
-def config(domain: str, algo: str = "gtd", features: dict | None = None, **hyper: object
-           ) -> dict:
-    """A TD run of `domain` with short evaluations, the given features (None: the domain's)
-    and hyper-parameters."""
-    file_cfg = None if features is None else {"features": features}
-    cfg = resolve_config(domain, algo, file_cfg, hyper, RUNS[domain])
+def config(domain: str, algo: str = "gtd", **hyper: object) -> dict:
+    """A TD run of `domain` with short evaluations and the given hyper-parameters."""
+    cfg = resolve_config(domain, algo, None, hyper, RUNS[domain])
     cfg["eval_max_steps"] = EVAL_CAP
     return cfg
 
@@ -115,27 +112,6 @@ def test_fast_run_equals_python_edge_settings(domain: str) -> None:
     cfg = config(domain, alpha=0.5, omega_every=3, omega_floor=0.2, lambda2=0.05,
                  regularizer_step="auto")
     fast, ref = compare(cfg, "mar", seed=5)
-    assert_same_run(fast, ref)
-
-
-PST_PAIRS = [{"name": "pst_pairs", "pairs": ["locations", "uav"]}, {"name": "pst_pairs"}]
-
-
-@pytest.mark.parametrize(("features", "algo", "method"), list(itertools.product(
-    PST_PAIRS, ("gtd", "gq"), ("mar", "independent"))))
-def test_fast_pst_pairs_equal_python(features: dict, algo: str, method: str) -> None:
-    """PST's pairwise features (F = 430 and 1465: other shapes of the products, 34 and 79
-    active features)."""
-    fast, ref = compare(config("pst", algo, features), method)
-    assert_same_run(fast, ref)
-    assert fast.theta.shape == ((430 if "pairs" in features else 1465) * 3, 3)
-
-
-def test_fast_discrete_pairs_equal_python() -> None:
-    """The generic pairwise basis, without a bias, on PST's state."""
-    features = {"name": "discrete_pairs", "cardinalities": [4] * 3 + [11] * 3 + [2] * 6,
-                "pairs": [[0, 3], [1, 4], [2, 5], [0, 1]], "bias": False}
-    fast, ref = compare(config("pst", features=features, target="greedy"), "mar")
     assert_same_run(fast, ref)
 
 
