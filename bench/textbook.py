@@ -6,7 +6,7 @@ built explicitly and solved with `numpy.linalg.inv`). Both start from the same T
 the largest difference of their Theta after 1000 updates (relative to the largest entry) is
 printed too: the two compute the same thing.
 
-    .venv/bin/python bench/learners.py [--updates 20000] [--domains pst helicopter]
+    .venv/bin/python bench/textbook.py [--updates 20000] [--domains pst helicopter]
 
 Also prints agent steps per second (features + epsilon-greedy act + update, the runner's
 per-step cost without the simulator).
