@@ -43,15 +43,20 @@ def timed(fn, *args):  # noqa: ANN001, ANN201
     return out, time.perf_counter() - wall, time.process_time() - cpu
 
 
+def table_header(steps: int, python_steps: int) -> None:
+    """The heading of the fast-against-Python table (here and in bench/learners.py)."""
+    print(f"one seed in process, gtd: steps/s (wall | per CPU s); fast {steps} steps, "
+          f"Python {python_steps}")
+    print(f"{'domain':11s} {'method':12s} {'fast':>19s} {'Python':>17s} {'speed-up':>9s} "
+          "same Theta")
+
+
 def single_seed(steps: int, python_steps: int) -> None:
     """Fast vs Python steps/s per domain and method."""
     from marl_ros.experiments.fast_runs import run_seed_fast
     from marl_ros.experiments.runs import run_seed
 
-    print(f"one seed in process, gtd: steps/s (wall | per CPU s); fast {steps} steps, "
-          f"Python {python_steps}")
-    print(f"{'domain':11s} {'method':12s} {'fast':>19s} {'Python':>17s} {'speed-up':>9s} "
-          "same Theta")
+    table_header(steps, python_steps)
     for domain in DOMAINS:
         for method in METHODS:
             run_seed_fast(bench_config(domain, 10), method, 0)  # compile / load the cache
@@ -89,7 +94,8 @@ def two_cores(steps: int, seeds_per_process: int) -> None:
           "with process start-up)")
 
 
-def _rss_mb() -> float:
+def rss_mb() -> float:
+    """This process's resident set size in MiB (/proc/self/status VmRSS)."""
     with open("/proc/self/status") as status:
         for line in status:
             if line.startswith("VmRSS:"):
@@ -97,8 +103,8 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def memory(steps: int) -> None:
-    """RSS while one fast PST run trains `steps` steps."""
+def memory(steps: int, domain: str = "pst") -> None:
+    """RSS while one fast gtd/mar run of `domain` trains `steps` steps."""
     from marl_ros.experiments.fast_runs import run_seed_fast
 
     samples: list[tuple[int, float]] = []
@@ -106,14 +112,14 @@ def memory(steps: int) -> None:
 
     def progress(k: int) -> None:
         done[0] += k
-        samples.append((done[0], _rss_mb()))
+        samples.append((done[0], rss_mb()))
 
-    cfg = bench_config("pst", steps)
+    cfg = bench_config(domain, steps)
     cfg["eval_every"] = steps // 10
     run_seed_fast(cfg, "mar", 0, progress=progress)
     at = dict(samples)
     early = at[min(at, key=lambda s: abs(s - steps // 10))]
-    print(f"RSS, PST gtd/mar: {early:.1f} MB at {steps // 10} steps, {samples[-1][1]:.1f} MB "
+    print(f"RSS, {domain} gtd/mar: {early:.1f} MB at {steps // 10} steps, {samples[-1][1]:.1f} MB "
           f"after {steps} steps (growth {samples[-1][1] - early:+.1f} MB)")
 
 
