@@ -1,40 +1,36 @@
-"""`marl-ros reproduce --quick`: every output file, results.md recomputed from the CSVs,
-determinism of one figure across reruns (and across --jobs), bad input, the statistics."""
+"""`marl-ros reproduce --quick`: every output file, results.md recomputed from the CSVs (the
+headline table with every method, the reached-cap fractions, Fig. 4), determinism of one figure
+across reruns (and across --jobs), results written before the reached_cap column, bad input, the
+statistics."""
 
 from __future__ import annotations
 
-import csv
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from reproduce_helpers import reproduce, rows_of
 from scipy import stats as sps
 
 from marl_ros.experiments import stats
-from marl_ros.experiments.reproduce.plan import FIGURE_FILES, figure_config, load_paper
+from marl_ros.experiments.reproduce.plan import (
+    FIGURE_FILES,
+    fig4_groups,
+    fig4_methods,
+    figure_config,
+    figure_methods,
+    load_paper,
+)
 from marl_ros.experiments.reproduce.report import fmt, fmt_p
 from marl_ros.experiments.runs import run_seed
 
-PNGS = ("fig1.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png", "fig1c_helicopter_gtd.png",
-        "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png", "sweep.png")
+PNGS = ("fig1.png", "fig1_reached_cap.png", "fig1a_gridworld_lspi.png", "fig1b_pst_gtd.png",
+        "fig1c_helicopter_gtd.png", "fig2_helicopter_positions.png", "fig3_omega_abs_sum.png",
+        "fig4_pst_uavs.png", "sweep.png")
 CSVS = ("fig1a_gridworld_lspi.csv", "fig1b_pst_gtd.csv", "fig1c_helicopter_gtd.csv",
-        "fig2_helicopter_positions.csv", "fig3_omega_abs_sum.csv", "sweep.csv", "sweep_cells.csv")
-
-
-MARL_ROS = str(Path(sys.executable).parent / "marl-ros")  # the installed command users run
-
-
-def reproduce(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([MARL_ROS, "reproduce", "--quiet", *args],
-                          capture_output=True, text=True, timeout=300)
-
-
-def rows_of(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
+        "fig2_helicopter_positions.csv", "fig3_omega_abs_sum.csv", "fig4_pst_uavs.csv",
+        "sweep.csv", "sweep_cells.csv")
 
 
 def t_ci(x: np.ndarray) -> float:
@@ -69,9 +65,14 @@ def test_quick_writes_every_output(quick_out: Path) -> None:
     for fig, stem in FIGURE_FILES.items():
         rows = rows_of(quick_out / f"{stem}.csv")
         steps = int(paper["figures"][fig]["run"]["steps"])
-        assert {r["method"] for r in rows} == set(paper["methods"])
+        assert {r["method"] for r in rows} == set(figure_methods(paper, fig))
         assert {int(r["seed"]) for r in rows} == set(range(paper["seeds"]))
         assert max(int(r["step"]) for r in rows) == steps
+        assert all(float(r["reached_cap"]) in (0.0, 0.5, 1.0) for r in rows)  # of 1 or 2
+    fig4 = rows_of(quick_out / "fig4_pst_uavs.csv")
+    assert [int(n) for n in dict.fromkeys(r["n_uavs"] for r in fig4)] == paper["fig4"]["n_uavs"]
+    assert list(dict.fromkeys(r["method"] for r in fig4)) == fig4_methods(paper)
+    assert {int(r["seed"]) for r in fig4} == set(range(paper["fig4"]["seeds"]))
     positions = rows_of(quick_out / "fig2_helicopter_positions.csv")
     assert {r["method"] for r in positions} == {"mar", "independent"}
     # the positions are those of the training run itself (seed 1 of mar, re-run here)
@@ -124,6 +125,88 @@ def test_results_md_numbers_come_from_the_csvs(quick_out: Path) -> None:
     x = np.array([float(r["omega_abs_sum"]) for r in omega if r["figure"] == "fig1b"
                   and r["method"] == "mar" and int(r["step"]) == last])
     table_row(text, "fig1b", "pst", "mar", f"{fmt(float(x.mean()))} +- {fmt(t_ci(x))}")
+
+
+def final_stats(rows: list[dict[str, str]], value: str = "eval_return"
+                ) -> dict[str, np.ndarray]:
+    """Per method, the seeds' `value` at the last evaluation point (seeds in order)."""
+    last = max(int(r["step"]) for r in rows)
+    methods = dict.fromkeys(r["method"] for r in rows)
+    return {m: np.array([float(r[value]) for r in sorted(
+        (r for r in rows if r["method"] == m and int(r["step"]) == last),
+        key=lambda r: int(r["seed"]))]) for m in methods}
+
+
+def pm(x: np.ndarray) -> str:
+    """How results.md prints a mean +- its 95 % CI over seeds."""
+    return f"{fmt(float(x.mean()))} +- {fmt(t_ci(x))}"
+
+
+def test_headline_lists_every_method_with_its_reached_cap(quick_out: Path) -> None:
+    """The summary table: one row per figure and method present in its CSV, with the final
+    return and the final reached-cap fraction recomputed from the CSV; mar's own row has no
+    comparison, the others mar - method."""
+    text = (quick_out / "results.md").read_text()
+    summary = text.split("## Summary")[1].split("\n## ")[0]
+    paper = load_paper(quick=True)
+    for fig, stem in FIGURE_FILES.items():
+        rows = rows_of(quick_out / f"{stem}.csv")
+        finals, reached = final_stats(rows), final_stats(rows, "reached_cap")
+        name = f"{fig} {paper['figures'][fig]['domain']}/{paper['figures'][fig]['algo']}"
+        assert list(finals) == figure_methods(paper, fig)
+        for m in finals:
+            row = table_row(summary, name, m, pm(finals[m]), pm(reached[m]))
+            d = pm(finals["mar"] - finals[m])
+            assert (row.split(" | ")[4] == d) == (m != "mar"), row
+        section = text.split(f"CSV: `{stem}.csv`")[1].split("\n## ")[0]
+        for m in finals:  # the figure's own table: reached cap next to the final return
+            table_row(section, m, pm(finals[m]), pm(reached[m]))
+
+
+def test_fig4_numbers_come_from_its_csv(quick_out: Path) -> None:
+    """Fig. 4's table per number of UAVs and method, and one of its runs re-run directly
+    (6 UAVs: the figure's configuration with n_uavs replaced)."""
+    text = (quick_out / "results.md").read_text()
+    section = text.split("CSV: `fig4_pst_uavs.csv`")[1].split("\n## ")[0]
+    rows = rows_of(quick_out / "fig4_pst_uavs.csv")
+    paper = load_paper(quick=True)
+    for n, joint in ((2, "9"), (3, "27"), (4, "81"), (6, "729")):
+        sub = [r for r in rows if r["n_uavs"] == str(n)]
+        finals, reached = final_stats(sub), final_stats(sub, "reached_cap")
+        for m in finals:
+            row = table_row(section, str(n), joint, m, pm(finals[m]), pm(reached[m]))
+            if m != "mar":
+                assert f" | {pm(finals['mar'] - finals[m])} | " in row
+    cfg = next(g["cfg"] for g in fig4_groups(paper) if g["n_uavs"] == 6)
+    assert cfg["domain_params"]["n_uavs"] == 6 and cfg["steps"] == 600
+    run = run_seed(cfg, "independent", 2)
+    mine = [r for r in rows if r["n_uavs"] == "6" and r["method"] == "independent"
+            and r["seed"] == "2"]
+    assert [(int(r["step"]), r["eval_return"], r["reached_cap"]) for r in mine] == [
+        (r["step"], repr(r["eval_return"]), repr(r["reached_cap"])) for r in run.records]
+
+
+def test_results_without_the_reached_cap_column_still_report(quick_out: Path,
+                                                            tmp_path: Path) -> None:
+    """Curves CSVs written before the reached_cap column (the committed docs/results): the
+    report is written again with 'n/a' where the fraction would be."""
+    old = tmp_path / "old"
+    shutil.copytree(quick_out, old)
+    for name in [f"{stem}.csv" for stem in FIGURE_FILES.values()] + ["fig4_pst_uavs.csv"]:
+        lines = (old / name).read_text().splitlines()
+        assert lines[0].endswith(",reached_cap")
+        (old / name).write_text("".join(line.rsplit(",", 1)[0] + "\n" for line in lines))
+    (old / "fig1_reached_cap.png").unlink()
+    result = reproduce("--out", str(old), "--report-only")
+    assert result.returncode == 0, result.stdout + result.stderr
+    text = (old / "results.md").read_text()
+    rows = rows_of(old / "fig1b_pst_gtd.csv")
+    assert "reached_cap" not in rows[0]
+    table_row(text.split("## Summary")[1], "fig1b pst/gtd", "mar", pm(final_stats(rows)["mar"]),
+              "n/a")
+    table_row(text.split("CSV: `fig4_pst_uavs.csv`")[1], "6", "729", "mar")
+    assert (old / "fig4_pst_uavs.png").is_file()
+    assert not (old / "fig1_reached_cap.png").exists()  # nothing to draw it from
 
 
 def test_report_only_rewrites_results_and_pngs_from_the_csvs(quick_out: Path,

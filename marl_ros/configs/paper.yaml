@@ -8,7 +8,9 @@
 # resolved parameters of every run are written to parameters.json next to the results.
 
 methods: [mar, independent, plain]   # mar: learned Omega (Eq. 11); independent: Omega = I/N; plain: lambda2 = 0
+                                     # (every figure's, unless it lists its own `methods:`)
 seeds: 20                            # seeds 0..19, the same seeds for every method (paired)
+seed_start: 0                        # the first seed (`--seed-start`): seeds seed_start .. seed_start + seeds - 1
 
 figures:
   fig1a:
@@ -77,6 +79,17 @@ fig2:
 
 # Fig. 3: the sum of |Omega| entries over learning, from the curves of fig1a, fig1b, fig1c.
 
+# Fig. 4: PST with more and more UAVs (N sub-actions, 3^N joint actions) at one fixed budget of
+# training steps: does the relationship help more as the number of sub-actions grows? Every
+# parameter not given here is `figure`'s (a PST figure); `run` and `hyper` are merged over its.
+fig4:
+  title: "Fig. 4: PST with 2, 3, 4 and 6 UAVs, GTD, one budget of training steps"
+  figure: fig1b
+  n_uavs: [2, 3, 4, 6]
+  methods: [mar, independent]
+  seeds: 20
+  run: {steps: 200000, eval_every: 10000, eval_episodes: 10, eval_max_steps: null}
+
 statistics:
   ci_level: 0.95                     # Student-t intervals over seeds
   fraction: 0.9                      # "steps to reach 90 % of the way from the initial to the final return"
@@ -118,6 +131,7 @@ quick:
     fig1b: {run: {steps: 1500, eval_every: 500, eval_episodes: 2, eval_max_steps: 200}}
     fig1c: {run: {steps: 1000, eval_every: 500, eval_episodes: 1, eval_max_steps: 200}}
   fig2: {record_every: 20}
+  fig4: {seeds: 3, run: {steps: 600, eval_every: 300, eval_episodes: 2, eval_max_steps: 100}}
   statistics: {bootstrap_resamples: 200}
   sweep:
     seeds: 2

@@ -1,7 +1,8 @@
 """The statistics behind results.md, computed from the CSVs of a results directory alone: per
-figure the final return, curve mean and steps to a fraction of the way per method, and mar's
-paired comparisons and speed-ups; Fig. 2's distances from the hover point; Fig. 3's final sum of
-|Omega|; the sweep's cells (sweep_cells.csv)."""
+figure the final return, the final fraction of greedy episodes that reached the cap, curve mean
+and steps to a fraction of the way per method, and mar's paired comparisons and speed-ups; Fig.
+2's distances from the hover point; Fig. 3's final sum of |Omega|; Fig. 4's figure statistics per
+number of UAVs; the sweep's cells (sweep_cells.csv)."""
 
 from __future__ import annotations
 
@@ -42,16 +43,19 @@ def curves_by_method(rows: Sequence[Mapping[str, Any]], value: str = "eval_retur
 
 
 def analyse_figure(rows: Sequence[Mapping[str, Any]], st: Mapping[str, Any]) -> dict[str, Any]:
-    """Per method of a figure's curve rows its final return and curve mean (mean, 95 % CI),
-    initial and final mean return and steps to `st['fraction']`; per other method mar's paired
-    tests and speed-ups (own and common level). `st`: paper.yaml's `statistics`."""
+    """Per method of a figure's curve rows its final return, final reached_cap (None for a CSV
+    written before that column) and curve mean (mean, 95 % CI), initial and final mean return
+    and steps to `st['fraction']`; per other method mar's paired tests and speed-ups (own and
+    common level). `st`: paper.yaml's `statistics`."""
     steps, curves, seeds = curves_by_method(rows)
+    reached = curves_by_method(rows, "reached_cap")[1] if "reached_cap" in rows[0] else {}
     f = float(st.get("fraction", 0.9))
     methods = {}
     for m, a in curves.items():
         mean_curve = a.mean(axis=0)
         methods[m] = {
             "final": stats.mean_ci(a[:, -1]), "curve": stats.mean_ci(a.mean(axis=1)),
+            "reached_cap": stats.mean_ci(reached[m][:, -1]) if reached else None,
             "initial": float(mean_curve[0]), "end": float(mean_curve[-1]),
             "steps_to_fraction": stats.steps_to_fraction(steps, mean_curve, f),
         }
@@ -72,6 +76,13 @@ def analyse_figure(rows: Sequence[Mapping[str, Any]], st: Mapping[str, Any]) -> 
                     st.get("bootstrap_seed", 0), common=True),
             }
     return {"steps": steps, "seeds": seeds, "methods": methods, "comparisons": comparisons}
+
+
+def analyse_fig4(rows: Sequence[Mapping[str, Any]], st: Mapping[str, Any]
+                 ) -> dict[int, dict[str, Any]]:
+    """Fig. 4's curve rows: `analyse_figure` per number of UAVs (in the CSV's order)."""
+    counts = list(dict.fromkeys(int(r["n_uavs"]) for r in rows))
+    return {n: analyse_figure([r for r in rows if int(r["n_uavs"]) == n], st) for n in counts}
 
 
 def analyse_sweep(out: Path) -> list[dict[str, Any]]:

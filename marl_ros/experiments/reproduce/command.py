@@ -3,6 +3,7 @@
     marl-ros reproduce --out docs/results --seeds 20 --jobs 2
     marl-ros reproduce --out /tmp/quick --quick            # the same pipeline at toy size
     marl-ros reproduce --out results --only fig1b          # one figure (same seeds: same CSV)
+    marl-ros reproduce --out fresh --only fig1b --seed-start 1000 --seeds 3   # fresh seeds
     marl-ros reproduce --out results --ray-address auto    # runs on a Ray cluster
 
 See `marl_ros.experiments.reproduce` for what it runs and writes.
@@ -28,7 +29,7 @@ import yaml
 from marl_ros.errors import UserError
 from marl_ros.experiments.config import package_versions
 from marl_ros.experiments.groups import BATCH_SEEDS
-from marl_ros.experiments.reproduce.plan import PARTS, Task, load_paper, paper_text, plan
+from marl_ros.experiments.reproduce.plan import FIG4, PARTS, Task, load_paper, paper_text, plan
 
 # execution, figures and report (numpy, the learners, matplotlib) are imported where they run:
 # the parser is built for `marl-ros --help` too.
@@ -48,12 +49,15 @@ def reproduce(
     show_progress: bool = True,
     report_only: bool = False,
     batch_seeds: int = BATCH_SEEDS,
+    seed_start: int | None = None,
 ) -> Path:
     """Run the selected parts of the reproduction and write every output; returns results.md.
-    ValueError for a bad configuration. `batch_seeds`: seeds of one method and configuration
-    run together (gtd); the results do not depend on it. `report_only`: no training, only
-    results.md, sweep_cells.csv and the PNGs again from the CSVs (and run.json, paper.yaml) in
-    `out`."""
+    ValueError for a bad configuration. `seeds`: seeds per method of the figures (Fig. 1-4);
+    `seed_start`: the first seed (default: the config's `seed_start`, 0), so a part of n seeds
+    runs seeds seed_start .. seed_start + n - 1. `batch_seeds`: seeds of one method and
+    configuration run together (gtd); the results do not depend on it. `report_only`: no
+    training, only results.md, sweep_cells.csv and the PNGs again from the CSVs (and run.json,
+    paper.yaml) in `out`."""
     from marl_ros.experiments.reproduce.execution import execute, write_csvs, write_parameters
     from marl_ros.experiments.reproduce.figures import plot_figures
     from marl_ros.experiments.reproduce.report import write_results
@@ -66,9 +70,15 @@ def reproduce(
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
         paper["seeds"] = int(seeds)
+        if isinstance(paper.get(FIG4), dict):
+            paper[FIG4]["seeds"] = int(seeds)
+    if seed_start is not None:
+        if seed_start < 0:
+            raise ValueError(f"--seed-start must be >= 0, got {seed_start}")
+        paper["seed_start"] = int(seed_start)
     parts = list(PARTS) if not only else [p for p in PARTS if p in set(only)]
+    tasks = plan(paper, parts, batch_seeds)  # a bad configuration fails here: nothing written
     out.mkdir(parents=True, exist_ok=True)
-    tasks = plan(paper, parts, batch_seeds)
     started = time.perf_counter()
     with _progress_bar(tasks, show_progress) as on_done:
         results = execute(tasks, jobs=jobs, ray_address=ray_address, on_done=on_done)
@@ -78,7 +88,8 @@ def reproduce(
     (out / "paper.yaml").write_text(paper_text(config))
     run_info = {
         "command": command or "marl-ros reproduce", "quick": bool(quick), "parts": parts,
-        "seeds": paper["seeds"], "runs": len(results), "wall_time_s": wall,
+        "seeds": paper["seeds"], "seed_start": paper["seed_start"], "runs": len(results),
+        "wall_time_s": wall,
         "batch_seeds": batch_seeds,
         "backend": (f"Ray ({ray_address})" if ray_address is not None
                     else f"{jobs} local process{'es' if jobs > 1 else ''}"),
@@ -103,6 +114,7 @@ def report_again(out: Path) -> Path:
     run_info = json.loads((out / "run.json").read_text())
     paper = load_paper(out / "paper.yaml", quick=bool(run_info.get("quick")))
     paper["seeds"] = int(run_info["seeds"])
+    paper["seed_start"] = int(run_info.get("seed_start", 0))
     path = write_results(out, paper)
     plot_figures(paper, run_info["parts"], out)
     return path
@@ -149,12 +161,14 @@ def add_parser(subparsers: Any) -> None:
     """Register `marl-ros reproduce`."""
     p = subparsers.add_parser(
         "reproduce",
-        help="run the paper's experiments (Fig. 1-3 and a sensitivity sweep) with many seeds",
+        help="run the paper's experiments (Fig. 1-4 and a sensitivity sweep) with many seeds",
         description=DESCRIPTION, epilog="examples:\n" + EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--seeds", type=int, help="seeds per method for the figures (default: "
-                   "paper.yaml's, 20)")
+    p.add_argument("--seeds", type=int, help="seeds per method for the figures, Fig. 4 "
+                   "included (default: paper.yaml's, 20)")
+    p.add_argument("--seed-start", type=int, help="the first seed S: n seeds are S..S+n-1 "
+                   "(default: paper.yaml's seed_start, 0); e.g. 1000 for fresh seeds")
     p.add_argument("--quick", action="store_true", help="a toy-size version of everything")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--only", action="append", choices=PARTS,
@@ -177,6 +191,8 @@ def run_command(args: argparse.Namespace) -> int:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
     if args.seeds is not None and args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed_start is not None and args.seed_start < 0:
+        raise UserError(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.batch_seeds < 1:
         raise UserError(f"--batch-seeds must be >= 1, got {args.batch_seeds}")
     if args.config and not Path(args.config).is_file():
@@ -185,7 +201,8 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         path = reproduce(args.out, args.seeds, args.quick, args.jobs, args.only,
                          args.ray_address, args.config, command, show_progress=not args.quiet,
-                         report_only=args.report_only, batch_seeds=args.batch_seeds)
+                         report_only=args.report_only, batch_seeds=args.batch_seeds,
+                         seed_start=args.seed_start)
     except (ValueError, yaml.YAMLError) as err:
         raise UserError(str(err)) from None
     info = json.loads((path.parent / "run.json").read_text())
@@ -201,6 +218,8 @@ def _argv_text(args: argparse.Namespace) -> str:
     parts = [f"--out {args.out}"]
     if args.seeds is not None:
         parts.append(f"--seeds {args.seeds}")
+    if args.seed_start is not None:
+        parts.append(f"--seed-start {args.seed_start}")
     if args.quick:
         parts.append("--quick")
     if args.jobs != 1:

@@ -14,6 +14,8 @@ import numpy as np
 from marl_ros.experiments.groups import run_seed_group
 from marl_ros.experiments.plots import CURVE_COLUMNS
 from marl_ros.experiments.reproduce.plan import (
+    FIG4,
+    FIG4_FILE,
     FIGURE_FILES,
     FIGURES,
     OMEGA_COLUMNS,
@@ -23,7 +25,12 @@ from marl_ros.experiments.reproduce.plan import (
     SWEEP_COLUMNS,
     SWEEP_CSV,
     Task,
+    fig2_methods,
+    fig4_groups,
+    fig4_methods,
     figure_config,
+    figure_methods,
+    seed_list,
     sweep_cells,
     sweep_methods,
 )
@@ -32,6 +39,7 @@ from marl_ros.experiments.scheduler import schedule
 from marl_ros.experiments.tables import csv_text
 
 Results = Mapping[tuple[str, str, int], dict[str, Any]]
+FIG4_COLUMNS = ("n_uavs", *CURVE_COLUMNS)  # Fig. 4's CSV: the number of UAVs, then a curve's
 
 
 def run_task(task: Task, progress: Callable[[int], None] | None = None
@@ -70,33 +78,48 @@ def execute(
 # ----- the CSVs ----------------------------------------------------------------------------------
 
 
-def _figure_records(paper: Mapping[str, Any], fig: str, results: Results,
-                    methods: Sequence[str]) -> Iterator[dict[str, Any]]:
-    """The curve records of figure `fig`: methods in the given order, then seeds, then steps."""
+def _group_records(paper: Mapping[str, Any], group: str, cfg: Mapping[str, Any],
+                   results: Results, methods: Sequence[str]) -> Iterator[dict[str, Any]]:
+    """The curve records of one figure or group: methods in the given order, then seeds, then
+    steps."""
     for m in methods:
-        for s in range(figure_config(paper, fig)["seeds"]):
-            yield from results[(fig, m, s)]["records"]
+        for s in seed_list(paper, cfg["seeds"]):
+            yield from results[(group, m, s)]["records"]
+
+
+def _figure_records(paper: Mapping[str, Any], fig: str, results: Results
+                    ) -> Iterator[dict[str, Any]]:
+    """The curve records of Fig. 1 panel `fig`, its methods in the config's order."""
+    return _group_records(paper, fig, figure_config(paper, fig), results,
+                          figure_methods(paper, fig))
+
+
+def _fig4_rows(paper: Mapping[str, Any], results: Results) -> Iterator[dict[str, Any]]:
+    """Fig. 4's curve records, numbers of UAVs in the config's order, then as a figure's."""
+    for group in fig4_groups(paper):
+        for r in _group_records(paper, group["id"], group["cfg"], results, fig4_methods(paper)):
+            yield {"n_uavs": group["n_uavs"], **r}
 
 
 def _position_rows(paper: Mapping[str, Any], results: Results) -> Iterator[dict[str, Any]]:
     fig2 = paper.get("fig2") or {}
     source = fig2.get("source", "fig1c")
-    for m in fig2.get("methods", paper["methods"]):
-        for s in range(figure_config(paper, source)["seeds"]):
+    for m in fig2_methods(paper):
+        for s in seed_list(paper, figure_config(paper, source)["seeds"]):
             for step, x, y, z in results[(source, m, s)]["positions"]:
                 yield {"method": m, "seed": s, "step": step, "xerr": x, "yerr": y, "zerr": z}
 
 
 def _omega_rows(paper: Mapping[str, Any], results: Results) -> Iterator[dict[str, Any]]:
     for fig in FIGURES:
-        for r in _figure_records(paper, fig, results, paper["methods"]):
+        for r in _figure_records(paper, fig, results):
             yield {"figure": fig, **{c: r[c] for c in OMEGA_COLUMNS[1:]}}
 
 
 def _sweep_rows(paper: Mapping[str, Any], results: Results) -> Iterator[dict[str, Any]]:
     for cell in sweep_cells(paper):
         for m in sweep_methods(paper):
-            for s in range(cell["cfg"]["seeds"]):
+            for s in seed_list(paper, cell["cfg"]["seeds"]):
                 returns = [r["eval_return"] for r in results[(cell["id"], m, s)]["records"]]
                 yield {"domain": cell["domain"], "algo": cell["cfg"]["algo"],
                        "step_param": cell["step_param"], "step_value": cell["step_value"],
@@ -112,8 +135,10 @@ def write_csvs(paper: Mapping[str, Any], parts: Sequence[str], results: Results,
     parts = set(parts)
     for fig in FIGURES:
         if fig in parts:
-            records = _figure_records(paper, fig, results, paper["methods"])
+            records = _figure_records(paper, fig, results)
             (out / f"{FIGURE_FILES[fig]}.csv").write_text(csv_text(CURVE_COLUMNS, records))
+    if FIG4 in parts:
+        (out / f"{FIG4_FILE}.csv").write_text(csv_text(FIG4_COLUMNS, _fig4_rows(paper, results)))
     if "fig2" in parts:
         rows = _position_rows(paper, results)
         (out / POSITIONS_CSV).write_text(csv_text(POSITION_COLUMNS, rows))
@@ -124,11 +149,12 @@ def write_csvs(paper: Mapping[str, Any], parts: Sequence[str], results: Results,
 
 
 def write_parameters(tasks: Sequence[Task], out: Path) -> None:
-    """parameters.json: per figure and sweep cell, the run configuration and every learner
-    parameter as the learner resolved it (defaults included)."""
+    """parameters.json: per figure and sweep cell, the run configuration, the seeds run and
+    every learner parameter as the learner resolved it (defaults included)."""
     seen: dict[str, Any] = {}
     for task in tasks:
-        entry = seen.setdefault(task.group, {"run": task.cfg, "learner": {}})
+        entry = seen.setdefault(task.group, {"run": task.cfg, "seeds": [], "learner": {}})
+        entry["seeds"] = sorted({*entry["seeds"], *task.seeds})
         if task.method not in entry["learner"]:
             entry["learner"][task.method] = build_agent(task.cfg, task.method, 0).learner.config()
     (out / "parameters.json").write_text(json.dumps(seen, indent=1, default=_jsonable) + "\n")

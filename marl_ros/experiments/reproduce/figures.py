@@ -1,6 +1,7 @@
-"""The reproduction's PNGs, drawn from the CSVs of a results directory: Fig. 1 (each panel and
-the three side by side), Fig. 2 (helicopter positions), Fig. 3 (sum of |Omega|) and the sweep's
-heat maps."""
+"""The reproduction's PNGs, drawn from the CSVs of a results directory: Fig. 1 (each panel, the
+three side by side, and their fraction of greedy episodes that reached the cap), Fig. 2
+(helicopter positions), Fig. 3 (sum of |Omega|), Fig. 4 (PST with more UAVs) and the sweep's heat
+maps."""
 
 from __future__ import annotations
 
@@ -12,13 +13,17 @@ import numpy as np
 
 from marl_ros.experiments.plots import (
     METHOD_LABELS,
+    mean_ci,
     plot_band,
     pyplot,
     read_curves,
     save_figure,
     xlabel,
 )
+from marl_ros.experiments.reproduce.analysis import curves_by_method
 from marl_ros.experiments.reproduce.plan import (
+    FIG4,
+    FIG4_FILE,
     FIGURE_FILES,
     FIGURES,
     OMEGA_CSV,
@@ -42,14 +47,10 @@ def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> N
         ax.set_title(paper["figures"][fig].get("title", fig), fontsize="medium")
         save_figure(f, out / f"{FIGURE_FILES[fig]}.png")
     if len(figs) == len(FIGURES):  # the paper's Fig. 1: three panels side by side
-        f, axes = plt.subplots(1, 3, figsize=(16, 4.4))
-        for ax, fig, letter in zip(axes, FIGURES, "abc", strict=True):
-            plot_band(ax, read_curves(out / f"{FIGURE_FILES[fig]}.csv"), "eval_return")
-            ax.set_xlabel(xlabel(paper["figures"][fig]["algo"]))
-            ax.set_ylabel("mean greedy return")
-            ax.set_title(f"({letter}) {paper['figures'][fig]['domain']} / "
-                         f"{paper['figures'][fig]['algo']}", fontsize="medium")
-        save_figure(f, out / "fig1.png")
+        _plot_panels(paper, out, "eval_return", "mean greedy return", "fig1.png")
+        if "reached_cap" in read_curves(out / f"{FIGURE_FILES[FIGURES[0]]}.csv")[0]:
+            _plot_panels(paper, out, "reached_cap", "greedy episodes that reached the cap",
+                         "fig1_reached_cap.png")
     if "fig2" in parts:
         _plot_positions(paper, out)
     if "fig3" in parts:
@@ -62,8 +63,60 @@ def plot_figures(paper: Mapping[str, Any], parts: Sequence[str], out: Path) -> N
             ax.set_ylabel("sum of |Omega| entries")
             ax.set_title(f"({letter}) {paper['figures'][fig]['domain']}", fontsize="medium")
         save_figure(f, out / "fig3_omega_abs_sum.png")
+    if FIG4 in parts:
+        _plot_fig4(paper, out)
     if "sweep" in parts:
         _plot_sweep(out)
+
+
+def _plot_panels(paper: Mapping[str, Any], out: Path, value: str, ylabel: str, name: str
+                 ) -> None:
+    """The three Fig. 1 panels side by side, `value` of their curves CSVs."""
+    f, axes = pyplot().subplots(1, 3, figsize=(16, 4.4))
+    for ax, fig, letter in zip(axes, FIGURES, "abc", strict=True):
+        plot_band(ax, read_curves(out / f"{FIGURE_FILES[fig]}.csv"), value)
+        ax.set_xlabel(xlabel(paper["figures"][fig]["algo"]))
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"({letter}) {paper['figures'][fig]['domain']} / "
+                     f"{paper['figures'][fig]['algo']}", fontsize="medium")
+    save_figure(f, out / name)
+
+
+def _plot_fig4(paper: Mapping[str, Any], out: Path) -> None:
+    """Fig. 4: the learning curves per number of UAVs, then the final return and the final
+    reached-cap fraction against the number of UAVs (mean and 95 % CI per method)."""
+    rows = read_curves(out / f"{FIG4_FILE}.csv")
+    for r in rows:
+        r["n_uavs"] = int(r["n_uavs"])
+    counts = list(dict.fromkeys(r["n_uavs"] for r in rows))
+    values = [("eval_return", "final greedy return")]
+    if "reached_cap" in rows[0]:
+        values.append(("reached_cap", "final fraction that reached the cap"))
+    columns = max(len(counts), len(values))  # curves on top, the finals against N below
+    f, axes = pyplot().subplots(2, columns, figsize=(4.2 * columns, 8.0), squeeze=False)
+    for ax in [*axes[0][len(counts):], *axes[1][len(values):]]:
+        ax.set_axis_off()
+    for ax, n in zip(axes[0], counts, strict=False):
+        plot_band(ax, [r for r in rows if r["n_uavs"] == n], "eval_return")
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("mean greedy return")
+        ax.set_title(f"{n} UAVs", fontsize="medium")
+    for ax, (value, label) in zip(axes[1], values, strict=False):
+        finals: dict[str, list[tuple[float, float]]] = {}
+        for n in counts:
+            curves = curves_by_method([r for r in rows if r["n_uavs"] == n], value)[1]
+            for m, a in curves.items():
+                finals.setdefault(m, []).append(mean_ci(a[:, -1]))
+        for m, points in finals.items():
+            ax.errorbar(counts, [p[0] for p in points], yerr=[p[1] for p in points],
+                        marker="o", capsize=3, label=METHOD_LABELS.get(m, m))
+        ax.set_xticks(counts)
+        ax.set_xlabel("UAVs (sub-actions)")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    f.suptitle(paper[FIG4].get("title", "Fig. 4"), fontsize="medium")
+    save_figure(f, out / f"{FIG4_FILE}.png")
 
 
 def _plot_positions(paper: Mapping[str, Any], out: Path) -> None:

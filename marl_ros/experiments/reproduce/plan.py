@@ -17,9 +17,11 @@ from marl_ros.experiments.groups import BATCH_SEEDS, group_cost
 from marl_ros.names import METHODS  # not the learners' module: `marl-ros --help` stays light
 
 FIGURES = ("fig1a", "fig1b", "fig1c")
-PARTS = (*FIGURES, "fig2", "fig3", "sweep")
+FIG4 = "fig4"  # PST with more and more UAVs at one budget
+PARTS = (*FIGURES, "fig2", "fig3", FIG4, "sweep")
 FIGURE_FILES = {"fig1a": "fig1a_gridworld_lspi", "fig1b": "fig1b_pst_gtd",
                 "fig1c": "fig1c_helicopter_gtd"}
+FIG4_FILE = "fig4_pst_uavs"  # .csv (execution.FIG4_COLUMNS) and .png
 POSITIONS_CSV = "fig2_helicopter_positions.csv"
 OMEGA_CSV = "fig3_omega_abs_sum.csv"
 SWEEP_CSV = "sweep.csv"
@@ -53,23 +55,57 @@ def load_paper(path: str | Path | None = None, quick: bool = False) -> dict[str,
     for fig in FIGURES:
         if fig not in paper["figures"]:
             raise ValueError(f"the paper config has no figure {fig!r}")
-    for method in paper.get("methods", []):
-        if method not in METHODS:
-            raise ValueError(f"unknown method {method!r} in the paper config")
+    _check_methods(paper)
+    start = paper.setdefault("seed_start", 0)
+    if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+        raise ValueError(f"'seed_start' must be an integer >= 0, got {start!r}")
     return paper
+
+
+def _check_methods(paper: Mapping[str, Any]) -> None:
+    """ValueError naming the list unless every method list of the config names known methods
+    (whatever `marl_ros.core.learners.METHODS` holds: a new method needs no change here)."""
+    lists = {"methods": paper.get("methods", [])}
+    for fig, spec in paper["figures"].items():
+        if isinstance(spec, Mapping) and "methods" in spec:
+            lists[f"figures.{fig}.methods"] = spec["methods"]
+    for part in ("fig2", FIG4, "sweep"):
+        if isinstance(paper.get(part), Mapping) and "methods" in paper[part]:
+            lists[f"{part}.methods"] = paper[part]["methods"]
+    for where, methods in lists.items():
+        if not isinstance(methods, list) or not methods:
+            raise ValueError(f"'{where}' in the paper config must be a list of methods, got "
+                             f"{methods!r}")
+        for method in methods:
+            if method not in METHODS:
+                raise ValueError(f"unknown method {method!r} in '{where}' of the paper config; "
+                                 f"valid: {', '.join(METHODS)}")
+
+
+def figure_methods(paper: Mapping[str, Any], fig: str) -> list[str]:
+    """The methods figure `fig` compares: its own `methods` list, else the config's."""
+    return list(paper["figures"][fig].get("methods", paper["methods"]))
+
+
+def seed_list(paper: Mapping[str, Any], count: int) -> list[int]:
+    """The seeds of a part that runs `count` seeds: seed_start .. seed_start + count - 1."""
+    start = int(paper.get("seed_start", 0))
+    return list(range(start, start + int(count)))
 
 
 def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
                   **changes: Any) -> dict[str, Any]:
     """The flat run configuration (`marl_ros.experiments.runs.run_seed`'s) of figure `fig`,
-    taken from paper.yaml alone; `changes` may replace `run` or `hyper` entries (the sweep's)."""
+    taken from paper.yaml alone; `changes` may replace `run`, `hyper` or `domain_params` entries
+    (the sweep's, Fig. 4's)."""
     spec = paper["figures"][fig]
     if spec.get("domain") not in DOMAIN_NAMES:
         raise ValueError(f"figure {fig!r}: unknown domain {spec.get('domain')!r}")
     run = merge(spec.get("run") or {}, changes.get("run") or {})
     cfg = {
         "domain": spec["domain"],
-        "domain_params": dict(spec.get("domain_params") or {}),
+        "domain_params": merge(spec.get("domain_params") or {},
+                               changes.get("domain_params") or {}),
         "features": dict(spec.get("features") or {}),
         "algo": spec["algo"],
         "hyper": merge(spec.get("hyper") or {}, changes.get("hyper") or {}),
@@ -109,9 +145,10 @@ class Task:
         return group_cost(self.cfg, self.method, len(self.seeds))
 
 
-def seed_chunks(seeds: int, size: int) -> list[tuple[int, ...]]:
-    """Seeds 0..seeds-1 in consecutive chunks of at most `size`."""
-    return [tuple(range(start, min(start + size, seeds))) for start in range(0, seeds, size)]
+def seed_chunks(seeds: Sequence[int], size: int) -> list[tuple[int, ...]]:
+    """`seeds` in consecutive chunks of at most `size`."""
+    seeds = tuple(seeds)
+    return [seeds[k:k + size] for k in range(0, len(seeds), size)]
 
 
 def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -140,6 +177,42 @@ def sweep_methods(paper: Mapping[str, Any]) -> list[str]:
     return paper["sweep"].get("methods", SWEEP_METHODS)
 
 
+def fig4_groups(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One entry per number of UAVs of Fig. 4 (paper.yaml's `fig4`: `n_uavs`, `seeds`, `run`,
+    `hyper` over those of its PST `figure`, default fig1b): its id, n_uavs and run
+    configuration."""
+    spec = paper.get(FIG4)
+    if not isinstance(spec, Mapping):
+        raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
+    fig = spec.get("figure", "fig1b")
+    if fig not in paper["figures"]:
+        raise ValueError(f"'fig4.figure' must name a figure of the paper config, got {fig!r}")
+    n_list = spec.get("n_uavs")
+    if (not isinstance(n_list, list) or not n_list or len(set(n_list)) != len(n_list)
+            or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in n_list)):
+        raise ValueError(f"'fig4.n_uavs' must be a list of distinct positive integers, got "
+                         f"{n_list!r}")
+    groups = []
+    for n in n_list:
+        try:
+            cfg = figure_config(paper, fig, seeds=spec.get("seeds", paper.get("seeds", 1)),
+                                run=spec.get("run") or {}, hyper=spec.get("hyper") or {},
+                                domain_params={"n_uavs": n})
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"fig4 (n_uavs {n}): {err}") from None
+        if cfg["domain"] != "pst":
+            raise ValueError(f"'fig4.figure' must be a PST figure; {fig!r} is "
+                             f"{cfg['domain']!r}")
+        groups.append({"id": f"{FIG4}:n_uavs={n}", "n_uavs": n, "cfg": cfg})
+    return groups
+
+
+def fig4_methods(paper: Mapping[str, Any]) -> list[str]:
+    """The methods Fig. 4 compares: its own `methods`, else those of its figure."""
+    spec = paper[FIG4]
+    return list(spec.get("methods") or figure_methods(paper, spec.get("figure", "fig1b")))
+
+
 def plan(paper: Mapping[str, Any], parts: Sequence[str],
          batch_seeds: int = BATCH_SEEDS) -> list[Task]:
     """Every run the selected parts need (Fig. 2 and 3 come from the Fig. 1 runs), the seeds of
@@ -149,28 +222,49 @@ def plan(paper: Mapping[str, Any], parts: Sequence[str],
     if isinstance(batch_seeds, bool) or not isinstance(batch_seeds, int) or batch_seeds < 1:
         raise ValueError(f"--batch-seeds must be a positive integer, got {batch_seeds!r}")
     parts = set(parts)
+    tasks = _figure_tasks(paper, parts, batch_seeds)
+    groups = []
+    if FIG4 in parts:
+        groups += [(g["id"], g["cfg"], fig4_methods(paper)) for g in fig4_groups(paper)]
+    if "sweep" in parts:
+        groups += [(c["id"], c["cfg"], sweep_methods(paper)) for c in sweep_cells(paper)]
+    for group, cfg, methods in groups:
+        for method in methods:
+            for chunk in seed_chunks(seed_list(paper, cfg["seeds"]), batch_seeds):
+                tasks.append(Task(group, cfg, method, chunk))
+    for task in tasks:
+        build_agent(task.cfg, task.method, 0)  # bad parameters fail here, before any run
+    return tasks
+
+
+def _figure_tasks(paper: Mapping[str, Any], parts: set[str], batch_seeds: int) -> list[Task]:
+    """The tasks of the Fig. 1 panels the parts need (Fig. 2 records positions in its
+    source's runs, Fig. 3 needs all three)."""
     figs = {f for f in FIGURES if f in parts}
+    fig2 = paper.get("fig2") or {}
+    source = fig2.get("source", "fig1c")
     if "fig2" in parts:
-        figs.add(paper.get("fig2", {}).get("source", "fig1c"))
+        figs.add(source)
+        missing = [m for m in fig2_methods(paper) if m not in figure_methods(paper, source)]
+        if missing:
+            raise ValueError(f"'fig2.methods' lists {', '.join(missing)}, which {source} does "
+                             "not run")
     if "fig3" in parts:
         figs.update(FIGURES)
-    fig2 = paper.get("fig2") or {}
     tasks = []
     for fig in FIGURES:
         if fig not in figs:
             continue
         cfg = figure_config(paper, fig)
-        for method in paper["methods"]:
-            record = (int(fig2.get("record_every", 100)) if "fig2" in parts
-                      and fig == fig2.get("source", "fig1c")
-                      and method in fig2.get("methods", paper["methods"]) else 0)
-            for chunk in seed_chunks(cfg["seeds"], batch_seeds):
+        for method in figure_methods(paper, fig):
+            record = (int(fig2.get("record_every", 100)) if "fig2" in parts and fig == source
+                      and method in fig2_methods(paper) else 0)
+            for chunk in seed_chunks(seed_list(paper, cfg["seeds"]), batch_seeds):
                 tasks.append(Task(fig, cfg, method, chunk, record))
-    if "sweep" in parts:
-        for cell in sweep_cells(paper):
-            for method in sweep_methods(paper):
-                for chunk in seed_chunks(cell["cfg"]["seeds"], batch_seeds):
-                    tasks.append(Task(cell["id"], cell["cfg"], method, chunk))
-    for task in tasks:
-        build_agent(task.cfg, task.method, 0)  # bad parameters fail here, before any run
     return tasks
+
+
+def fig2_methods(paper: Mapping[str, Any]) -> list[str]:
+    """The methods whose positions Fig. 2 shows: its own `methods`, else its source's."""
+    fig2 = paper.get("fig2") or {}
+    return list(fig2.get("methods") or figure_methods(paper, fig2.get("source", "fig1c")))

@@ -1,7 +1,7 @@
 """results.md, written from the CSVs and run.json of a results directory alone (so it can be
-written again with `marl-ros reproduce --report-only`): the run, the definitions, a summary table,
-a section per figure and the sweep's tables. Every number comes from
-`marl_ros.experiments.reproduce.analysis`."""
+written again with `marl-ros reproduce --report-only`): the run, the definitions, a summary table
+(every method of every Fig. 1 panel), a section per figure (Fig. 4's per number of UAVs) and the
+sweep's tables. Every number comes from `marl_ros.experiments.reproduce.analysis`."""
 
 from __future__ import annotations
 
@@ -13,12 +13,15 @@ from typing import Any
 
 from marl_ros.experiments.plots import read_curves, xlabel
 from marl_ros.experiments.reproduce.analysis import (
+    analyse_fig4,
     analyse_figure,
     analyse_sweep,
     omega_summary,
     position_summary,
 )
 from marl_ros.experiments.reproduce.plan import (
+    FIG4,
+    FIG4_FILE,
     FIGURE_FILES,
     FIGURES,
     OMEGA_CSV,
@@ -27,6 +30,7 @@ from marl_ros.experiments.reproduce.plan import (
     SWEEP_CSV,
     load_paper,
 )
+from marl_ros.sims import make_domain
 
 
 def fmt(x: float | int | None) -> str:
@@ -65,6 +69,8 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
         lines += _position_lines(paper, out)
     if "fig3" in parts:
         lines += _omega_lines(out)
+    if FIG4 in parts:
+        lines += _fig4_lines(paper, analyse_fig4(read_curves(out / f"{FIG4_FILE}.csv"), st))
     if "sweep" in parts:
         lines += _sweep_lines(paper, out)
     path = out / "results.md"
@@ -75,6 +81,7 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
 def _run_lines(run_info: Mapping[str, Any]) -> list[str]:
     """The command, wall time, host, configuration and versions of the run."""
     train_s = sum((run_info.get("train_time_s") or {}).values())
+    start = int(run_info.get("seed_start", 0))
     return [
         f"Command: `{run_info['command']}`", "",
         f"Wall time: {run_info['wall_time_s'] / 60:.1f} min ({run_info['wall_time_s']:.0f} s) "
@@ -90,6 +97,9 @@ def _run_lines(run_info: Mapping[str, Any]) -> list[str]:
         + (", with its `quick` section applied" if run_info.get("quick") else "")
         + "). The resolved parameters of every run, learner defaults included, are in "
         "`parameters.json`.", "",
+        f"Seeds: the first seed is {start} (`--seed-start`): a part of n seeds runs seeds "
+        f"{start} to {start} + n - 1, the same seeds for every method (paired); the seeds of "
+        "every run are in the CSVs and `parameters.json`.", "",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in run_info["versions"].items()) + ".", "",
     ]
 
@@ -111,6 +121,11 @@ def _definition_lines(f: float) -> list[str]:
         "percentile interval from resampling seeds (paired). 'Own': each method's own way "
         f"from initial to final; 'common': one level for both, {f:.0%} of the way from the "
         "initial return to the worse of the two final returns.",
+        "- Reached cap: the fraction of a greedy evaluation's episodes that ended by the "
+        "episode cap (`eval_max_steps`, or the domain's own) rather than in a terminal state; "
+        "for the helicopter, the hover rate (no crash), for PST the episodes without a crash, "
+        "for GridWorld those that never reached the goal. 'Final': at the last evaluation "
+        "point, mean +- 95% CI over seeds; n/a for CSVs without the column.",
         "- Paired tests over the same seeds: mean difference mar - other with its 95 % CI, "
         "paired t-test and Wilcoxon signed-rank p-values (two-sided).", "",
     ]
@@ -124,27 +139,46 @@ def _speedup_text(sp: Mapping[str, Any]) -> str:
 
 def _summary_lines(paper: Mapping[str, Any], analyses: Mapping[str, Any], f: float
                    ) -> list[str]:
-    """One row per figure: mar against independent."""
-    lines = ["## Summary: mar (learned Omega) vs independent (Omega = I/N)", "",
-             "| figure | mar final | independent final | mar - independent, final | "
-             "p (t / Wilcoxon) | mar - independent, curve mean | p (t / Wilcoxon) | "
+    """One row per figure and method (every method present): its final return and reached
+    cap, and mar against it."""
+    lines = ["## Summary: every method, and mar (learned Omega) against each other method", "",
+             "| figure | method | final return | reached cap, final | mar - method, final | "
+             "p (t / Wilcoxon) | mar - method, curve mean | p (t / Wilcoxon) | "
              f"speed-up to {f:.0%}, own (95% CI) | speed-up, common (95% CI) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for fig, a in analyses.items():
-        if "independent" not in a["comparisons"] or "mar" not in a["methods"]:
-            continue
-        c = a["comparisons"]["independent"]
-        mf, inf = a["methods"]["mar"]["final"], a["methods"]["independent"]["final"]
-        lines.append(
-            f"| {fig} {paper['figures'][fig]['domain']}/{paper['figures'][fig]['algo']} | "
-            f"{fmt(mf[0])} +- {fmt(mf[1])} | {fmt(inf[0])} +- {fmt(inf[1])} | "
-            f"{fmt(c['final']['mean_diff'])} +- {fmt(c['final']['ci95'])} | "
-            f"{fmt_p(c['final']['p_ttest'])} / {fmt_p(c['final']['p_wilcoxon'])} | "
-            f"{fmt(c['curve']['mean_diff'])} +- {fmt(c['curve']['ci95'])} | "
-            f"{fmt_p(c['curve']['p_ttest'])} / {fmt_p(c['curve']['p_wilcoxon'])} | "
-            f"{_speedup_text(c['own'])} | {_speedup_text(c['common'])} |")
+        name = f"{fig} {paper['figures'][fig]['domain']}/{paper['figures'][fig]['algo']}"
+        for m, s in a["methods"].items():
+            c = a["comparisons"].get(m)
+            speedups = [_speedup_text(c["own"]), _speedup_text(c["common"])] if c else ["", ""]
+            lines.append("| " + " | ".join([name, m, _pm(s["final"]), _pm(s["reached_cap"]),
+                                             *_comparison_cells(c), *speedups]) + " |")
     lines.append("")
     return lines
+
+
+def _pm(mean_ci: tuple[float, float] | None) -> str:
+    """A mean +- its 95 % CI half-width; n/a for None."""
+    return "n/a" if mean_ci is None else f"{fmt(mean_ci[0])} +- {fmt(mean_ci[1])}"
+
+
+def _comparison_cells(c: Mapping[str, Any] | None) -> list[str]:
+    """mar - other on the final return and the curve mean, each with its p-values (t /
+    Wilcoxon); empty cells for mar itself."""
+    if c is None:
+        return ["", "", "", ""]
+    cells = []
+    for q in ("final", "curve"):
+        t = c[q]
+        cells += [f"{fmt(t['mean_diff'])} +- {fmt(t['ci95'])}",
+                  f"{fmt_p(t['p_ttest'])} / {fmt_p(t['p_wilcoxon'])}"]
+    return cells
+
+
+def _seeds_text(seeds: list[int]) -> str:
+    """'20 seeds (0-19)'."""
+    return f"{len(seeds)} seeds ({seeds[0]}-{seeds[-1]})" if len(seeds) > 1 else \
+        f"1 seed ({seeds[0]})"
 
 
 def _figure_lines(spec: Mapping[str, Any], fig: str, a: Mapping[str, Any], f: float
@@ -152,16 +186,15 @@ def _figure_lines(spec: Mapping[str, Any], fig: str, a: Mapping[str, Any], f: fl
     """A figure's section: its picture, per method table, paired tests and speed-ups."""
     lines = [f"## {spec.get('title', fig)}", "",
              f"![{fig}]({FIGURE_FILES[fig]}.png)", "",
-             f"{len(a['seeds'])} seeds, {a['steps'][-1]} {xlabel(spec['algo'])}; CSV: "
+             f"{_seeds_text(a['seeds'])}, {a['steps'][-1]} {xlabel(spec['algo'])}; CSV: "
              f"`{FIGURE_FILES[fig]}.csv`.", "",
-             f"| method | final return (mean +- 95% CI) | curve mean (+- 95% CI) | "
-             f"initial | final (mean curve) | steps to {f:.0%} |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             f"| method | final return (mean +- 95% CI) | reached cap, final | curve mean "
+             f"(+- 95% CI) | initial | final (mean curve) | steps to {f:.0%} |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for m, s in a["methods"].items():
         lines.append(
-            f"| {m} | {fmt(s['final'][0])} +- {fmt(s['final'][1])} | "
-            f"{fmt(s['curve'][0])} +- {fmt(s['curve'][1])} | {fmt(s['initial'])} | "
-            f"{fmt(s['end'])} | {fmt(s['steps_to_fraction'])} |")
+            f"| {m} | {_pm(s['final'])} | {_pm(s['reached_cap'])} | {_pm(s['curve'])} | "
+            f"{fmt(s['initial'])} | {fmt(s['end'])} | {fmt(s['steps_to_fraction'])} |")
     lines += ["", "| comparison | quantity | mar - other (+- 95% CI) | p (paired t) | "
               "p (Wilcoxon) |", "| --- | --- | --- | --- | --- |"]
     for other, c in a["comparisons"].items():
@@ -177,6 +210,30 @@ def _figure_lines(spec: Mapping[str, Any], fig: str, a: Mapping[str, Any], f: fl
             sp = c[q]
             lines.append(f"| mar vs {other} | {q} | {fmt(sp['steps_fast'])} | "
                          f"{fmt(sp['steps_slow'])} | {_speedup_text(sp)} |")
+    lines.append("")
+    return lines
+
+
+def _fig4_lines(paper: Mapping[str, Any], by_n: Mapping[int, Mapping[str, Any]]) -> list[str]:
+    """Fig. 4's section: per number of UAVs and method the final return, reached cap and
+    curve mean, and mar against each other method."""
+    spec = paper[FIG4]
+    first = next(iter(by_n.values()))
+    lines = [f"## {spec.get('title', 'Fig. 4')}", "", f"![fig4]({FIG4_FILE}.png)", "",
+             f"PST with N UAVs (N sub-actions of 3 actions each, 3^N joint actions), "
+             f"{_seeds_text(first['seeds'])}, the same budget of {first['steps'][-1]} training "
+             f"steps for every N; CSV: `{FIG4_FILE}.csv`. Does the relationship help more as the "
+             "number of sub-actions grows? Read the mar - method columns down the N.", "",
+             "| UAVs | joint actions | method | final return | reached cap, final | curve mean | "
+             "mar - method, final | p (t / Wilcoxon) | mar - method, curve mean | "
+             "p (t / Wilcoxon) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for n, a in by_n.items():
+        joint = math.prod(make_domain("pst", n_uavs=n).sub_action_sizes)
+        for m, s in a["methods"].items():
+            lines.append("| " + " | ".join([
+                str(n), str(joint), m, _pm(s["final"]), _pm(s["reached_cap"]), _pm(s["curve"]),
+                *_comparison_cells(a["comparisons"].get(m))]) + " |")
     lines.append("")
     return lines
 
