@@ -4,7 +4,9 @@ here by hand, and each update is Algorithm 4 at that alpha_t; the defaults are t
 without the keys, bit for bit; every option gives the same numbers in a seed batch as seed by
 seed; a boyan run resumes from a checkpoint bit-identically (the episode count restored);
 reward_scale is scaling the rewards by hand (TD and least squares); hysteresis damps only
-negative TD errors; bad values are refused naming the parameter."""
+negative TD errors; eligibility traces (trace_lambda) follow their recursion by hand, restart
+at each episode and are Algorithm 4 at lambda = 0; bad values are refused naming the
+parameter."""
 
 from __future__ import annotations
 
@@ -31,26 +33,32 @@ SIZES = (3, 2, 3)  # unequal: Theta has padding entries
 N, A = len(SIZES), max(SIZES)
 GAMMA = 0.9
 NEW_DEFAULTS = dict(step_size="constant", boyan_n0=1000.0, step_norm="l1", hysteresis=1.0,
-                    reward_scale=1.0)
+                    reward_scale=1.0, trace_lambda=0.0)
 
 
 def bits(array: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(array, dtype=float).view(np.uint64)
 
 
-def transition(rng: np.random.Generator, terminal: bool, sparse: bool = False) -> Transition:
-    """A random transition: legal next indices (some masked), the next action taken among
-    them, features dense or one-hot-like (`sparse`: nonnegative, a few ones)."""
+def features(rng: np.random.Generator, sparse: bool) -> np.ndarray:
+    """Dense normal features, or `sparse` ones: nonnegative, the bias and a few ones."""
+    if not sparse:
+        return rng.normal(size=F)
+    phi = (rng.random(F) < 0.4).astype(float)
+    phi[0] = 1.0
+    return phi
+
+
+def transition(rng: np.random.Generator, terminal: bool, sparse: bool = False,
+               start: np.ndarray | None = None) -> Transition:
+    """A random transition from the features `start` (None: random ones): legal next indices
+    (some masked), the next action taken among them."""
     legal = np.zeros((N, A), bool)
     for i, size in enumerate(SIZES):
         legal[i, :size] = rng.random(size) < 0.8
         legal[i, 0] = True
-    if sparse:
-        phi = (rng.random(F) < 0.4).astype(float)
-        phi[0] = 1.0  # the bias
-    else:
-        phi = rng.normal(size=F)
-    next_phi = np.zeros(F) if terminal else rng.normal(size=F)
+    phi = features(rng, sparse) if start is None else start
+    next_phi = np.zeros(F) if terminal else features(rng, sparse)
     next_actions = None if terminal else np.array(
         [rng.choice(np.flatnonzero(legal[i])) for i in range(N)])
     return Transition(phi, np.array([rng.integers(size) for size in SIZES]),
@@ -193,7 +201,7 @@ def test_defaults_keep_the_fast_path_and_options_leave_it_with_the_reason() -> N
     default = fast_path_problem({**cfg, "hyper": {**cfg["hyper"], **NEW_DEFAULTS}})
     assert default is None or "step_size" not in default
     for option in (dict(step_size="boyan"), dict(step_size="normalized"),
-                   dict(reward_scale=1e-3), dict(hysteresis=0.5)):
+                   dict(reward_scale=1e-3), dict(hysteresis=0.5), dict(trace_lambda=0.5)):
         (name, value), = option.items()
         problem = fast_path_problem({**cfg, "hyper": {**cfg["hyper"], **option}})
         assert problem is not None and f"{name}={value!r}" in problem, problem
@@ -220,6 +228,8 @@ OPTIONS = [
     dict(reward_scale=0.01),
     dict(hysteresis=0.25),
     dict(step_size="boyan", reward_scale=3.0, hysteresis=0.5, omega_every=3),
+    dict(trace_lambda=0.8),
+    dict(trace_lambda=1.0, step_size="normalized", hysteresis=0.5),
 ]
 
 
@@ -244,8 +254,11 @@ def test_each_option_on_s_seeds_equals_each_seed_alone(algo: str, hyper: dict,
     for s, one in enumerate(together):
         one.share_state(state.seed(s))
     flags = [(rng.random(80) < p).tolist() for p in (0.05, 0.1, 0.2, 0.3)]
+    starts: list[np.ndarray | None] = [None] * 4  # episodes go on from the last next_phi
     for k in range(80):
-        transitions = [transition(rng, flags[s][k], sparse=s % 2 == 1) for s in range(4)]
+        transitions = [transition(rng, flags[s][k], s % 2 == 1, starts[s]) for s in range(4)]
+        starts = [None if tr.terminal or rng.random() < 0.1 else tr.next_phi
+                  for tr in transitions]
         for one, tr in zip(alone, transitions, strict=True):
             one.update(tr)
         td_update(together[0].td_params, state, stacked(transitions))
@@ -259,10 +272,11 @@ def test_each_option_on_s_seeds_equals_each_seed_alone(algo: str, hyper: dict,
 
 def test_run_seeds_with_the_options_equals_run_seed() -> None:
     """The seed-batched runner on the helicopter (episodes ending apart) with boyan, reward
-    scaling and hysteresis: the records, Omegas and Theta of the Python path's run_seed."""
+    scaling, hysteresis and traces: the records, Omegas and Theta of the Python path's
+    run_seed."""
     cfg = resolve_config("helicopter", "gtd",
                          overrides=dict(step_size="boyan", boyan_n0=50.0, reward_scale=1e-3,
-                                        hysteresis=0.5),
+                                        hysteresis=0.5, trace_lambda=0.7),
                          run={"steps": 600, "eval_every": 200, "eval_episodes": 1,
                               "eval_max_steps": 100})
     seeds = (0, 4)
@@ -278,11 +292,15 @@ def test_run_seeds_with_the_options_equals_run_seed() -> None:
 
 
 @pytest.mark.parametrize("algo", ["gtd", "gq"])
-def test_boyan_resumes_bit_identically_with_its_episode_count(algo: str, tmp_path) -> None:  # noqa: ANN001
-    """Helicopter (many short episodes): stop mid-run, save, load into a fresh Agent, go on;
-    the episode count is in the checkpoint and the run equals the uninterrupted one."""
+@pytest.mark.parametrize("traces", [0.0, 0.8])
+def test_boyan_resumes_bit_identically_with_its_episode_count(algo: str, traces: float,
+                                                              tmp_path) -> None:  # noqa: ANN001
+    """Helicopter (many short episodes): stop mid-run (mid-episode), save, load into a fresh
+    Agent, go on; the episode count (and the traces) are in the checkpoint and the run equals
+    the uninterrupted one."""
     cfg = resolve_config("helicopter", algo, overrides=dict(step_size="boyan", boyan_n0=20.0,
-                                                            reward_scale=1e-4),
+                                                            reward_scale=1e-4,
+                                                            trace_lambda=traces),
                          run={"steps": 1, "eval_every": 1, "eval_episodes": 1})
     env = make_domain("helicopter")
     straight = build_agent(cfg, "mar", seed=6, env=env)
@@ -298,6 +316,10 @@ def test_boyan_resumes_bit_identically_with_its_episode_count(algo: str, tmp_pat
         assert json.loads(str(saved["learner_counters"]))["n_episodes"] == episodes
     resumed = Agent.load(path)
     assert resumed.learner.n_episodes == episodes
+    if traces:
+        assert first.in_episode and np.any(first.learner.td_state.traces != 0.0)
+        np.testing.assert_array_equal(resumed.learner.td_state.traces,
+                                      first.learner.td_state.traces)
     train(resumed, env, 500, seed=None, actions=actions)
     same_learners(resumed.learner, straight.learner)
     assert resumed.learner.n_episodes == straight.learner.n_episodes > episodes
@@ -419,9 +441,83 @@ def test_hysteresis_damps_only_negative_td_errors() -> None:
     ("lspi", dict(reward_scale=-1.0), "reward_scale"),
     ("lstdq", dict(reward_scale=float("nan")), "reward_scale"),
     ("lspi", dict(hysteresis=0.5), "hysteresis"),
+    ("gtd", dict(trace_lambda=-0.1), "trace_lambda"),
+    ("gq", dict(trace_lambda=1.5), "trace_lambda"),
 ])
 def test_bad_values_are_refused_naming_the_parameter(algo: str, hyper: dict,
                                                      name: str) -> None:
     with pytest.raises(ValueError, match=f"'{name}'") as err:
         make_learner(algo, "mar", F, SIZES, GAMMA, **hyper)
     assert "\n" not in str(err.value)
+
+
+# ----- eligibility traces -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ["gtd", "gq"])
+@pytest.mark.parametrize("method", ["mar", "independent"])
+def test_lambda_zero_is_algorithm_4(algo: str, method: str) -> None:
+    """trace_lambda = 0 is the learner without traces, bit for bit; and at lambda > 0 the first
+    update of an episode (the trace is phi) gives Algorithm 4's numbers through the trace path
+    (features in [0, 1]: the clip at 1 does nothing)."""
+    rng = np.random.default_rng(40)
+    zero, without = learner(algo, method, trace_lambda=0.0), learner(algo, method)
+    assert zero.td_state.traces is None
+    for terminal in episode_flags(40):
+        tr = transition(rng, terminal)
+        zero.update(tr)
+        without.update(tr)
+    same_learners(zero, without)
+    for _ in range(10):
+        traced = learner(algo, method, trace_lambda=0.9)
+        traced.share_state(replace(without.td_state.copy(), traces=np.zeros((1, F * A, N)),
+                                   trace_from=np.zeros((1, F))))
+        tr = replace(transition(rng, False), phi=rng.random(F))
+        traced.update(tr)
+        without.update(tr)
+        np.testing.assert_array_equal(traced.theta, without.theta)
+        np.testing.assert_array_equal(traced.omega, without.omega)
+        if algo == "gq":
+            np.testing.assert_array_equal(traced.secondary_weights, without.secondary_weights)
+
+
+def test_traces_follow_their_recursion_and_restart_at_each_episode() -> None:
+    """Method plain with lambda1 = lambda2 = 0 (no regularizer): e_i <- min(gamma lambda e_i +
+    phi_i, 1), theta_i <- theta_i + alpha delta_i e_i by hand over episodes that end by a
+    terminal transition and by a cut (the next transition starts elsewhere), with states
+    revisited (the clip at 1 acts)."""
+    rng = np.random.default_rng(41)
+    lam, alpha = 0.8, 0.05
+    traced = make_learner("gtd", "plain", F, SIZES, GAMMA, alpha=alpha, lambda1=0.0,
+                          lambda2=0.0, trace_lambda=lam)
+    theta, e = traced.theta, np.zeros((F * A, N))
+    states = [np.array([1.0, 0.0, 1.0, 0.0, 0.5]), np.array([1.0, 1.0, 0.0, 0.0, 0.5]),
+              np.array([1.0, 0.0, 0.0, 1.0, 0.0])]
+    phi, clipped, restarts = states[0], False, 0
+    for k in range(40):
+        terminal, cut = k % 11 == 10, k % 11 == 5
+        tr = transition(rng, terminal, start=phi)
+        if not terminal:
+            tr = replace(tr, next_phi=states[int(rng.integers(3))])
+        traced.update(tr)
+        delta = traced.last_td_error
+        e = (GAMMA * lam) * e
+        for i in range(N):
+            rows = np.arange(F) * A + tr.actions[i]
+            e[rows, i] = e[rows, i] + 1.0 * tr.phi
+        clipped |= bool((e > 1.0).any())
+        e = np.minimum(e, 1.0)
+        theta = theta + (alpha * delta)[None, :] * e
+        kept = np.zeros_like(e) if terminal else e  # a terminal transition ends the trace
+        np.testing.assert_array_equal(bits(traced.td_state.traces[0]), bits(kept))
+        np.testing.assert_array_equal(bits(traced.theta), bits(theta))
+        phi = tr.next_phi
+        if terminal:
+            e = np.zeros_like(e)
+            phi = states[int(rng.integers(3))]
+            restarts += 1
+        elif cut:  # an episode cut by a cap: the next one starts elsewhere
+            e = np.zeros_like(e)
+            phi = 0.5 * states[int(rng.integers(3))]
+            restarts += 1
+    assert clipped and restarts == 7

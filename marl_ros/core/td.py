@@ -51,6 +51,19 @@ Beyond Algorithm 4 (issue 12; every default leaves Algorithm 4 exactly as it is,
   mistakes count fully never find the joint action. Learning less from disappointments
   (negative delta) keeps the value an action earns when the partners do act; the paper's
   Algorithm 4 is hysteresis 1, the default of its figures.
+- `trace_lambda` in [0, 1] (default 0: no traces, Algorithm 4 itself): eligibility traces,
+  GTD(lambda) / GQ(lambda) as RLPy's agents have them. Per sub-action `e_i <- min(gamma lambda
+  e_i + phi_i(s, a_i), 1)` (accumulate, then clip at 1: replacing traces for 0/1 features), and
+  the TD part becomes `alpha_t delta_i e_i` instead of `alpha_t delta_i phi_i`; the regularizer,
+  and for gq the secondary weights and the gradient correction, are as at lambda = 0 (RLPy's
+  Greedy-GQ(lambda); Maei and Sutton's GQ(lambda) also puts the trace into those). The traces
+  start from 0 at each episode: after a terminal transition, and wherever a transition does not
+  start in the features the last one ended in, which is how an episode cut by a step cap (not
+  seen by the learner) or a reset shows itself to every driver alike (the Agent, seed batches,
+  the learner node, offline fits). With several sims feeding one learner node their
+  transitions interleave, so the traces restart at nearly every step there. A rejected update
+  leaves the traces as they were (so the next transition restarts them). The traces and the
+  features they continue from are checkpointed.
 
 Numerical safety: an update whose TD error is not finite is rejected (Theta and Omega are left
 unchanged and `n_rejected` counts it), so NaN never enters Theta or Omega.
@@ -101,14 +114,18 @@ TD_PARAMS = (
           choices=("l1", "l2_squared")),
     Hyper("hysteresis", float, 1.0, "factor on negative TD errors in the Theta step "
           "(hysteretic learning, Matignon et al. 2007; 1: none)", 0.0, 1.0, low_open=True),
+    Hyper("trace_lambda", float, 0.0, "lambda of the eligibility traces, GTD(lambda) / "
+          "GQ(lambda) (0: none, Algorithm 4)", 0.0, 1.0),
 )
 
 
 def python_only_options(hyper: Mapping[str, Any]) -> list[str]:
     """The options of a TD learner's hyper-parameters (given, unvalidated) that change
     Algorithm 4 as the compiled fast path (`marl_ros.core.fast`) implements it: a step size
-    schedule, reward scaling, hysteresis (as `name=value`; empty: the fast path can run it)."""
-    differs = {"step_size": "constant", "reward_scale": 1.0, "hysteresis": 1.0}
+    schedule, reward scaling, hysteresis, traces (as `name=value`; empty: the fast path can run
+    it)."""
+    differs = {"step_size": "constant", "reward_scale": 1.0, "hysteresis": 1.0,
+               "trace_lambda": 0.0}
     return [f"{name}={hyper[name]!r}" for name, default in differs.items()
             if name in hyper and hyper[name] != default]
 
@@ -148,6 +165,7 @@ class TDParams:
     step_norm: str = "l1"
     hysteresis: float = 1.0
     counts_episodes: bool = False  # the boyan schedule needs the episode count
+    trace_lambda: float = 0.0
 
 
 @dataclass(eq=False)
@@ -157,8 +175,10 @@ class TDState:
     (stored transposed, so that each V is column-major as LAPACK returns it) and w = weights[s],
     the regularizer step Theta <- Theta R (R = step_matrices[s], N x N, unused when the step is
     a scalar; `explicit[s]`: explicit or implicit), the counters (S,), the last accepted TD
-    errors (S, N), for Greedy-GQ the secondary weights w (S, d, N), and the episodes ended so
-    far (S,) (the terminal transitions learned from, counted for the boyan step size only)."""
+    errors (S, N), for Greedy-GQ the secondary weights w (S, d, N), the episodes ended so far
+    (S,) (the terminal transitions learned from, counted for the boyan step size only) and,
+    with traces, the eligibility traces (S, d, N) and the features each seed's last transition
+    ended in (S, F)."""
 
     theta: np.ndarray
     vectors_t: np.ndarray
@@ -171,9 +191,12 @@ class TDState:
     last_td_error: np.ndarray
     secondary: np.ndarray | None = None
     n_episodes: np.ndarray | None = None  # None: zeros
+    traces: np.ndarray | None = None
+    trace_from: np.ndarray | None = None
 
     ARRAYS = ("theta", "vectors_t", "weights", "step_matrices", "explicit", "n_updates",
-              "n_rejected", "n_omega_updates", "last_td_error", "secondary", "n_episodes")
+              "n_rejected", "n_omega_updates", "last_td_error", "secondary", "n_episodes",
+              "traces", "trace_from")
 
     def __post_init__(self) -> None:
         self.n_seeds = int(self.theta.shape[0])  # S, the length of the seed axis
@@ -196,6 +219,8 @@ class TDState:
             n_rejected=np.zeros(1, np.int64), n_omega_updates=np.zeros(1, np.int64),
             last_td_error=np.zeros((1, n)),
             secondary=None if params.beta is None else np.zeros((1, f * a, n)),
+            traces=np.zeros((1, f * a, n)) if params.trace_lambda > 0.0 else None,
+            trace_from=np.zeros((1, f)) if params.trace_lambda > 0.0 else None,
         )
         refresh_step(params, state, None)
         return state
@@ -512,7 +537,10 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
     explicit, implicit = _split_by_step(params, state, rows, alphas is not None)
     regularize(params, state, explicit, scalars)  # Eq. 10 with the old Theta in both terms
     where = block_index(chosen, rows, index.starts)
-    add_blocks(state.theta, where, steps, tr.phi, rows)
+    if params.trace_lambda > 0.0:
+        trace_step(params, state, tr, where, steps, rows)
+    else:
+        add_blocks(state.theta, where, steps, tr.phi, rows)
     if params.beta is not None:  # after the TD part: both may touch the same entries
         _secondary_terms(params, state, tr, (chosen, where), (delta, alphas), greedy, rows,
                          index)
@@ -520,6 +548,30 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
     _count(state.n_updates, rows)
     if params.learns_omega:
         _omega_step(params, state, rows, alphas is None)
+
+
+def trace_step(params: TDParams, state: TDState, tr: Transition, where: np.ndarray,
+               steps: np.ndarray, rows: np.ndarray | None) -> None:
+    """The TD part along eligibility traces (`trace_lambda` > 0) for the seeds `rows` (None:
+    all): e_i <- min(gamma lambda e_i + phi_i, 1) (RLPy's traces: replacing traces for 0/1
+    features), restarted from 0 where the transition does not start in the features the seed's
+    last one ended in (a new episode), then theta_i <- theta_i + steps_i e_i; after a terminal
+    transition e = 0. `where`: the chosen blocks (`block_index`)."""
+    s, f, n = state.n_seeds, params.n_features, params.n_sub_actions
+    seeds = slice(None) if rows is None else rows
+    traces, start = state.traces, state.trace_from
+    phi = np.reshape(tr.phi, (s, f))
+    restart = ~(phi[seeds] == start[seeds]).all(axis=1)
+    traces[seeds] *= params.gamma * params.trace_lambda
+    if restart.any():
+        traces[(np.arange(s) if rows is None else rows)[restart]] = 0.0
+    add_blocks(traces, where, np.ones((s, n)), phi, rows)
+    traces[seeds] = np.minimum(traces[seeds], 1.0)
+    state.theta[seeds] += np.reshape(steps, (s, n))[seeds][:, None, :] * traces[seeds]
+    start[seeds] = np.reshape(tr.next_phi, (s, f))[seeds]
+    ended = np.reshape(tr.terminal, (s,))[seeds]
+    if ended.any():
+        traces[(np.arange(s) if rows is None else rows)[ended]] = 0.0
 
 
 def _omega_step(params: TDParams, state: TDState, rows: np.ndarray | None, refresh: bool
@@ -667,7 +719,7 @@ class GTD(Learner):
             step_scalar=factors[0] if scalar else None, scalar_explicit=explicit,
             reward_scale=self.reward_scale, step_size=self.step_size, boyan_n0=self.boyan_n0,
             step_norm=self.step_norm, hysteresis=self.hysteresis,
-            counts_episodes=self.step_size == "boyan",
+            counts_episodes=self.step_size == "boyan", trace_lambda=self.trace_lambda,
         )
 
     def _hyper_changed(self) -> None:
@@ -730,13 +782,27 @@ class GTD(Learner):
         return self
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """`Learner.state_dict`, the episode count among the counters (boyan's episodes)."""
+        """`Learner.state_dict`, the episode count among the counters (boyan's episodes) and the
+        eligibility traces (with `trace_lambda` > 0)."""
         state = super().state_dict()
         counters = {**json.loads(str(state["counters"])), "n_episodes": self.n_episodes}
         state["counters"] = np.array(json.dumps(counters))
+        if self._state.traces is not None:
+            state["traces"] = self._state.traces[0].copy()
+            state["trace_from"] = self._state.trace_from[0].copy()
         return state
 
     def _after_load(self, state: dict[str, np.ndarray]) -> None:
+        if self._state.traces is not None:
+            for name in ("traces", "trace_from"):
+                if name not in state:
+                    raise ValueError(f"checkpoint lacks the entry '{name}'")
+                value = np.asarray(state[name], float)
+                mine = getattr(self._state, name)
+                if value.shape != mine.shape[1:] or not np.all(np.isfinite(value)):
+                    raise ValueError(f"checkpoint {name} has the wrong shape or non-finite "
+                                     f"entries")
+                mine[0] = value
         self._refresh()
 
     def _refresh(self) -> None:
