@@ -521,3 +521,26 @@ def test_traces_follow_their_recursion_and_restart_at_each_episode() -> None:
             phi = 0.5 * states[int(rng.integers(3))]
             restarts += 1
     assert clipped and restarts == 7
+
+
+@pytest.mark.parametrize("algo", ["gtd", "gq", "lstdq"])
+def test_summed_rewards_equal_giving_every_sub_action_the_sum(algo):
+    """rewards='summed' (the team reward) learns exactly what the same learner learns when
+    every sub-action is given the sum of the per-sub-action rewards by hand."""
+    rng = np.random.default_rng(5)
+    trs = [transition(rng, terminal, sparse=True) for terminal in episode_flags(40)]
+    batch = Transitions(
+        np.array([t.phi for t in trs]), np.array([t.actions for t in trs]),
+        np.array([t.rewards for t in trs]), np.array([t.next_phi for t in trs]),
+        np.array([t.terminal for t in trs]), np.array([t.next_legal for t in trs]),
+        np.array([t.actions if t.next_actions is None else t.next_actions for t in trs]))
+    by_hand = replace(batch, rewards=np.repeat(batch.rewards.sum(axis=1, keepdims=True), N,
+                                               axis=1))
+    team = make_learner(algo, "mar", F, SIZES, 0.9, 3, rewards="summed", reward_scale=0.5)
+    own = make_learner(algo, "mar", F, SIZES, 0.9, 3, reward_scale=0.5)
+    team.fit(batch)
+    own.fit(by_hand)
+    assert np.array_equal(team.theta, own.theta)
+    assert np.array_equal(team.omega, own.omega)
+    with pytest.raises(ValueError, match="parameter 'rewards' must be one of 'own', 'summed'"):
+        make_learner(algo, "mar", F, SIZES, 0.9, 3, rewards="team")

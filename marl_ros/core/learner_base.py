@@ -31,7 +31,23 @@ from marl_ros.core.params import ParamSpec, validate_all
 from marl_ros.core.transitions import Transition, Transitions
 
 METHODS = ("mar", "independent", "plain", "joint")
+# What a sub-action learns from: its own reward, or the sum over the sub-actions (a team reward:
+# a decomposed learner then values its part of a joint success, see `learning_rewards`).
+REWARD_MODES = ("own", "summed")
 LEARNER_STREAM = 0  # spawn key of the learner's generator under the run seed
+
+
+def learning_rewards(rewards: np.ndarray, mode: str, scale: float) -> np.ndarray:
+    """The rewards a learner learns from (the last axis indexes the sub-actions): with `mode`
+    "summed" every sub-action gets the sum over the sub-actions (the team reward), then all
+    are multiplied by `scale`; "own" and scale 1 return `rewards` itself (Algorithm 4).
+
+    Why summed: on PST a UAV's own reward charges it the fuel of a trip whose pay-off, the
+    surveillance reward, needs a partner too, and the crash penalty of a partner it strands is
+    not its own; with the team reward each Q_i values what its action does for the team."""
+    if mode == "summed":
+        rewards = np.broadcast_to(rewards.sum(axis=-1, keepdims=True), rewards.shape)
+    return rewards * scale if scale != 1.0 else rewards
 
 
 def learner_rng(seed: int) -> np.random.Generator:
@@ -53,6 +69,8 @@ COMMON = (
     Hyper("omega_eps", float, om.DEFAULT_EPS, "eps * I added to Theta^T Theta in Eq. 11", 0.0),
     Hyper("omega_floor", float, om.DEFAULT_FLOOR, "lower bound on Omega's eigenvalues", 0.0,
           low_open=True),
+    Hyper("rewards", str, "own", "what each sub-action learns from: its own reward (the "
+          "paper's form) or the sum over sub-actions (a team reward)", choices=REWARD_MODES),
     Hyper("reward_scale", float, 1.0, "the rewards are multiplied by this before learning "
           "(their numeric range; see marl_ros.core.td for what it does not change)",
           0.0, low_open=True),

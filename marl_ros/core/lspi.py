@@ -29,7 +29,7 @@ from threadpoolctl import threadpool_limits
 
 from marl_ros.core import omega as om
 from marl_ros.core.acting import greedy_values
-from marl_ros.core.learner_base import COMMON, Hyper, Learner
+from marl_ros.core.learner_base import COMMON, Hyper, Learner, learning_rewards
 from marl_ros.core.transitions import Transition, Transitions
 
 LS_PARAMS = (
@@ -109,10 +109,11 @@ class LSPI(Learner):
 
     def learning_batch(self, batch: Transitions) -> Transitions:
         """The batch as the least-squares fits learn from it: checked (`check_batch`), the
-        rewards multiplied by `reward_scale`."""
+        rewards as `learning_rewards` gives them (`rewards`, `reward_scale`)."""
         batch = self.check_batch(batch)
-        if self.reward_scale != 1.0:
-            batch = dataclasses.replace(batch, rewards=batch.rewards * self.reward_scale)
+        if self.rewards != "own" or self.reward_scale != 1.0:
+            batch = dataclasses.replace(batch, rewards=learning_rewards(
+                batch.rewards, self.rewards, self.reward_scale))
         return batch
 
     def _policy_iteration(self, batch: Transitions, report: FitReport) -> None:

@@ -92,7 +92,7 @@ import numpy as np
 
 from marl_ros.core import omega as om
 from marl_ros.core.acting import greedy_values
-from marl_ros.core.learner_base import COMMON, Hyper, Learner
+from marl_ros.core.learner_base import COMMON, Hyper, Learner, learning_rewards
 from marl_ros.core.transitions import Transition, Transitions
 
 AUTO_EXPLICIT_LIMIT = 0.05
@@ -124,7 +124,8 @@ def python_only_options(hyper: Mapping[str, Any]) -> list[str]:
     Algorithm 4 as the compiled fast path (`marl_ros.core.fast`) implements it: a step size
     schedule, reward scaling, hysteresis, traces (as `name=value`; empty: the fast path can run
     it)."""
-    differs = {"step_size": "constant", "reward_scale": 1.0, "hysteresis": 1.0,
+    differs = {"step_size": "constant", "reward_scale": 1.0, "rewards": "own",
+               "hysteresis": 1.0,
                "trace_lambda": 0.0}
     return [f"{name}={hyper[name]!r}" for name, default in differs.items()
             if name in hyper and hyper[name] != default]
@@ -160,6 +161,7 @@ class TDParams:
     step_scalar: float | None
     scalar_explicit: bool
     reward_scale: float = 1.0
+    rewards: str = "own"
     step_size: str = "constant"
     boyan_n0: float = 1000.0
     step_norm: str = "l1"
@@ -514,8 +516,10 @@ def td_update(params: TDParams, state: TDState, tr: Transition) -> None:
     is alpha or the schedule's alpha_t (`step_sizes`)."""
     s, f, a, n = state.theta.shape[0], params.n_features, params.n_indices, params.n_sub_actions
     index = index_arrays(s, f, a, n)
-    if params.reward_scale != 1.0:  # every term of the update sees the scaled rewards
-        tr = dataclasses.replace(tr, rewards=tr.rewards * params.reward_scale)
+    if params.rewards != "own" or params.reward_scale != 1.0:
+        # every term of the update sees the rewards it learns from (team sum, scale)
+        tr = dataclasses.replace(tr, rewards=learning_rewards(tr.rewards, params.rewards,
+                                                              params.reward_scale))
     chosen = tr.actions * n + index.columns
     delta, greedy = td_errors(params, state.blocks("theta", f), tr, chosen, index)
     alphas = step_sizes(params, state, tr.phi)  # None: the constant alpha
@@ -717,8 +721,8 @@ class GTD(Learner):
             omega_eps=self.omega_eps, omega_floor=self.omega_floor,
             step_setting=self.regularizer_step, keep=self._keep,
             step_scalar=factors[0] if scalar else None, scalar_explicit=explicit,
-            reward_scale=self.reward_scale, step_size=self.step_size, boyan_n0=self.boyan_n0,
-            step_norm=self.step_norm, hysteresis=self.hysteresis,
+            reward_scale=self.reward_scale, rewards=self.rewards, step_size=self.step_size,
+            boyan_n0=self.boyan_n0, step_norm=self.step_norm, hysteresis=self.hysteresis,
             counts_episodes=self.step_size == "boyan", trace_lambda=self.trace_lambda,
         )
 
