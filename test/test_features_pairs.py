@@ -326,10 +326,13 @@ def test_checkpoint_records_the_features_and_resumes_bit_identically(
 def test_the_learner_node_takes_them_from_its_parameters(ros_env, tmp_path) -> None:  # noqa: ANN001
     """`features:=pst_pairs` and `features_params` in a ROS parameter file: the run over DDS
     equals the in-process run with the same features, bit for bit, and its checkpoint holds
-    their spec."""
+    their spec; with the step size, reward and trace options set as ROS parameters too."""
     steps, seed, params = 1500, 3, {"pairs": "locations"}
+    # and the learner options of issue 12 over DDS too: one run, bit for bit
+    hyper = {"step_size": "boyan", "alpha": 0.5, "boyan_n0": 100.0, "target": "greedy",
+             "rewards": "summed", "reward_scale": 0.5, "hysteresis": 0.8, "trace_lambda": 0.5}
     node = {"/learner": {"ros__parameters": {"features": "pst_pairs",
-                                             "features_params": json.dumps(params)}}}
+                                             "features_params": json.dumps(params), **hyper}}}
     params_file = tmp_path / "learner.yaml"
     params_file.write_text(yaml.safe_dump(node))
     out = tmp_path / "run"
@@ -341,7 +344,7 @@ def test_the_learner_node_takes_them_from_its_parameters(ros_env, tmp_path) -> N
     assert ros.features.spec() == {"name": "pst_pairs", "n_uavs": 3, "fuel_max": 10,
                                    "pairs": "locations"}
 
-    cfg = config("pst", {"name": "pst_pairs", **params}, {}, steps=steps)
+    cfg = config("pst", {"name": "pst_pairs", **params}, hyper, steps=steps)
     env = make_env(cfg)
     agent = build_agent(cfg, "mar", seed, env)
     train(agent, env, steps, seed=seed)
