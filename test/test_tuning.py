@@ -84,3 +84,30 @@ def test_bad_settings_are_one_line_errors(tmp_path):
         assert len(done.stderr.strip().splitlines()) == 1, done.stderr
     with pytest.raises(ValueError, match="unknown tuning setting 'nosuch.x'"):
         apply_settings({"hyper": {}}, {"nosuch.x": 1})
+
+
+def test_method_hyper_gives_each_method_its_tuned_values_under_the_groups_own():
+    """A figure's `method_hyper` (where the tuned values go) reaches that method's runs of the
+    figure, of Fig. 4 and of the sweep; the sweep's own values still win over it."""
+    from marl_ros.experiments.reproduce.plan import plan
+
+    paper = load_paper(quick=True)
+    paper["figures"]["fig1b"]["method_hyper"] = {"independent": {"alpha": 0.07, "epsilon": 0.2}}
+    tasks = plan(paper, ["fig1b", "fig4", "sweep"])
+    seen = set()
+    for task in tasks:
+        if task.cfg["domain"] != "pst":
+            continue
+        hyper = task.cfg["hyper"]
+        if task.method == "independent":
+            assert hyper["epsilon"] == 0.2
+            if not task.group.startswith("sweep:"):  # a sweep cell sets its own alpha
+                assert hyper["alpha"] == 0.07
+        else:
+            assert hyper["epsilon"] == paper["figures"]["fig1b"]["hyper"]["epsilon"]
+        seen.add((task.group.split(":")[0], task.method))
+    assert {("fig1b", "independent"), ("fig4", "independent"), ("sweep", "independent"),
+            ("fig1b", "mar")} <= seen
+    paper["figures"]["fig1b"]["method_hyper"] = {"nosuch": {}}
+    with pytest.raises(ValueError, match="'method_hyper' must map methods"):
+        plan(paper, ["fig1b"])

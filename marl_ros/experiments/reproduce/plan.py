@@ -94,13 +94,20 @@ def seed_list(paper: Mapping[str, Any], count: int) -> list[int]:
 
 
 def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
-                  **changes: Any) -> dict[str, Any]:
+                  method: str | None = None, **changes: Any) -> dict[str, Any]:
     """The flat run configuration (`marl_ros.experiments.runs.run_seed`'s) of figure `fig`,
-    taken from paper.yaml alone; `changes` may replace `run`, `hyper` or `domain_params` entries
-    (the sweep's, Fig. 4's)."""
+    taken from paper.yaml alone: the figure's `hyper`, then for `method` its entry of the
+    figure's `method_hyper` (the values the tuning protocol chose for that method), then
+    `changes`, which may replace `run`, `hyper` or `domain_params` entries (the sweep's,
+    Fig. 4's)."""
     spec = paper["figures"][fig]
     if spec.get("domain") not in DOMAIN_NAMES:
         raise ValueError(f"figure {fig!r}: unknown domain {spec.get('domain')!r}")
+    per_method = spec.get("method_hyper") or {}
+    if not isinstance(per_method, Mapping) or not set(per_method) <= set(METHODS):
+        raise ValueError(f"figure {fig!r}: 'method_hyper' must map methods "
+                         f"({', '.join(METHODS)}) to hyper-parameters")
+    hyper = merge(spec.get("hyper") or {}, per_method.get(method) or {})
     run = merge(spec.get("run") or {}, changes.get("run") or {})
     cfg = {
         "domain": spec["domain"],
@@ -108,7 +115,7 @@ def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
                                changes.get("domain_params") or {}),
         "features": dict(spec.get("features") or {}),
         "algo": spec["algo"],
-        "hyper": merge(spec.get("hyper") or {}, changes.get("hyper") or {}),
+        "hyper": merge(hyper, changes.get("hyper") or {}),
         "steps": run.get("steps"),
         "eval_every": run.get("eval_every"),
         "eval_episodes": run.get("eval_episodes"),
@@ -151,8 +158,9 @@ def seed_chunks(seeds: Sequence[int], size: int) -> list[tuple[int, ...]]:
     return [seeds[k:k + size] for k in range(0, len(seeds), size)]
 
 
-def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """One entry per (domain, step value, lambda2) of the sweep, with its run configuration."""
+def sweep_cells(paper: Mapping[str, Any], method: str | None = None) -> list[dict[str, Any]]:
+    """One entry per (domain, step value, lambda2) of the sweep, with its run configuration
+    (for `method`: with its figure's `method_hyper` under the sweep's values)."""
     sweep = paper.get("sweep") or {}
     cells = []
     for domain, spec in (sweep.get("domains") or {}).items():
@@ -160,7 +168,7 @@ def sweep_cells(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
         param = spec["step_param"]
         for step_value in spec["step_values"]:
             for lam in spec["lambda2"]:
-                cfg = figure_config(paper, fig, seeds=int(sweep.get("seeds", 1)),
+                cfg = figure_config(paper, fig, seeds=int(sweep.get("seeds", 1)), method=method,
                                     run=spec.get("run") or {},
                                     hyper={param: step_value, "lambda2": lam})
                 if cfg["domain"] != domain:
@@ -177,10 +185,10 @@ def sweep_methods(paper: Mapping[str, Any]) -> list[str]:
     return paper["sweep"].get("methods", SWEEP_METHODS)
 
 
-def fig4_groups(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
+def fig4_groups(paper: Mapping[str, Any], method: str | None = None) -> list[dict[str, Any]]:
     """One entry per number of UAVs of Fig. 4 (paper.yaml's `fig4`: `n_uavs`, `seeds`, `run`,
-    `hyper` over those of its PST `figure`, default fig1b): its id, n_uavs and run
-    configuration."""
+    `hyper` over those of its PST `figure`, default fig1b, and for `method` that figure's
+    `method_hyper`): its id, n_uavs and run configuration."""
     spec = paper.get(FIG4)
     if not isinstance(spec, Mapping):
         raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
@@ -196,7 +204,8 @@ def fig4_groups(paper: Mapping[str, Any]) -> list[dict[str, Any]]:
     for n in n_list:
         try:
             cfg = figure_config(paper, fig, seeds=spec.get("seeds", paper.get("seeds", 1)),
-                                run=spec.get("run") or {}, hyper=spec.get("hyper") or {},
+                                method=method, run=spec.get("run") or {},
+                                hyper=spec.get("hyper") or {},
                                 domain_params={"n_uavs": n})
         except (TypeError, ValueError) as err:
             raise ValueError(f"fig4 (n_uavs {n}): {err}") from None
@@ -223,15 +232,16 @@ def plan(paper: Mapping[str, Any], parts: Sequence[str],
         raise ValueError(f"--batch-seeds must be a positive integer, got {batch_seeds!r}")
     parts = set(parts)
     tasks = _figure_tasks(paper, parts, batch_seeds)
-    groups = []
+    groups = []  # (group, method, its run configuration)
     if FIG4 in parts:
-        groups += [(g["id"], g["cfg"], fig4_methods(paper)) for g in fig4_groups(paper)]
+        groups += [(g["id"], m, g["cfg"]) for m in fig4_methods(paper)
+                   for g in fig4_groups(paper, m)]
     if "sweep" in parts:
-        groups += [(c["id"], c["cfg"], sweep_methods(paper)) for c in sweep_cells(paper)]
-    for group, cfg, methods in groups:
-        for method in methods:
-            for chunk in seed_chunks(seed_list(paper, cfg["seeds"]), batch_seeds):
-                tasks.append(Task(group, cfg, method, chunk))
+        groups += [(c["id"], m, c["cfg"]) for m in sweep_methods(paper)
+                   for c in sweep_cells(paper, m)]
+    for group, method, cfg in groups:
+        for chunk in seed_chunks(seed_list(paper, cfg["seeds"]), batch_seeds):
+            tasks.append(Task(group, cfg, method, chunk))
     for task in tasks:
         build_agent(task.cfg, task.method, 0)  # bad parameters fail here, before any run
     return tasks
@@ -255,8 +265,8 @@ def _figure_tasks(paper: Mapping[str, Any], parts: set[str], batch_seeds: int) -
     for fig in FIGURES:
         if fig not in figs:
             continue
-        cfg = figure_config(paper, fig)
         for method in figure_methods(paper, fig):
+            cfg = figure_config(paper, fig, method=method)
             record = (int(fig2.get("record_every", 100)) if "fig2" in parts and fig == source
                       and method in fig2_methods(paper) else 0)
             for chunk in seed_chunks(seed_list(paper, cfg["seeds"]), batch_seeds):
