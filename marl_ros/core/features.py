@@ -31,7 +31,9 @@ Bases (`make_features(name, **params)`; every object has `n_features`, `__call__
   (qx, p), (qy, q), (qz, r) (`HelicopterTiles`: `tilings`, `tiles`, `scales`, `pairs`;
   defaults F = 3073, 49 active). "helicopter_pair_rbf": 2-D Gaussian RBF grids over the same
   pairs (`HelicopterPairRBF`: `centers`, `width`, `scales`, `pairs`; defaults F = 295).
-  Neither these nor "pst_pairs" have a compiled twin: runs with them take the Python path.
+
+Every basis here has a compiled twin (`marl_ros.core.fast.basis`, bit for bit), so runs with any
+of them can take the fast path.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """State features phi(s), compiled: `GridOneHot`, `IndependentDiscretization` (so
-`PSTDiscretization`), `PairwiseDiscretization` (so `PSTPairs`) and `RBF` (so `HelicopterRBF`) of
-`marl_ros.core.features`, the same operations in the same order (numpy's own `exp` loop for the
-RBFs), so the same bits.
+`PSTDiscretization`), `PairwiseDiscretization` (so `PSTPairs`), `RBF` (so `HelicopterRBF`),
+`HelicopterTiles` and `HelicopterPairRBF` of `marl_ros.core.features`, the same operations in the
+same order (numpy's own `exp` loop for the RBFs), so the same bits.
 
 `pack_features(features)` turns a features object into its parameter tuple; `phi_into(basis,
 state, phi)` dispatches on the tuple's type when compiling.
@@ -9,6 +9,7 @@ state, phi)` dispatches on the tuple's type when compiling.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -50,7 +51,34 @@ class RBFBasis(NamedTuple):
     call: np.ndarray  # int64 work (5,) for the exp loop
 
 
-def pack_features(features: feats.Features) -> GridBasis | DiscreteBasis | RBFBasis:
+class TilesBasis(NamedTuple):
+    """`HelicopterTiles`: per pair p and tiling t, the tile of each of the pair's two entries
+    c, clip(s[columns[c, p]] * inv_width[c, p] + shift[c, t], 0, last) truncated; feature
+    tile_0 * tiles + tile_1 + base[p, t] is 1, plus the bias."""
+
+    columns: np.ndarray  # int64 (2, P)
+    inv_width: np.ndarray  # (2, P)
+    shift: np.ndarray  # (2, T)
+    base: np.ndarray  # int64 (P, T)
+    last: float  # tiles - 1
+    tiles: int
+
+
+class PairRBFBasis(NamedTuple):
+    """`HelicopterPairRBF`: exp(-0.5 * (z_a^2 + z_b^2)) on a K x K grid per pair, plus a bias."""
+
+    columns: np.ndarray  # int64 (2, P)
+    centers: np.ndarray  # (2, P, K)
+    inv_sigma: np.ndarray  # (2, P)
+    z: np.ndarray  # work (2, P, K): the squared scaled distances
+    arg: np.ndarray  # work (P * K * K,): exp's argument
+    call: np.ndarray  # int64 work (5,) for the exp loop
+
+
+Basis = GridBasis | DiscreteBasis | RBFBasis | TilesBasis | PairRBFBasis
+
+
+def pack_features(features: feats.Features) -> Basis:
     """The compiled basis equal to `features` (TypeError for a basis it does not have)."""
     if isinstance(features, feats.GridOneHot):
         return GridBasis(features.rows, features.cols)
@@ -66,13 +94,23 @@ def pack_features(features: feats.Features) -> GridBasis | DiscreteBasis | RBFBa
     if isinstance(features, feats.RBF):
         return RBFBasis(features._centers.copy(), features._inv_sigma.copy(), features._repeat,
                         np.empty(features._centers.shape[0]), np.zeros(5, np.int64))
+    if isinstance(features, feats.HelicopterTiles):
+        return TilesBasis(features._columns.astype(np.int64), features._inv_width[:, :, 0].copy(),
+                          features._shift[:, 0, :].copy(), features._base.astype(np.int64),
+                          features._last, features.tiles)
+    if isinstance(features, feats.HelicopterPairRBF):
+        centers = features._centers.copy()
+        return PairRBFBasis(features._columns.astype(np.int64), centers,
+                            features._inv_sigma[:, :, 0].copy(), np.empty_like(centers),
+                            np.empty(features.n_features - 1), np.zeros(5, np.int64))
     raise TypeError(f"no compiled features for {features!r}")
 
 
 def compiled_features(features: Any) -> bool:
     """Whether `pack_features` has a compiled twin of this features object."""
     return isinstance(features, feats.GridOneHot | feats.IndependentDiscretization
-                      | feats.PairwiseDiscretization | feats.RBF)
+                      | feats.PairwiseDiscretization | feats.RBF | feats.HelicopterTiles
+                      | feats.HelicopterPairRBF)
 
 
 @njit(cache=True)
@@ -110,7 +148,53 @@ def rbf_phi(basis, state, phi):
     phi[phi.shape[0] - 1] = 1.0
 
 
-_KERNELS = {GridBasis: grid_phi, DiscreteBasis: discrete_phi, RBFBasis: rbf_phi}
+@njit(cache=True)
+def _tile(basis, state, c, p, t):
+    """The tile of pair p's entry c in tiling t: `HelicopterTiles._active`'s x * inv_width +
+    shift, np.maximum(., 0), np.minimum(., last), truncated."""
+    u = state[basis.columns[c, p]] * basis.inv_width[c, p] + basis.shift[c, t]
+    if math.isnan(u):  # numpy's cast of NaN gives no tile either (an IndexError there)
+        raise ValueError("helicopter tile features: a state entry is NaN")
+    if u < 0.0:
+        u = 0.0
+    if u > basis.last:
+        u = basis.last
+    return int(u)
+
+
+@njit(cache=True)
+def tiles_phi(basis, state, phi):
+    """`HelicopterTiles.__call__`: one tile per pair and tiling, plus the bias."""
+    phi[:] = 0.0
+    n_pairs, n_tilings = basis.base.shape
+    for p in range(n_pairs):
+        for t in range(n_tilings):
+            phi[_tile(basis, state, 0, p, t) * basis.tiles + _tile(basis, state, 1, p, t)
+                + basis.base[p, t]] = 1.0
+    phi[phi.shape[0] - 1] = 1.0
+
+
+@njit(cache=True)
+def pair_rbf_phi(basis, state, phi):
+    """`HelicopterPairRBF.__call__`: z = ((s - c) * inv_sigma)^2 per entry, exp(-0.5 * (z_a +
+    z_b)) over each pair's grid (numpy's exp loop), plus the bias."""
+    z, arg = basis.z, basis.arg
+    _, n_pairs, k = z.shape
+    for c in range(2):
+        for p in range(n_pairs):
+            for m in range(k):
+                zj = (state[basis.columns[c, p]] - basis.centers[c, p, m]) * basis.inv_sigma[c, p]
+                z[c, p, m] = zj * zj
+    for p in range(n_pairs):
+        for m in range(k):
+            for n in range(k):
+                arg[(p * k + m) * k + n] = -0.5 * (z[0, p, m] + z[1, p, n])
+    exp_into(arg, phi[:-1], basis.call)
+    phi[phi.shape[0] - 1] = 1.0
+
+
+_KERNELS = {GridBasis: grid_phi, DiscreteBasis: discrete_phi, RBFBasis: rbf_phi,
+            TilesBasis: tiles_phi, PairRBFBasis: pair_rbf_phi}
 
 
 def phi_into(basis, state, phi):
