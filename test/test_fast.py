@@ -28,9 +28,12 @@ RUNS = {
 EVAL_CAP = 150
 
 
-def config(domain: str, algo: str = "gtd", **hyper: object) -> dict:
-    """A TD run of `domain` with short evaluations and the given hyper-parameters."""
-    cfg = resolve_config(domain, algo, None, hyper, RUNS[domain])
+def config(domain: str, algo: str = "gtd", features: dict | None = None, **hyper: object
+           ) -> dict:
+    """A TD run of `domain` with short evaluations, the given features (None: the domain's)
+    and hyper-parameters."""
+    file_cfg = None if features is None else {"features": features}
+    cfg = resolve_config(domain, algo, file_cfg, hyper, RUNS[domain])
     cfg["eval_max_steps"] = EVAL_CAP
     return cfg
 
@@ -115,6 +118,63 @@ def test_fast_run_equals_python_edge_settings(domain: str) -> None:
     assert_same_run(fast, ref)
 
 
+PST_PAIRS = [{"name": "pst_pairs", "pairs": ["locations", "uav"]}, {"name": "pst_pairs"}]
+
+
+@pytest.mark.parametrize(("features", "algo", "method"), list(itertools.product(
+    PST_PAIRS, ("gtd", "gq"), ("mar", "independent"))))
+def test_fast_pst_pairs_equal_python(features: dict, algo: str, method: str) -> None:
+    """PST's pairwise features (F = 430 and 1465: other shapes of the products, 34 and 79
+    active features)."""
+    fast, ref = compare(config("pst", algo, features), method)
+    assert_same_run(fast, ref)
+    assert fast.theta.shape == ((430 if "pairs" in features else 1465) * 3, 3)
+
+
+def test_fast_discrete_pairs_equal_python() -> None:
+    """The generic pairwise basis, without a bias, on PST's state."""
+    features = {"name": "discrete_pairs", "cardinalities": [4] * 3 + [11] * 3 + [2] * 6,
+                "pairs": [[0, 3], [1, 4], [2, 5], [0, 1]], "bias": False}
+    fast, ref = compare(config("pst", features=features, target="greedy"), "mar")
+    assert_same_run(fast, ref)
+
+
+PAIRS_430 = PST_PAIRS[0]
+# (domain, features, algo, method, options): each option beyond Algorithm 4 with both learners,
+# mar and independent, both targets, PST's pairs and the helicopter's RBFs (non-binary phi)
+OPTIONS = [
+    ("pst", PAIRS_430, "gtd", "mar", {"step_size": "boyan", "boyan_n0": 5.0,
+                                      "hysteresis": 0.5, "rewards": "summed"}),
+    ("pst", PAIRS_430, "gq", "independent", {"step_size": "boyan", "reward_scale": 0.01}),
+    ("pst", PAIRS_430, "gtd", "independent", {"step_size": "normalized", "target": "greedy",
+                                              "rewards": "summed"}),
+    ("pst", None, "gq", "mar", {"step_size": "normalized", "step_norm": "l2_squared",
+                                "hysteresis": 0.2}),
+    ("pst", PAIRS_430, "gtd", "mar", {"step_size": "boyan", "boyan_n0": 1.0, "alpha": 0.5,
+                                      "regularizer_step": "auto", "lambda2": 0.05}),
+    ("helicopter", None, "gtd", "mar", {"step_size": "boyan", "boyan_n0": 2.0,
+                                        "reward_scale": 1e-3, "hysteresis": 0.3}),
+    ("helicopter", None, "gq", "independent", {"step_size": "normalized",
+                                               "step_norm": "l2_squared", "rewards": "summed"}),
+    ("helicopter", None, "gtd", "mar", {"step_size": "boyan", "regularizer_step": "implicit",
+                                        "target": "greedy"}),
+    ("gridworld", None, "gtd", "plain", {"step_size": "boyan", "boyan_n0": 3.0,
+                                         "target": "greedy", "hysteresis": 0.7}),
+]
+
+
+@pytest.mark.parametrize(("domain", "features", "algo", "method", "options"), OPTIONS)
+def test_fast_options_equal_python(domain: str, features: dict | None, algo: str, method: str,
+                                   options: dict) -> None:
+    """The step size schedules (boyan's episode count, the norms of binary and RBF features;
+    auto switching as alpha_t decays), reward_scale, rewards summed, hysteresis."""
+    cfg = config(domain, algo, features, **options)
+    assert fast_path_problem(cfg) is None
+    fast, ref = compare(cfg, method)
+    assert_same_run(fast, ref)
+    assert ref.stats["train_episodes"] >= 4  # boyan's alpha_t decayed a few times
+
+
 @pytest.mark.parametrize(("domain", "cap"), [("pst", 40), ("helicopter", 30)])
 def test_fast_reached_cap_equals_python(domain: str, cap: int) -> None:
     """The fraction of greedy episodes that reached the cap, with a cap short enough that some
@@ -168,6 +228,11 @@ def test_fast_path_qualifies_and_refuses() -> None:
     assert "one sub-action" in fast_path_problem(one_uav)
     with pytest.raises(ValueError, match="cannot run"):
         run_seed_fast(lspi, "mar", 0)
+
+
+def test_fast_path_refuses_the_options_it_does_not_have() -> None:
+    problem = fast_path_problem(config("pst", trace_lambda=0.5, step_size="boyan"))
+    assert problem is not None and "trace_lambda=0.5" in problem and "step_size" not in problem
 
 
 def test_fast_path_switch(monkeypatch: pytest.MonkeyPatch) -> None:

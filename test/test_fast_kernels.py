@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from marl_ros.core import omega as om
+from marl_ros.core import td
 from marl_ros.core.acting import epsilon_greedy_arrays
 from marl_ros.core.fast import available, basis, gtd, loop, native, unavailable_reason
 from marl_ros.experiments.config import resolve_config
@@ -39,7 +40,7 @@ def test_loop_products_are_planned_for_the_domains_shapes() -> None:
         assert native.loop_plan(d, n) > 0
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 9, 16, 17, 40, 128])
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 9, 16, 17, 40, 128, 129, 300, 1465, 4395])
 def test_numpy_sum_order(n: int) -> None:
     rng = np.random.default_rng(n)
     for _ in range(200):
@@ -111,6 +112,35 @@ def test_features_equal_python(spec: dict) -> None:
             far = rng.standard_normal(12) * 30.0
             loop.features(packed, far, phi)
             assert phi.tobytes() == features(far).tobytes()
+
+
+@pytest.mark.parametrize(("domain", "features", "hyper"), [
+    ("pst", {"name": "pst_pairs"}, {"step_size": "boyan"}),
+    ("pst", None, {"step_size": "boyan", "boyan_n0": 0.0, "step_norm": "l2_squared"}),
+    ("helicopter", None, {"step_size": "boyan", "boyan_n0": 7.5}),
+    ("helicopter", None, {"step_size": "normalized", "step_norm": "l2_squared"}),
+    ("helicopter", {"name": "rbf", "centers": 13}, {"step_size": "normalized"})])
+def test_step_size_equals_python(domain: str, features: dict | None, hyper: dict) -> None:
+    """alpha_t for episode counts 0..3000 and up to 10^9 (boyan's power of the count) and
+    features of the states of a random walk and far states (norms over F <= 128 and beyond)."""
+    cfg = resolve_config(domain, "gtd", None if features is None else {"features": features},
+                         hyper, {"seeds": 1})
+    agent = build_agent(cfg, "mar", 0)
+    learner, env = agent.learner, make_domain(domain)
+    params, state, work = gtd.pack(learner)
+    rng = np.random.default_rng(5)
+    counts = list(range(3000)) + rng.integers(0, 10**9, 3000).tolist()
+    obs = env.reset(seed=1)
+    for k, episodes in enumerate(counts):
+        result = env.step([int(rng.integers(s)) for s in env.sub_action_sizes])
+        obs = env.reset() if result.done else result.state
+        if domain == "helicopter" and k % 3 == 0:
+            obs = rng.standard_normal(12) * 10.0 ** rng.integers(-2, 2)
+        phi = agent.features(obs)
+        state.counters[gtd.EPISODES] = learner.td_state.n_episodes[0] = episodes
+        mine = gtd.step_size(params, state, work, phi)
+        theirs = td.step_sizes(learner.td_params, learner.td_state, phi)[0]
+        assert np.float64(mine).tobytes() == np.float64(theirs).tobytes(), (episodes, phi)
 
 
 def test_epsilon_greedy_equals_array_definition() -> None:

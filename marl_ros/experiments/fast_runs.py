@@ -36,6 +36,9 @@ from marl_ros.experiments.runs import (
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
+# the options beyond Algorithm 4 (`td.python_only_options`) that the compiled loop has too
+COMPILED_OPTIONS = ("step_size", "reward_scale", "rewards", "hysteresis")
+
 
 def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0,
                       method: str | None = None) -> str | None:
@@ -46,10 +49,10 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return "method joint runs on the Python path"
     if cfg.get("algo") not in ("gtd", "gq"):
         return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
-    options = python_only_options(cfg.get("hyper") or {})
+    options = [option for option in python_only_options(cfg.get("hyper") or {})
+               if option.split("=")[0] not in COMPILED_OPTIONS]
     if options:
-        return (f"{', '.join(options)}: the compiled loop runs Algorithm 4 as it is (constant "
-                f"step size, unscaled rewards, no hysteresis)")
+        return f"{', '.join(options)}: the compiled loop does not have this option"
     if on_step is not None and record_every < 1:
         return "on_step for every step needs the Python path"
     env = make_env(cfg)

@@ -37,7 +37,8 @@ from marl_ros.core.fast.native import (
 )
 
 AUTO, EXPLICIT, IMPLICIT = 0, 1, 2
-UPDATES, REJECTED, OMEGA_UPDATES = 0, 1, 2  # GTDState.counters
+CONSTANT, BOYAN, NORMALIZED = 0, 1, 2  # td.STEP_SIZES
+UPDATES, REJECTED, OMEGA_UPDATES, EPISODES = 0, 1, 2, 3  # GTDState.counters
 
 
 class GTDParams(NamedTuple):
@@ -66,6 +67,14 @@ class GTDParams(NamedTuple):
     keep: np.ndarray  # (d, N) 0/1, or (0, 0) when every entry is a parameter
     padding: np.ndarray  # (N, A) bool
     beta: float  # Greedy-GQ's secondary step size; 0 for gtd
+    reward_scale: float
+    summed_rewards: bool  # rewards "summed": every sub-action learns from the sum
+    step_size: int  # CONSTANT, BOYAN, NORMALIZED
+    boyan_n0: float
+    boyan_power: float
+    l1_norm: bool  # step_norm l1 (else l2_squared)
+    hysteresis: float
+    counts_episodes: bool  # the boyan schedule counts the terminal transitions
     perturb_at: int  # debug: after this update, scale Theta's largest entry (-1: never)
     perturb_rel: float
 
@@ -79,7 +88,7 @@ class GTDState(NamedTuple):
     step_matrix: np.ndarray  # (N, N)
     step_scalar: np.ndarray  # (1,)
     explicit: np.ndarray  # bool (1,): the regularizer step in use is explicit
-    counters: np.ndarray  # int64 [UPDATES, REJECTED, OMEGA_UPDATES]
+    counters: np.ndarray  # int64 [UPDATES, REJECTED, OMEGA_UPDATES, EPISODES]
     last_td: np.ndarray  # (N,)
     secondary: np.ndarray  # (d, N): Greedy-GQ's secondary weights w ((0, 0) for gtd)
 
@@ -103,6 +112,8 @@ class GTDWork(NamedTuple):
     m: np.ndarray  # (N,)
     q_w: np.ndarray  # (A * N,): phi @ w (Greedy-GQ)
     greedy: np.ndarray  # int64 (N,): the greedy next indices (greedy target)
+    steps: np.ndarray  # (N,): the TD part's alpha_t delta_i (after hysteresis)
+    magnitudes: np.ndarray  # (F,): |phi| or phi * phi (the step size's norm)
 
 
 def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
@@ -120,12 +131,15 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
         {"auto": AUTO, "explicit": EXPLICIT, "implicit": IMPLICIT}[tp.step_setting],
         ref.AUTO_EXPLICIT_LIMIT, om.SAFE_LOW, om.SAFE_HIGH, om._EPS_CAP, loop_plan(f * a, n),
         np.zeros((0, 0)) if tp.keep is None else tp.keep.copy(), learner.padding_legal.copy(),
-        0.0 if tp.beta is None else tp.beta, int(perturb_at), float(perturb_rel))
+        0.0 if tp.beta is None else tp.beta, tp.reward_scale, tp.rewards == "summed",
+        ref.STEP_SIZES.index(tp.step_size), tp.boyan_n0, ref.BOYAN_POWER, tp.step_norm == "l1",
+        tp.hysteresis, tp.counts_episodes, int(perturb_at), float(perturb_rel))
     state = GTDState(
         ts.theta[0].copy(), ts.vectors_t[0].reshape(-1).copy(), ts.weights[0].copy(),
         ts.step_matrices[0].copy(), np.array([tp.step_scalar if scalar else 1.0]),
         ts.explicit[:1].copy(),
-        np.array([ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0]], np.int64),
+        np.array([ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0],
+                  ts.n_episodes[0]], np.int64),
         ts.last_td_error[0].copy(),
         np.zeros((0, 0)) if ts.secondary is None else ts.secondary[0].copy())
     k = a * n
@@ -133,7 +147,7 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
                    np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
                    np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
-                   np.empty(n), np.empty(k), np.zeros(n, np.int64))
+                   np.empty(n), np.empty(k), np.zeros(n, np.int64), np.empty(n), np.empty(f))
     return params, state, work
 
 
@@ -151,7 +165,8 @@ def unpack(state: GTDState, learner: ref.GTD) -> ref.GTD:
     ts.weights[0] = state.weights
     ts.step_matrices[0] = state.step_matrix
     ts.explicit[0] = state.explicit[0]
-    ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0] = state.counters
+    ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0], ts.n_episodes[0] = \
+        state.counters
     ts.last_td_error[0] = state.last_td
     if ts.secondary is not None:
         ts.secondary[0] = state.secondary
@@ -232,53 +247,105 @@ def greedy_value(q, legal, i, n, a):
 @njit(cache=True)
 def regularize(p, st, w):
     """`GTD._regularize`: Theta <- Theta R (a scalar, or the N x N step matrix)."""
+    flat = st.theta.reshape(-1)
     if p.scalar_step:
-        if st.step_scalar[0] != 1.0:
-            st.theta[:, :] *= st.step_scalar[0]
+        scalar = st.step_scalar[0]
+        if scalar != 1.0:
+            for k in range(flat.shape[0]):  # a flat loop: numba's 2-D `*=` is ~10x slower
+                flat[k] *= scalar
         return
     if p.loop_q:
         mat_mat_loop(st.theta, st.step_matrix, w.mixed)
     else:
         mat_mat(st.theta, False, st.step_matrix, False, w.mixed, st.theta.shape[0], p.n, p.n)
-    st.theta[:, :] = w.mixed
+    mixed = w.mixed.reshape(-1)
     if p.keep.shape[0]:  # mixing columns must not fill padding entries
-        st.theta[:, :] *= p.keep
+        keep = p.keep.reshape(-1)
+        for k in range(flat.shape[0]):
+            flat[k] = mixed[k] * keep[k]
+    else:
+        flat[:] = mixed
 
 
 @njit(cache=True)
-def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal):
-    """`td.td_update` (gtd, Greedy-GQ) from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the
-    act in s' just computed it with the same Theta) unless `terminal`."""
+def step_size(p, st, w, phi):
+    """`td.step_sizes` for one seed: alpha, or the schedule's alpha_t: boyan alpha (N0 + 1) /
+    (N0 + (episodes + 1)^1.1) / norm(phi), normalized alpha / norm(phi), a norm that is not
+    positive replaced by 1 (numpy's sum of |phi| or phi * phi)."""
+    if p.step_size == CONSTANT:
+        return p.alpha
+    for k in range(p.f):
+        w.magnitudes[k] = abs(phi[k]) if p.l1_norm else phi[k] * phi[k]
+    norm = numpy_sum(w.magnitudes)
+    if not norm > 0.0:  # np.where(norms > 0.0, norms, 1.0)
+        norm = 1.0
+    if p.step_size == NORMALIZED:
+        return p.alpha / norm
+    n0 = p.boyan_n0
+    decay = p.alpha * (n0 + 1.0) / (n0 + float(st.counters[EPISODES] + 1) ** p.boyan_power)
+    return decay / norm
+
+
+@njit(cache=True)
+def _td_errors(p, w, actions, rewards, next_actions, legal, terminal):
+    """delta_i into `w.delta` from Q(s, .) in `w.q_sa` and Q(s', .) in `w.q` (the greedy next
+    indices into `w.greedy` for the greedy target), with the rewards the learner learns from
+    (`learner_base.learning_rewards`: own or numpy's sum over the sub-actions, times
+    `reward_scale`)."""
     n = p.n
-    vec_mat(phi, st.theta.reshape((p.f, p.a * n)), w.q_sa)
-    delta = w.delta
-    finite = True
+    total = numpy_sum(rewards) if p.summed_rewards else 0.0
     for i in range(n):
+        reward = total if p.summed_rewards else rewards[i]
+        if p.reward_scale != 1.0:
+            reward = reward * p.reward_scale
         q_sa = w.q_sa[actions[i] * n + i]
         if terminal:
-            delta[i] = rewards[i] - q_sa
+            w.delta[i] = reward - q_sa
         else:
             if p.sarsa:
                 target = w.q[next_actions[i] * n + i]
             else:
                 w.greedy[i], target = greedy_value(w.q, legal, i, n, p.a)
-            delta[i] = rewards[i] + p.gamma * target - q_sa
-        finite = finite and math.isfinite(p.alpha * delta[i])
+            w.delta[i] = reward + p.gamma * target - q_sa
+
+
+@njit(cache=True)
+def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal):
+    """`td.td_update` (gtd, Greedy-GQ) from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the
+    act in s' just computed it with the same Theta) unless `terminal`. The step size alpha_t
+    (`step_size`) replaces alpha in the whole of Eq. 10; a negative delta_i is multiplied by
+    `hysteresis` in the TD part."""
+    n = p.n
+    vec_mat(phi, st.theta.reshape((p.f, p.a * n)), w.q_sa)
+    _td_errors(p, w, actions, rewards, next_actions, legal, terminal)
+    alpha = step_size(p, st, w, phi)
+    if p.counts_episodes and terminal:  # after alpha_t, and also for a rejected update
+        st.counters[EPISODES] += 1
+    finite = True
+    for i in range(n):
+        delta = w.delta[i]
+        if p.hysteresis != 1.0 and delta < 0.0:
+            delta = p.hysteresis * delta
+        w.steps[i] = alpha * delta
+        finite = finite and math.isfinite(w.steps[i])
     if not finite:
         st.counters[REJECTED] += 1
         return
-    st.last_td[:] = delta
+    st.last_td[:] = w.delta
+    scheduled = p.step_size != CONSTANT
+    if scheduled:  # this update's regularizer step, at alpha_t from the current Omega
+        refresh_step(p, st, w, alpha)
     explicit = st.explicit[0]
     if explicit:  # Eq. 10 with the old Theta in both terms
         regularize(p, st, w)
     t3 = st.theta.reshape((p.f, p.a, n))
     for i in range(n):  # the TD part touches one block per column
-        step = p.alpha * delta[i]
+        step = w.steps[i]
         a_i = actions[i]
         for k in range(p.f):
             t3[k, a_i, i] += step * phi[k]
     if p.beta > 0.0:  # after the TD part: both may touch the same entries
-        _secondary_terms(p, st, w, phi, actions, next_phi, terminal)
+        _secondary_terms(p, st, w, phi, actions, next_phi, terminal, alpha)
     if not explicit:  # proximal step after the TD part
         regularize(p, st, w)
     st.counters[UPDATES] += 1
@@ -286,24 +353,27 @@ def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, termi
         _plant(st.theta, p.perturb_rel)
     if p.learns_omega and st.counters[UPDATES] % p.omega_every == 0:
         update_omega(p, st, w)
-        refresh_step(p, st, w)
+        if not scheduled:
+            refresh_step(p, st, w, p.alpha)
 
 
 @njit(cache=True)
-def _secondary_terms(p, st, w, phi, actions, next_phi, terminal):
+def _secondary_terms(p, st, w, phi, actions, next_phi, terminal, alpha):
     """`td._secondary_terms`: w_i += beta (delta_i - w_i . phi_i) phi_i and theta_i -=
-    alpha gamma (w_i . phi_i) phi'_i at the greedy next index (none when terminal)."""
+    alpha gamma (w_i . phi_i) phi'_i at the greedy next index (none when terminal); with a
+    schedule alpha is alpha_t and beta is beta alpha_t / alpha."""
     n = p.n
+    beta = p.beta if p.step_size == CONSTANT else p.beta * (alpha / p.alpha)
     vec_mat(phi, st.secondary.reshape((p.f, p.a * n)), w.q_w)
     w3 = st.secondary.reshape((p.f, p.a, n))
     t3 = st.theta.reshape((p.f, p.a, n))
     for i in range(n):
         w_phi = w.q_w[actions[i] * n + i]
-        step = p.beta * (w.delta[i] - w_phi)
+        step = beta * (w.delta[i] - w_phi)
         for k in range(p.f):
             w3[k, actions[i], i] += step * phi[k]
         if not terminal:
-            correction = -(p.alpha * p.gamma * w_phi)
+            correction = -(alpha * p.gamma * w_phi)
             for k in range(p.f):
                 t3[k, w.greedy[i], i] += correction * next_phi[k]
 
@@ -405,22 +475,24 @@ def _floored_weights(root, floor, out):
 
 
 @njit(cache=True)
-def refresh_step(p, st, w):
-    """`GTD._refresh_step`: the step's mode (auto: explicit while alpha max(M) is small) and
-    R = I - alpha M or (I + alpha M)^-1 from Omega's eigendecomposition."""
+def refresh_step(p, st, w, alpha):
+    """`td.refresh_step` at step size `alpha`: the step's mode (auto: explicit while alpha
+    max(M) is small) and R = I - alpha M or (I + alpha M)^-1 from Omega's eigendecomposition;
+    a scalar step (M a multiple of I) from Omega = I/N, as `td.step_factors([1 / N] * N)`."""
     n = p.n
     top = 0.0
     for k in range(n):
-        w.m[k] = p.lambda1 + p.lambda2 / st.weights[k]
+        weight = 1.0 / n if p.scalar_step else st.weights[k]
+        w.m[k] = p.lambda1 + p.lambda2 / weight
         if k == 0 or w.m[k] > top:  # Python's max: the first of equals
             top = w.m[k]
     if p.step_setting == AUTO:
-        explicit = p.alpha * top <= p.auto_limit
+        explicit = alpha * top <= p.auto_limit
     else:
         explicit = p.step_setting == EXPLICIT
     st.explicit[0] = explicit
     for k in range(n):
-        w.m[k] = 1.0 - p.alpha * w.m[k] if explicit else 1.0 / (1.0 + p.alpha * w.m[k])
+        w.m[k] = 1.0 - alpha * w.m[k] if explicit else 1.0 / (1.0 + alpha * w.m[k])
     if p.scalar_step:
         st.step_scalar[0] = w.m[0]
         return

@@ -189,28 +189,68 @@ def exp_into(x, out, call):
 
 
 @njit(cache=True)
-def numpy_sum(x):
-    """`x.sum()` for a short 1-D float64 array (n <= 128) in numpy's order: one pairwise block,
-    eight accumulators from 8 entries up."""
-    n = x.shape[0]
+def _pairwise_block(x, start, n):
+    """numpy's pairwise_sum of x[start:start + n] for n <= 128: a plain loop below 8 entries,
+    else eight accumulators."""
     if n < 8:
         total = 0.0
-        for i in range(n):
+        for i in range(start, start + n):
             total += x[i]
         return total
-    if n > 128:
-        raise ValueError("numpy_sum handles at most 128 entries")
-    r = x[:8].copy()
-    i = 8
-    while i < n - n % 8:
-        for j in range(8):
-            r[j] += x[i + j]
+    r0, r1, r2, r3 = x[start], x[start + 1], x[start + 2], x[start + 3]
+    r4, r5, r6, r7 = x[start + 4], x[start + 5], x[start + 6], x[start + 7]
+    i = start + 8
+    while i < start + n - n % 8:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
         i += 8
-    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    while i < n:
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < start + n:
         total += x[i]
         i += 1
-    return 0.0 + total
+    return total
+
+
+@njit(cache=True)
+def _pairwise_tree(x):
+    """numpy's pairwise_sum of x beyond 128 entries: the sums of the halves (the first a
+    multiple of 8) added, recursively; here with an explicit stack (numba's cache does not
+    keep recursive functions)."""
+    starts, sizes = np.empty(130, np.int64), np.empty(130, np.int64)
+    stages, values = np.empty(130, np.int64), np.empty(130)
+    starts[0], sizes[0], stages[0] = 0, x.shape[0], 0
+    top, count = 1, 0
+    while top:
+        start, n, stage = starts[top - 1], sizes[top - 1], stages[top - 1]
+        half = n // 2 - n // 2 % 8
+        if n <= 128:
+            values[count] = _pairwise_block(x, start, n)
+            count += 1
+            top -= 1
+        elif stage < 2:  # the left half, then the right half
+            stages[top - 1] = stage + 1
+            starts[top] = start if stage == 0 else start + half
+            sizes[top] = half if stage == 0 else n - half
+            stages[top] = 0
+            top += 1
+        else:
+            values[count - 2] = values[count - 2] + values[count - 1]
+            count -= 1
+            top -= 1
+    return values[0]
+
+
+@njit(cache=True)
+def numpy_sum(x):
+    """`x.sum()` (`np.add.reduce`) for a contiguous 1-D float64 array, in numpy's order."""
+    n = x.shape[0]
+    return 0.0 + (_pairwise_block(x, 0, n) if n <= 128 else _pairwise_tree(x))
 
 
 @intrinsic
@@ -386,7 +426,7 @@ def check(seed: int = 0) -> None:
         e = np.empty(f)
         exp_into(z, e, np.zeros(5, np.int64))
         problems += ["exp"] * (not np.array_equal(e, np.exp(z)))
-        s = rng.standard_normal(1 + trial % 20)
+        s = rng.standard_normal(1 + trial % 20 + trial // 20 * 300)
         problems += ["sum"] * bool(numpy_sum(s) != s.sum())
     if problems:
         raise NativeUnavailable(
