@@ -84,6 +84,11 @@ def test_bad_settings_are_one_line_errors(tmp_path):
         assert len(done.stderr.strip().splitlines()) == 1, done.stderr
     with pytest.raises(ValueError, match="unknown tuning setting 'nosuch.x'"):
         apply_settings({"hyper": {}}, {"nosuch.x": 1})
+    coupled = {"variant.step": {"hyper.step_size": "boyan", "hyper.alpha": 0.8}}
+    assert apply_settings({"hyper": {"alpha": 0.1}}, coupled)["hyper"] == {
+        "step_size": "boyan", "alpha": 0.8}
+    with pytest.raises(ValueError, match="'variant.step' must be a mapping"):
+        apply_settings({"hyper": {}}, {"variant.step": 1})
 
 
 def test_method_hyper_gives_each_method_its_tuned_values_under_the_groups_own():

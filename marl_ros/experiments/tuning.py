@@ -50,11 +50,16 @@ def grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
 def apply_settings(cfg: Mapping[str, Any], settings: Mapping[str, Any]) -> dict[str, Any]:
     """A copy of the flat run configuration with dotted settings applied: `hyper.alpha`,
     `features.name`, `domain_params.n_uavs`, or a top-level key such as `steps`; a value for
-    `features` itself replaces the whole mapping."""
+    `features` itself replaces the whole mapping; `variant.<label>` is a mapping of such
+    settings applied together (a grid over variants of several coupled settings)."""
     out = copy.deepcopy(dict(cfg))
     for key, value in settings.items():
         section, _, name = key.partition(".")
-        if not name:
+        if section == "variant" and name:
+            if not isinstance(value, Mapping):
+                raise ValueError(f"tuning setting {key!r} must be a mapping of settings")
+            out = apply_settings(out, value)
+        elif not name:
             if section not in out:
                 raise ValueError(f"unknown tuning setting {key!r}")
             out[section] = copy.deepcopy(value)
