@@ -87,3 +87,13 @@ def test_fast_pair_features_run_equals_python(spec: dict, algo: str, method: str
     n_features = build_agent(cfg, method, 0).features.n_features
     assert fast.theta.shape == (n_features * 4, 3)
     assert ref.stats["train_episodes"] >= 4  # crashes: resets and terminal updates
+
+
+@pytest.mark.parametrize(("spec", "method"), [(TILES_865, "mar"), (TILES, "independent")])
+def test_fast_tiles_with_the_long_runs_options_equal_python(spec: dict, method: str) -> None:
+    """The options of the long helicopter runs: the normalized step size (the norm of the
+    binary tiles), reward_scale and the greedy target."""
+    cfg = run_config(spec, step_size="normalized", reward_scale=1e-3, target="greedy")
+    assert fast_path_problem(cfg, method=method) is None
+    fast, ref = compare(cfg, method)
+    assert_same_run(fast, ref)
