@@ -1,7 +1,9 @@
 """The compiled fast path against the Python path, side by side in one run:
 
 - steps per second of one seed in process (domain step + features + act + update + Omega),
-  per domain and method, fast and Python, and whether the two runs gave the same Theta;
+  per domain and method, fast and Python, and whether the two runs gave the same Theta; then
+  PST with the pairwise features (pst_pairs [locations, uav], F = 430, and all, F = 1465) and
+  the boyan step size;
 - seed-steps per second of PST gtd/mar on 2 cores (2 processes, fast path);
 - RSS at 100,000 and after 1,000,000 fast PST steps (no growth expected);
 - start-up: the first run's compile time (an empty numba cache) and a cached start.
@@ -24,13 +26,22 @@ import time
 
 DOMAINS = ("pst", "helicopter", "gridworld")
 METHODS = ("mar", "independent", "plain")
+# (row label, domain, features, hyper-parameters) of the rows beyond the shipped defaults
+VARIANTS = (
+    ("pairs+boyan", "pst", {"name": "pst_pairs", "pairs": ["locations", "uav"]},
+     {"step_size": "boyan"}),
+    ("pairs all+b", "pst", {"name": "pst_pairs"}, {"step_size": "boyan"}),
+)
 
 
-def bench_config(domain: str, steps: int) -> dict:
-    """A gtd run of `domain` (its shipped defaults) with negligible evaluation."""
+def bench_config(domain: str, steps: int, features: dict | None = None,
+                 hyper: dict | None = None) -> dict:
+    """A gtd run of `domain` (its shipped defaults, or these features and hyper-parameters)
+    with negligible evaluation."""
     from marl_ros.experiments.config import resolve_config
 
-    cfg = resolve_config(domain, "gtd", None, {},
+    cfg = resolve_config(domain, "gtd", None if features is None else {"features": features},
+                         hyper or {},
                          {"steps": steps, "eval_every": steps, "eval_episodes": 1, "seeds": 1})
     cfg["eval_max_steps"] = 1
     return cfg
@@ -57,14 +68,19 @@ def single_seed(steps: int, python_steps: int) -> None:
     from marl_ros.experiments.runs import run_seed
 
     table_header(steps, python_steps)
-    for domain in DOMAINS:
-        for method in METHODS:
-            run_seed_fast(bench_config(domain, 10), method, 0)  # compile / load the cache
-            fast, f_wall, f_cpu = timed(run_seed_fast, bench_config(domain, steps), method, 1)
-            ref, p_wall, p_cpu = timed(run_seed, bench_config(domain, python_steps), method, 1)
-            check = run_seed_fast(bench_config(domain, python_steps), method, 1)
+    rows = [(domain, domain, None, None) for domain in DOMAINS] + list(VARIANTS)
+    for label, domain, features, hyper in rows:
+        for method in METHODS[:2] if features else METHODS:
+            def cfg(n: int, domain: str = domain, features: dict | None = features,
+                    hyper: dict | None = hyper) -> dict:
+                return bench_config(domain, n, features, hyper)
+
+            run_seed_fast(cfg(10), method, 0)  # compile / load the cache
+            fast, f_wall, f_cpu = timed(run_seed_fast, cfg(steps), method, 1)
+            ref, p_wall, p_cpu = timed(run_seed, cfg(python_steps), method, 1)
+            check = run_seed_fast(cfg(python_steps), method, 1)
             same = check.theta.tobytes() == ref.theta.tobytes()
-            print(f"{domain:11s} {method:12s} {steps / f_wall:9.0f} | {steps / f_cpu:7.0f} "
+            print(f"{label:11s} {method:12s} {steps / f_wall:9.0f} | {steps / f_cpu:7.0f} "
                   f"{python_steps / p_wall:7.0f} | {python_steps / p_cpu:7.0f} "
                   f"{(steps / f_wall) / (python_steps / p_wall):8.1f}x {same}", flush=True)
 

@@ -131,6 +131,17 @@ def test_fast_pst_pairs_equal_python(features: dict, algo: str, method: str) -> 
     assert fast.theta.shape == ((430 if "pairs" in features else 1465) * 3, 3)
 
 
+def test_fast_signed_zeros_equal_python() -> None:
+    """A negative scalar regularizer step (explicit, alpha lambda1 > 1) turns Theta's zeros
+    into -0.0, where the TD part's sparse update would differ from numpy's dense one in the
+    sign of zeros: the compiled loop then updates every feature."""
+    cfg = config("pst", "gq", PST_PAIRS[0], regularizer_step="explicit", lambda1=15.0,
+                 alpha=0.1)
+    fast, ref = compare(cfg, "independent")
+    assert_same_run(fast, ref)
+    assert (np.signbit(ref.theta) & (ref.theta == 0.0)).any()  # -0.0 entries at the end
+
+
 def test_fast_discrete_pairs_equal_python() -> None:
     """The generic pairwise basis, without a bias, on PST's state."""
     features = {"name": "discrete_pairs", "cardinalities": [4] * 3 + [11] * 3 + [2] * 6,

@@ -91,6 +91,7 @@ class GTDState(NamedTuple):
     counters: np.ndarray  # int64 [UPDATES, REJECTED, OMEGA_UPDATES, EPISODES]
     last_td: np.ndarray  # (N,)
     secondary: np.ndarray  # (d, N): Greedy-GQ's secondary weights w ((0, 0) for gtd)
+    signed_zero: np.ndarray  # bool (1,): Theta or w may hold -0.0 (see `add_to_block`)
 
 
 class GTDWork(NamedTuple):
@@ -114,6 +115,8 @@ class GTDWork(NamedTuple):
     greedy: np.ndarray  # int64 (N,): the greedy next indices (greedy target)
     steps: np.ndarray  # (N,): the TD part's alpha_t delta_i (after hysteresis)
     magnitudes: np.ndarray  # (F,): |phi| or phi * phi (the step size's norm)
+    active: np.ndarray  # int64 (F,): the features phi(s) != 0
+    next_active: np.ndarray  # int64 (F,): the features phi(s') != 0
 
 
 def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
@@ -141,13 +144,16 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
         np.array([ts.n_updates[0], ts.n_rejected[0], ts.n_omega_updates[0],
                   ts.n_episodes[0]], np.int64),
         ts.last_td_error[0].copy(),
-        np.zeros((0, 0)) if ts.secondary is None else ts.secondary[0].copy())
+        np.zeros((0, 0)) if ts.secondary is None else ts.secondary[0].copy(),
+        np.array([any(bool((np.signbit(x) & (x == 0.0)).any())
+                      for x in (ts.theta, ts.secondary) if x is not None)]))
     k = a * n
     work = GTDWork(np.empty(k), np.empty(k), np.empty(n * (a + 1)), np.empty(n),
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
                    np.empty(max(3 * n - 1, 1)), np.zeros(3, np.int32),
                    np.array([ord("V"), ord("U")], np.uint8), np.empty(n * n), np.empty(n),
-                   np.empty(n), np.empty(k), np.zeros(n, np.int64), np.empty(n), np.empty(f))
+                   np.empty(n), np.empty(k), np.zeros(n, np.int64), np.empty(n), np.empty(f),
+                   np.zeros(f, np.int64), np.zeros(f, np.int64))
     return params, state, work
 
 
@@ -251,8 +257,13 @@ def regularize(p, st, w):
     if p.scalar_step:
         scalar = st.step_scalar[0]
         if scalar != 1.0:
+            signed_zero = False
             for k in range(flat.shape[0]):  # a flat loop: numba's 2-D `*=` is ~10x slower
                 flat[k] *= scalar
+                # a negative factor or an underflow makes -0.0 (see `add_to_block`)
+                signed_zero |= flat[k] == 0.0 and math.copysign(1.0, flat[k]) < 0.0
+            if signed_zero:
+                st.signed_zero[0] = True
         return
     if p.loop_q:
         mat_mat_loop(st.theta, st.step_matrix, w.mixed)
@@ -339,11 +350,9 @@ def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, termi
     if explicit:  # Eq. 10 with the old Theta in both terms
         regularize(p, st, w)
     t3 = st.theta.reshape((p.f, p.a, n))
+    count = nonzeros(phi, w.active)
     for i in range(n):  # the TD part touches one block per column
-        step = w.steps[i]
-        a_i = actions[i]
-        for k in range(p.f):
-            t3[k, a_i, i] += step * phi[k]
+        add_to_block(t3, actions[i], i, w.steps[i], phi, w.active, count, st.signed_zero[0])
     if p.beta > 0.0:  # after the TD part: both may touch the same entries
         _secondary_terms(p, st, w, phi, actions, next_phi, terminal, alpha)
     if not explicit:  # proximal step after the TD part
@@ -367,15 +376,41 @@ def _secondary_terms(p, st, w, phi, actions, next_phi, terminal, alpha):
     vec_mat(phi, st.secondary.reshape((p.f, p.a * n)), w.q_w)
     w3 = st.secondary.reshape((p.f, p.a, n))
     t3 = st.theta.reshape((p.f, p.a, n))
+    count = nonzeros(phi, w.active)
+    next_count = 0 if terminal else nonzeros(next_phi, w.next_active)
     for i in range(n):
         w_phi = w.q_w[actions[i] * n + i]
         step = beta * (w.delta[i] - w_phi)
-        for k in range(p.f):
-            w3[k, actions[i], i] += step * phi[k]
+        add_to_block(w3, actions[i], i, step, phi, w.active, count, st.signed_zero[0])
         if not terminal:
             correction = -(alpha * p.gamma * w_phi)
-            for k in range(p.f):
-                t3[k, w.greedy[i], i] += correction * next_phi[k]
+            add_to_block(t3, w.greedy[i], i, correction, next_phi, w.next_active, next_count,
+                         st.signed_zero[0])
+
+
+@njit(cache=True)
+def nonzeros(x, where):
+    """The indices of x's entries that are not 0 into `where`; returns their count."""
+    count = 0
+    for k in range(x.shape[0]):
+        if x[k] != 0.0:
+            where[count] = k
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def add_to_block(t3, index, i, step, x, active, count, signed_zero):
+    """t3[:, index, i] += step * x (`td.add_blocks` for one column) over x's nonzero entries
+    `active[:count]` only: at x_k = 0 the product is +-0.0, which leaves every entry as it is
+    unless the entry is -0.0 or the step is not finite, when every entry is updated."""
+    if signed_zero or not math.isfinite(step):
+        for k in range(x.shape[0]):
+            t3[k, index, i] += step * x[k]
+        return
+    for j in range(count):
+        k = active[j]
+        t3[k, index, i] += step * x[k]
 
 
 @njit(cache=True)
