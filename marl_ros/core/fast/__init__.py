@@ -1,24 +1,28 @@
 """The compiled fast path of the learning core: whole training runs (domain step, features,
 epsilon-greedy acting with masks, the gtd update with its regularizer step and SARSA or greedy
-target, Eq. 11 with the eps shift and the eigenvalue floor, the regularizer step's refresh, greedy
-evaluation) in numba-compiled loops, Python being called only between segments (evaluation points,
+target, the step size schedules, reward scaling and summing, hysteresis, Eq. 11 with the eps
+shift and the eigenvalue floor, the regularizer step's refresh, greedy evaluation) in
+numba-compiled loops, Python being called only between segments (evaluation points,
 progress reports). `marl_ros.experiments.fast_runs` drives it; the Python code stays the spec of
 record.
 
 Design (why numba, why this shape):
 
-- One seed per compiled loop, not seed batches: the per-step work is a few hundred flops on
-  arrays of 3 to 436 entries, so what costs is the per-call overhead, which a compiled loop
-  removes entirely; batches over seeds only amortize it. Two processes then give two cores.
+- One seed per compiled loop, not seed batches: the per-step work is a few hundred to a few
+  ten thousand flops on arrays of 3 to 4395 entries (PST's pairwise features), so what costs
+  is the per-call overhead, which a compiled loop removes entirely; batches over seeds only
+  amortize it. Two processes then give two cores.
 - Bit-identical to the Python path, not merely close. Greedy ties are common (Theta starts at
   0, PST's Q values share features), so any last-bit difference in Q flips a tie sooner or later
   and the trajectories part. Hence: every product calls the very BLAS/LAPACK function numpy or
   scipy calls, with numpy's arguments (`native`: numpy's OpenBLAS gemv/gemm/syrk and dsyevd,
   scipy's dsyev, numpy's AVX-512 `exp` loop; a loop in a different order, or with fused
   multiply-adds, differs in the last bit); every element-wise expression keeps the reference's
-  order; the random draws come from the same numpy Generators (numba draws from a Generator's
-  own bit generator: `random()`, `standard_normal()` and `integers()` give numpy's bits and
-  advance the Python object's state). `native.check()` verifies the bindings against numpy and
+  order (the TD part skips the features that are 0: numpy adds +-0.0 there, which changes no
+  entry unless it is -0.0, a case the loop detects); the random draws come from the same numpy
+  Generators (numba draws from a Generator's own bit generator: `random()`,
+  `standard_normal()` and `integers()` give numpy's bits and advance the Python object's
+  state). `native.check()` verifies the bindings against numpy and
   scipy at start-up and the fast path is not used unless they agree.
 - The domains (`sims`) and features (`basis`) are transcriptions; their constants come from the
   Python modules through the parameter tuples, so there is one source of truth.
