@@ -14,7 +14,7 @@ import yaml
 from marl_ros.experiments.reproduce.plan import figure_config, load_paper
 from marl_ros.experiments.runs import run_seed
 from marl_ros.experiments.tables import read_csv
-from marl_ros.experiments.tuning import apply_settings, grid_points, run_score, tune
+from marl_ros.experiments.tuning import apply_settings, grid_points, report_lines, run_score, tune
 
 STUDY = {
     "figure": "fig1b",
@@ -116,3 +116,16 @@ def test_method_hyper_gives_each_method_its_tuned_values_under_the_groups_own():
     paper["figures"]["fig1b"]["method_hyper"] = {"nosuch": {}}
     with pytest.raises(ValueError, match="'method_hyper' must map methods"):
         plan(paper, ["fig1b"])
+
+
+def test_studies_run_one_at_a_time_add_up_in_tuning_json(tuned, tmp_path):
+    out, chosen = tuned
+    config = tmp_path / "two.yaml"
+    two = {**STUDY, "methods": ["plain"], "grid": {"hyper.alpha": [0.02]}}
+    config.write_text(yaml.safe_dump({"seed_start": 100, "seeds": 2, "score_points": 2,
+                                      "studies": {"toy": STUDY, "other": two}}))
+    both = tune(out, only=["other"], config=config)
+    assert set(both["studies"]) == {"toy", "other"}
+    assert both["studies"]["toy"] == chosen["studies"]["toy"]
+    lines = "\n".join(report_lines(out))
+    assert "### toy" in lines and "### other" in lines and lines.count("**") >= 2 * 3

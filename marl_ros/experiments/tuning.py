@@ -121,6 +121,11 @@ def tune(out: str | Path, only: Sequence[str] | None = None, jobs: int = 1,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     chosen: dict[str, Any] = {"seeds": seed_list, "score_points": score_points, "studies": {}}
+    earlier = out / "tuning.json"
+    if earlier.is_file():  # the studies run before on the same seeds stay in tuning.json
+        before = json.loads(earlier.read_text())
+        if (before.get("seeds"), before.get("score_points")) == (seed_list, score_points):
+            chosen["studies"] = dict(before.get("studies") or {})
     for name in only or list(studies):
         pairs = study_tasks(paper, name, studies[name], seed_list)
         results = execute([task for task, _ in pairs], jobs=jobs)
@@ -155,6 +160,43 @@ def best_points(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "scores": {str(k): means[k] for k in sorted(means)},
         }
     return out
+
+
+def report_lines(folder: str | Path) -> list[str]:
+    """The results.md section of a tuning output folder (tuning.json and its CSVs): per study,
+    every point's mean score (+- 95% CI over the tuning seeds) per method, the chosen ones
+    marked; [] if the folder holds no tuning."""
+    from marl_ros.experiments.stats import mean_ci
+    from marl_ros.experiments.tables import read_csv
+
+    folder = Path(folder)
+    if not (folder / "tuning.json").is_file():
+        return []
+    chosen = json.loads((folder / "tuning.json").read_text())
+    seeds = chosen["seeds"]
+    lines = ["## Tuning", "",
+             f"`marl-ros tune` (marl_ros/configs/tuning.yaml; outputs in `{folder.name}/`): "
+             f"every method of a study gets the same grid, each point on the tuning seeds "
+             f"{seeds[0]}-{seeds[-1]} ({len(seeds)}), never the reported ones. Score: the mean "
+             f"greedy return of a run's last {chosen['score_points']} evaluation points, mean "
+             "+- 95% CI over the tuning seeds; **bold**: the point chosen for that method.", ""]
+    for study, methods in chosen["studies"].items():
+        rows = read_csv(folder / f"tuning_{study}.csv")
+        names = list(methods)
+        params = {int(r["point"]): r["params"] for r in rows}
+        lines += [f"### {study}", "", "| point | settings | " + " | ".join(names) + " |",
+                  "| --- | --- | " + " | ".join("---" for _ in names) + " |"]
+        for k in sorted(params):
+            cells = []
+            for m in names:
+                scores = [float(r["score"]) for r in rows
+                          if r["method"] == m and int(r["point"]) == k]
+                mean, half = mean_ci(scores)
+                text = f"{mean:.4g} +- {half:.3g}"
+                cells.append(f"**{text}**" if methods[m]["best_point"] == k else text)
+            lines.append(f"| {k} | `{params[k]}` | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def add_parser(subparsers: Any) -> None:

@@ -351,7 +351,7 @@ def parameter_list(sections: HelpSections) -> str:
         for spec in specs:
             lines.append(f"  {spec.name}  {_spec_summary(spec)}")
             lines += textwrap.wrap(spec.description, 96, initial_indent=" " * 6,
-                                   subsequent_indent=" " * 6)
+                                   subsequent_indent=" " * 6, break_on_hyphens=False)
     return "\n".join(lines)
 
 

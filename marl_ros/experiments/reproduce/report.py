@@ -30,6 +30,7 @@ from marl_ros.experiments.reproduce.plan import (
     SWEEP_CSV,
     load_paper,
 )
+from marl_ros.experiments.tuning import report_lines as tuning_report_lines
 from marl_ros.sims import make_domain
 
 
@@ -73,6 +74,7 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
         lines += _fig4_lines(paper, analyse_fig4(read_curves(out / f"{FIG4_FILE}.csv"), st))
     if "sweep" in parts:
         lines += _sweep_lines(paper, out)
+    lines += tuning_report_lines(out / "tuning")  # `marl-ros tune --out OUT/tuning`, if run
     path = out / "results.md"
     path.write_text("\n".join(lines).rstrip() + "\n")
     return path
