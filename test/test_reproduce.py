@@ -283,3 +283,16 @@ def test_speedup_and_paired_tests() -> None:
     t = stats.paired_tests(a, b)
     assert t["p_ttest"] == pytest.approx(sps.ttest_rel(a, b).pvalue)
     assert t["mean_diff"] == pytest.approx(1.0)
+
+
+def test_a_hand_written_discussion_is_kept_and_marked(quick_out: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "discussed"
+    shutil.copytree(quick_out, copy)
+    (copy / "discussion.md").write_text("PST: the paper's form never leaves base.\n")
+    result = reproduce("--out", str(copy), "--report-only")
+    assert result.returncode == 0, result.stdout + result.stderr
+    text = (copy / "results.md").read_text()
+    assert "## Discussion" in text and "not generated" in text
+    assert text.index("## Discussion") < text.index("## Fig. 1(a)")
+    assert "PST: the paper's form never leaves base." in text
+    assert "## Discussion" not in (quick_out / "results.md").read_text()

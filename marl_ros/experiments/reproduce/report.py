@@ -33,6 +33,8 @@ from marl_ros.experiments.reproduce.plan import (
 from marl_ros.experiments.tuning import report_lines as tuning_report_lines
 from marl_ros.sims import make_domain
 
+DISCUSSION_FILE = "discussion.md"  # the hand-written reading, if the folder has one
+
 
 def fmt(x: float | int | None) -> str:
     """How results.md prints a number (the test formats its recomputed numbers the same way)."""
@@ -64,6 +66,7 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
     lines += _run_lines(run_info) + _definition_lines(f)
     if analyses:
         lines += _summary_lines(paper, analyses, f)
+    lines += _discussion_lines(out)
     for fig, a in analyses.items():
         lines += _figure_lines(paper["figures"][fig], fig, a, f)
     if "fig2" in parts:
@@ -78,6 +81,17 @@ def write_results(out: str | Path, paper: Mapping[str, Any] | None = None) -> Pa
     path = out / "results.md"
     path.write_text("\n".join(lines).rstrip() + "\n")
     return path
+
+
+def _discussion_lines(out: Path) -> list[str]:
+    """The hand-written reading of the numbers (`discussion.md` in the output folder, kept by
+    every rerun of the report), marked as such; [] if there is none."""
+    path = out / DISCUSSION_FILE
+    if not path.is_file():
+        return []
+    return ["## Discussion", "", "*Written by hand from the tables of this file and of "
+            "`tuning/`, not generated; rerunning the report keeps it.*", "",
+            path.read_text().strip(), ""]
 
 
 def _run_lines(run_info: Mapping[str, Any]) -> list[str]:
