@@ -32,6 +32,9 @@ studies:
       hyper.boyan_n0: 3000.0
       hyper.target: greedy
       hyper.rewards: summed
+      steps: 200000
+      eval_every: 10000
+      eval_episodes: 10
     grid:
       hyper.alpha: [0.4, 0.8]
       hyper.epsilon: [0.05, 0.1]
@@ -47,6 +50,8 @@ studies:
       hyper.step_size: normalized
       hyper.target: greedy
       steps: 100000
+      eval_every: 5000
+      eval_episodes: 3
     grid:
       hyper.alpha: [0.05, 0.1, 0.2]
       hyper.epsilon: [0.02, 0.05]
@@ -55,6 +60,7 @@ studies:
   pst_ablation:
     figure: fig1b
     methods: [mar, independent]
+    set: {steps: 200000, eval_every: 10000, eval_episodes: 10}
     grid:
       features: [{}, {name: pst_pairs, pairs: [locations, uav]}]
       hyper.rewards: [own, summed]
