@@ -58,7 +58,11 @@ figures:
       omega_every: 1
       regularizer_step: auto
       target: greedy
-    method_hyper: {}                 # filled from docs/results/tuning/tuning.json (study pst)
+    method_hyper:                    # docs/results/tuning/tuning.json, study pst (seeds 100-104)
+      mar: {alpha: 0.8, epsilon: 0.1}
+      independent: {alpha: 0.8, epsilon: 0.1}
+      plain: {alpha: 0.8, epsilon: 0.1}
+      joint: {alpha: 0.8, epsilon: 0.1}
     run: {steps: 200000, eval_every: 10000, eval_episodes: 10, eval_max_steps: null}
   # The helicopter in a form that can hover: tile coding over the per-axis pairs (position
   # error with velocity, angle with angular rate; the RBFs per state entry could not express
