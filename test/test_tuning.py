@@ -129,3 +129,25 @@ def test_studies_run_one_at_a_time_add_up_in_tuning_json(tuned, tmp_path):
     assert both["studies"]["toy"] == chosen["studies"]["toy"]
     lines = "\n".join(report_lines(out))
     assert "### toy" in lines and "### other" in lines and lines.count("**") >= 2 * 3
+
+
+@pytest.mark.parametrize(("domain", "name"), [("pst", "pst_team"),
+                                              ("helicopter", "helicopter_tiles")])
+def test_the_shipped_learning_configs_are_paper_yamls_figures(domain, name):
+    """configs/pst_team.yaml and helicopter_tiles.yaml give `marl-ros experiment` the features
+    and learner settings of paper.yaml's fig1b / fig1c (their tuned mar values), and run."""
+    from importlib import resources
+
+    from marl_ros.experiments.config import resolve_config
+
+    text = resources.files("marl_ros.configs").joinpath(f"{name}.yaml").read_text()
+    cfg = resolve_config(domain, "gtd", file_config=yaml.safe_load(text),
+                         run={"steps": 300, "eval_every": 300, "eval_episodes": 1,
+                              "eval_max_steps": 50})
+    fig = figure_config(load_paper(), {"pst": "fig1b", "helicopter": "fig1c"}[domain],
+                        method="mar")
+    assert cfg["features"] == fig["features"]
+    for key in ("alpha", "epsilon", "step_size", "target", "lambda1", "lambda2"):
+        assert cfg["hyper"][key] == fig["hyper"][key], key
+    assert cfg["hyper"].get("rewards", "own") == fig["hyper"].get("rewards", "own")
+    assert len(run_seed(cfg, "mar", 0).records) == 2
