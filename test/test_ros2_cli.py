@@ -109,7 +109,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
     assert (sim_info["domain"], sim_info["seed"], sim_info["params"]["noise"]) == \
         ("gridworld", 7, 0.25)
     labels = [d["label"] for d in _echoed(obs.stdout)["layout"]["dim"]]
-    assert labels[0] == "header[session,episode,step,terminal,truncated]"
+    assert labels[0] == "header[session,episode,step,terminal,truncated,run]"
     assert labels[1] == f"state[{','.join(DOMAINS['helicopter'].state_labels)}]"
     assert "A message was lost" not in obs.stdout
     assert re.search(r"Publisher count: 1\n\nNode name: learner\nNode namespace: /\n",

@@ -103,7 +103,7 @@ def test_topic_list_and_echo_against_live_nodes(live):
 
     text = obs.stdout
     assert re.search(r"^header: session=\d+  episode=\d+  step=\d+  terminal=[01]  "
-                     r"truncated=[01]$", text, flags=re.M), text
+                     r"truncated=[01]  run=\d+$", text, flags=re.M), text
     assert re.search(r"^state: xerr=\S+  yerr=\S+  zerr=\S+  u=", text, flags=re.M), text
     assert re.search(r"^reward: forward=\S+  sideways=\S+  downward=\S+$", text, flags=re.M)
     assert "mask.downward: +0=legal  +0.15=legal  +0.3=legal  +0.5=legal" in text

@@ -257,6 +257,12 @@ class RecordingWriter:
                                             type_hash)
         return channel_id
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record `name` (e.g. the run id), written and handed to the OS at once
+        (outside any chunk: call it before the first message)."""
+        self._writer.add_metadata(name, data)
+        self._stream.flush()
+
     @property
     def pending(self) -> int:
         """Messages in the open chunk (not on disk yet)."""

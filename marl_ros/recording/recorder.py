@@ -42,6 +42,7 @@ from marl_ros.ros.node_common import (
     parameter_list,
     run_node,
 )
+from marl_ros.ros.records import MAX_RUN_ID
 
 NODE_NAME = "recorder"
 
@@ -64,6 +65,8 @@ RECORDER_PARAMS = (
               "topics", 0.01, 60.0),
     NodeParam("queue_depth", int, 1000, "subscription history depth per topic (absorbs bursts)",
               1, 1_000_000),
+    NodeParam("run_id", int, 0, "the run recorded (marl-ros launch gives it): noted in the "
+              "file's metadata record 'marl_ros'; 0: none", 0, MAX_RUN_ID),
 )
 
 
@@ -96,6 +99,8 @@ class Recorder(ManagedNode):
             raise ParameterError(f"cannot write '{err.filename or p['output']}': "
                                  f"{err.strerror or err}") from None
         self.output = str(self.writer.bag_dir or self.writer.path)
+        if p["run_id"]:  # which run this is (a recording may also hold others' messages)
+            self.writer.add_metadata("marl_ros", {"run_id": str(p["run_id"])})
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self.received = 0

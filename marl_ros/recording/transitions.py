@@ -233,6 +233,8 @@ def _ids_ok(ids: np.ndarray) -> np.ndarray:
 def _observations_ok(values: np.ndarray, layout: Any) -> np.ndarray:
     """Rows that the observation decoder accepts (values only: the layout is valid)."""
     ok = np.isfinite(values).all(axis=1) & _ids_ok(values[:, 0:3])
+    if layout.run is not None:  # the run id of the header (none in logs of before run ids)
+        ok &= _ids_ok(values[:, layout.run:layout.run + 1])
     terminal, truncated = values[:, 3], values[:, 4]
     ok &= ((terminal == 0.0) | (terminal == 1.0)) & ((truncated == 0.0) | (truncated == 1.0))
     ok &= ~((terminal == 1.0) & (truncated == 1.0))
@@ -386,9 +388,11 @@ def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
 
 
 def _commands_ok(values: np.ndarray, sizes: tuple[int, ...]) -> np.ndarray:
-    """Rows that the command decoder accepts (values only: the layout is valid)."""
-    actions = values[:, 3:]
-    return (np.isfinite(values).all(axis=1) & _ids_ok(values[:, 0:3])
+    """Rows that the command decoder accepts (values only: the layout is valid; its header
+    holds the ids, and the run id unless it is a log of before run ids)."""
+    header = values.shape[1] - len(sizes)
+    actions = values[:, header:]
+    return (np.isfinite(values).all(axis=1) & _ids_ok(values[:, 0:header])
             & ((actions == np.floor(actions)) & (actions >= 0)
                & (actions < np.asarray(sizes, float))).all(axis=1))
 
@@ -415,8 +419,9 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
         ok = _commands_ok(matrix, sizes) if good else np.zeros(len(seq), bool)
         rows = slice(None) if ok.all() else ok  # the usual case: no copy of the buffer
         seqs.append(seq[rows])
+        header = layout.total - len(sizes)  # the ids, and the run id if the log has them
         keys.append(_as_keys(matrix[rows, 0:3]))
-        actions.append(matrix[rows, 3:].astype(np.intp))
+        actions.append(matrix[rows, header:].astype(np.intp))
         slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~ok)]
     for s, raw in slow:
         verdict = _decode_one(raw, decode) if spec is not None else (

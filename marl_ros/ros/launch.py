@@ -40,7 +40,14 @@ Restarting the recorder only with `--respawn` (not always) keeps one rule for ev
 run never starts processes or writes files that were not asked for, and a recorder that died of
 a full disk would only die again.
 
-The run happens in the current ROS graph (ROS_DOMAIN_ID), so `marl-ros topic echo` works on it.
+The run happens in the current ROS graph (ROS_DOMAIN_ID), under `--namespace` if given, so
+`marl-ros topic echo` works on it. Run identity: every run gets a random run id, given to every
+node (`run_id`); the learner acts only on its run's observations, the sims take only its
+commands, the recorder notes it in the recording, and this process's monitor writes to
+episodes.csv and the summary only the episodes and statistics of its run's learner. Before
+anything starts, a graph that another service uses (another launch of this machine on the
+same domain and namespace, or anything heard on the run's topics) is refused, naming
+ROS_DOMAIN_ID and the ways out (another domain id, or `--namespace`).
 """
 
 from __future__ import annotations
@@ -87,6 +94,8 @@ def add_parser(subparsers: Any) -> None:
                    "realtime mode (default 10)")
     p.add_argument("--sims", type=int, default=1, help="number of sims (namespaces /sim0..)")
     p.add_argument("--seed", type=int, default=0, help="run seed (sim k gets seed + k)")
+    p.add_argument("--namespace", default="", metavar="NS", help="run every node under this "
+                   "ROS namespace (e.g. /run2: a second run on the same ROS_DOMAIN_ID)")
     p.add_argument("--record", metavar="FILE", help="record every topic of the run to MCAP")
     p.add_argument("--params-file", metavar="YAML", help="ROS parameter file for the nodes "
                    "(applied after the generated one)")
@@ -132,6 +141,7 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
             raise UserError(f"--{name} must be >= 1, got {value}")
     if not (0 < args.rate_hz <= 1000):
         raise UserError(f"--rate-hz must be in (0, 1000], got {args.rate_hz}")
+    prefix = checked_namespace(args.namespace)
     cfg = default_config(args.domain)
     kinds = {h.name: h.kind for h in learner_params(args.algo)}
     hyper = dict(cfg.get("learners", {}).get(args.algo, {}))
@@ -147,37 +157,59 @@ def build_params(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], l
         "max_steps": 0 if args.steps is None and args.episodes else
         int(args.steps or cfg["run"]["steps"]),
         "max_episodes": int(args.episodes or 0),
+        "run_id": args.run_id,
     }
     for key, value in hyper.items():
         learner[key] = _ros_value(value, kinds.get(key, type(value)))
-    namespaces = [""] if args.sims == 1 else [f"/sim{k}" for k in range(args.sims)]
+    namespaces = [""] if args.sims == 1 else [f"{prefix}/sim{k}" for k in range(args.sims)]
     learner["sims"] = namespaces
     learner["wait_for_all_sims"] = len(namespaces) > 1
     # this process's monitor (and the recorder) must hear every episode
     learner["wait_for_subscribers"] = 2 if args.record else 1
-    params: dict[str, Any] = {"/learner": {"ros__parameters": learner}}
+    params: dict[str, Any] = {f"{prefix}/learner": {"ros__parameters": learner}}
     domain_kinds = {p.name: p.kind for p in DOMAIN_CLASSES[args.domain].PARAMETERS}
     for k, ns in enumerate(namespaces):
         sim = {"seed": args.seed + k, "mode": args.mode, "rate_hz": float(args.rate_hz),
                # the learner (and the recorder) must hear the first observation
-               "wait_for_subscribers": 2 if args.record else 1}
+               "wait_for_subscribers": 2 if args.record else 1, "run_id": args.run_id}
         for key, value in (cfg.get("domain_params") or {}).items():
             sim[key] = _ros_value(value, domain_kinds.get(key, type(value)))
-        params[f"{ns}/{args.domain}_sim"] = {"ros__parameters": sim}
+        params[f"{ns or prefix}/{args.domain}_sim"] = {"ros__parameters": sim}
     return params, namespaces
 
 
-def run_topics(domain: str, namespaces: list[str]) -> list[str]:
-    """Every topic of a run (for the recorder), resolved."""
+def checked_namespace(namespace: str) -> str:
+    """`--namespace` as a prefix ('' for none, else '/a/b' without a trailing '/');
+    UserError unless it is a valid ROS namespace."""
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+
+    from marl_ros.errors import UserError
+
+    prefix = namespace.strip().rstrip("/")
+    if not prefix:
+        return ""
+    try:
+        validate_namespace(prefix)
+    except InvalidNamespaceException as err:
+        problem = " ".join(str(err).split()).split(": ", 1)[-1]
+        raise UserError(f"--namespace {namespace!r} is not a ROS namespace ({problem}); "
+                        "e.g. /run2") from None
+    return prefix
+
+
+def run_topics(domain: str, namespaces: list[str], prefix: str = "") -> list[str]:
+    """Every topic of a run (for the recorder), resolved (the run under `prefix`, e.g.
+    '/run2', or '')."""
     from marl_ros.ros import contract as ifc
 
     names = []
     for spec in ifc.TOPICS:
         if spec.publisher == "sim" or (spec.publisher == "helicopter sim"
                                        and domain == "helicopter"):
-            names += [ifc.namespaced(ns or "/", spec.name) for ns in namespaces]
+            names += [ifc.namespaced(ns or prefix or "/", spec.name) for ns in namespaces]
         elif spec.publisher == "learner":
-            names.append("/" + spec.name)
+            names.append(ifc.namespaced(prefix or "/", spec.name))
     return names
 
 
@@ -186,42 +218,57 @@ def run_topics(domain: str, namespaces: list[str]) -> list[str]:
 
 class _Monitor:
     """Subscribes to the learner's statistics and episodes (in this process's own rclpy
-    context), writes OUT/episodes.csv."""
+    context, in the run's namespace), writes OUT/episodes.csv. It takes only those of its run
+    (`run_id`); the others, and anything malformed, are counted in `rejections`."""
 
-    def __init__(self, episodes_csv: Path, context: Any) -> None:
+    def __init__(self, episodes_csv: Path, context: Any, run_id: int, prefix: str) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
 
         from marl_ros.ros import contract as ifc
+        from marl_ros.ros.topics import HISTORY_READER_QOS
 
         self.rclpy, self.ifc = rclpy, ifc
         self.context = context  # this process's default context (`checked_context`)
-        self.node = Node("_marl_ros_launch", context=self.context,
+        self.run_id = run_id
+        self.node = Node("_marl_ros_launch", namespace=prefix or "/", context=self.context,
                          start_parameter_services=False)
         self.stats: dict[str, float] = {}
         self.returns: deque[float] = deque(maxlen=10)
         self.n_episodes = 0
+        self.rejections = ifc.Rejections()
         self._csv_file: IO[str] = episodes_csv.open("w", newline="")
         self._csv = csv.writer(self._csv_file)
         self._csv.writerow(ifc.EPISODE_FIELDS)
+        # raw: whatever comes is decoded (and refused if it must be) here, never in rclpy
         self.node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, self._on_stats,
-                                      ifc.STREAM_QOS)
+                                      ifc.STREAM_QOS, raw=True)
         self.node.create_subscription(ifc.Float64MultiArray, ifc.EPISODES, self._on_episode,
-                                      ifc.HISTORY_QOS)
+                                      HISTORY_READER_QOS, raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def _on_stats(self, msg: Any) -> None:
+    def _of_this_run(self, raw: bytes, decode: Any) -> dict[str, float] | None:
+        """The decoded message if it is of this run; else None (counted by kind)."""
         try:
-            self.stats = self.ifc.decode_stats(msg)
-        except self.ifc.MalformedMessage:
-            pass
+            values = decode(raw)
+        except self.ifc.MalformedMessage as err:
+            self.rejections.add(err.kind)
+            return None
+        if values["run"] != self.run_id:
+            self.rejections.add("run")
+            return None
+        return values
 
-    def _on_episode(self, msg: Any) -> None:
-        try:
-            ep = self.ifc.decode_episode(msg)
-        except self.ifc.MalformedMessage:
+    def _on_stats(self, raw: bytes) -> None:
+        stats = self._of_this_run(raw, self.ifc.decode_stats)
+        if stats is not None:
+            self.stats = stats
+
+    def _on_episode(self, raw: bytes) -> None:
+        ep = self._of_this_run(raw, self.ifc.decode_episode)
+        if ep is None:
             return
         self.n_episodes += 1
         self.returns.append(ep["return"])
@@ -314,16 +361,44 @@ def checked_context(args: argparse.Namespace, params: dict[str, Any],
             raise UserError(str(err).replace(str(generated), "(generated)")) from None
     context = rclpy.get_default_context()
     try:
-        _declare_every_parameter(context, args.domain, namespaces)
+        _declare_every_parameter(context, args.domain, namespaces,
+                                 checked_namespace(args.namespace))
     except BaseException:
         rclpy.try_shutdown()  # the default context (a later init in this process gets a new one)
         raise
     return context
 
 
-def _declare_every_parameter(context: Any, domain: str, namespaces: list[str]) -> None:
+def claim_graph(args: argparse.Namespace, context: Any, namespaces: list[str]) -> Any:
+    """The run's lock on its graph (`identity.LaunchLock`: ROS_DOMAIN_ID and namespace), after
+    checking that no other service uses the run's topics (`identity.another_service`);
+    UserError naming ROS_DOMAIN_ID and the ways out otherwise (the context is shut down)."""
+    import rclpy
+
+    from marl_ros.errors import UserError
+    from marl_ros.ros.identity import LaunchLock, another_service
+
+    prefix = checked_namespace(args.namespace)
+    domain_id = os.environ.get("ROS_DOMAIN_ID") or "0"
+    lock = LaunchLock(domain_id, prefix or "/")
+    found = (f"another marl-ros launch ({lock.holder}) runs there" if not lock.held else
+             another_service(context, run_topics(args.domain, namespaces, prefix)))
+    if not found:
+        return lock
+    lock.release()
+    rclpy.try_shutdown()  # the default context (`checked_context`)
+    other = (int(domain_id) + 1) % 233 if domain_id.isdigit() else 1
+    raise UserError(f"another service uses this ROS graph (ROS_DOMAIN_ID={domain_id}, "
+                    f"namespace {prefix or '/'}): {found}; start this run on another domain "
+                    f"(e.g. ROS_DOMAIN_ID={other} marl-ros launch ...) or in its own namespace "
+                    "(--namespace /run2)")
+
+
+def _declare_every_parameter(context: Any, domain: str, namespaces: list[str],
+                             prefix: str) -> None:
     """Declare, on a stand-in of each node of the run (same name and namespace, so the same
-    parameters reach it), every parameter the node declares; UserError on the first refusal."""
+    parameters reach it), every parameter the node declares; UserError on the first refusal
+    (also for a `resume_from` checkpoint that cannot drive the run's sims)."""
     from rclpy.node import Node
 
     from marl_ros.core.learners import learner_params
@@ -333,16 +408,20 @@ def _declare_every_parameter(context: Any, domain: str, namespaces: list[str]) -
     from marl_ros.ros.sim_node import SIM_PARAMS
     from marl_ros.sims import DOMAINS, make_domain
 
+    learner_values: dict[str, Any] = {}
+    envs: list[Any] = []
+
     def learner(node: Any) -> None:
-        p = declare(node, LEARNER_PARAMS)
-        declare(node, learner_params(p["algo"]))
+        learner_values.update(declare(node, LEARNER_PARAMS))
+        learner_values.update(declare(node, learner_params(learner_values["algo"])))
 
     def sim(node: Any) -> None:
         domain_params = declare(node, DOMAINS[domain].PARAMETERS)
         declare(node, SIM_PARAMS)
-        make_domain(domain, **domain_params)
+        envs.append(make_domain(domain, **domain_params))
 
-    nodes = [("learner", "/", learner)] + [(f"{domain}_sim", ns or "/", sim) for ns in namespaces]
+    nodes = [("learner", prefix or "/", learner)] + [
+        (f"{domain}_sim", ns or prefix or "/", sim) for ns in namespaces]
     for name, namespace, check in nodes:
         node = Node(name, namespace=namespace, context=context, start_parameter_services=False,
                     enable_rosout=False)
@@ -352,6 +431,31 @@ def _declare_every_parameter(context: Any, domain: str, namespaces: list[str]) -
             raise UserError(f"node {node.get_fully_qualified_name()}: {err}") from None
         finally:
             node.destroy_node()
+    if learner_values["resume_from"]:
+        _check_resume(learner_values, envs[0], f"{prefix}/learner")
+
+
+def _check_resume(learner: dict[str, Any], env: Any, node: str) -> None:
+    """UserError unless the learner's `resume_from` checkpoint is one of its algo and method
+    and fits the sims of the run (`identity.resume_misfit`: both shapes named)."""
+    from marl_ros.core.agent import Agent
+    from marl_ros.errors import UserError
+    from marl_ros.ros.identity import resume_misfit
+
+    path = learner["resume_from"]
+    try:
+        agent = Agent.load(path)
+    except ValueError as err:
+        raise UserError(f"node {node}: parameter 'resume_from': {err}") from None
+    cfg = agent.learner.config()
+    if (cfg["algo"], cfg["method"]) != (learner["algo"], learner["method"]):
+        raise UserError(f"node {node}: parameter 'resume_from': {path} is a checkpoint of "
+                        f"{cfg['algo']}/{cfg['method']}, this run learns "
+                        f"{learner['algo']}/{learner['method']}")
+    misfit = resume_misfit(agent, len(env.state_labels), tuple(env.sub_action_sizes), env.name)
+    if misfit is not None:
+        raise UserError(f"node {node}: parameter 'resume_from': {path} cannot drive this run's "
+                        f"sims: {misfit}")
 
 
 class _Run:
@@ -365,11 +469,13 @@ class _Run:
         self.param_args = ["--params-file", str(self.params_path)]
         if args.params_file:
             self.param_args += ["--params-file", args.params_file]
+        self.prefix = checked_namespace(args.namespace)
         self.started = time.monotonic()
         self.supervisor = Supervisor(out / "logs", args.respawn, self.started)
         self.signals = signals
-        self.monitor = _Monitor(out / "episodes.csv", context)
-        self.total = args.episodes or params["/learner"]["ros__parameters"]["max_steps"]
+        self.monitor = _Monitor(out / "episodes.csv", context, args.run_id, self.prefix)
+        self.total = args.episodes or \
+            params[f"{self.prefix}/learner"]["ros__parameters"]["max_steps"]
         self.parts: list[Path] = []  # the recording, part after part
         self.part_codes: dict[Path, int] = {}  # how the recorder of each part ended
         self.recording_stopped = ""  # why the recording ended before the run
@@ -387,12 +493,14 @@ class _Run:
         extra = ["-p", f"wait_for_subscribers:={self.observers()}"] if restart else []
         if resume is not None:
             extra += ["-p", f"resume_from:={resume}"]
-        return procs.python_cmd("marl_ros.ros.learner_node", "--ros-args", *self.param_args,
-                                *extra)
+        remap = ["-r", f"__ns:={self.prefix}"] if self.prefix else []
+        return procs.python_cmd("marl_ros.ros.learner_node", "--ros-args", *remap,
+                                *self.param_args, *extra)
 
     def sim_cmd(self, namespace: str, restart: bool = False) -> list[str]:
         """The command line of the sim in `namespace`."""
-        remap = ["-r", f"__ns:={namespace}"] if namespace else []
+        where = namespace or self.prefix
+        remap = ["-r", f"__ns:={where}"] if where else []
         extra = ["-p", f"wait_for_subscribers:={self.observers()}"] if restart else []
         return procs.python_cmd("marl_ros.ros.sim_node", self.args.domain, "--ros-args",
                                 *remap, *self.param_args, *extra)
@@ -403,7 +511,11 @@ class _Run:
         part = split_part(self.record, len(self.parts))
         self.parts.append(part)
         return procs.python_cmd("marl_ros.recording.recorder", "-o", str(part), "--topics",
-                                *run_topics(self.args.domain, self.namespaces))
+                                *self.topics(), "--ros-args", "-p", f"run_id:={self.args.run_id}")
+
+    def topics(self) -> list[str]:
+        """Every topic of the run, resolved."""
+        return run_topics(self.args.domain, self.namespaces, self.prefix)
 
     # ----- the run -------------------------------------------------------------------------------
 
@@ -413,7 +525,7 @@ class _Run:
 
         if self.record is not None:
             self.supervisor.start("recorder", self.recorder_cmd())
-            first = run_topics(self.args.domain, self.namespaces)[0]
+            first = self.topics()[0]
             try:
                 procs.wait_for(lambda: self.signals.received or _spin_check(
                     self.monitor, lambda: self.monitor.subscribers(first)),
@@ -540,16 +652,31 @@ class _Run:
 def launch_command(args: argparse.Namespace) -> int:
     """`marl-ros launch`: check everything, run, stop, summarize; the exit status (0: the run
     finished and every output is complete; 128 + N after signal N; 1 otherwise)."""
-    import yaml
-
     from marl_ros.errors import UserError
+    from marl_ros.ros.records import new_run_id
 
     out, record = checked_paths(args)
+    args.run_id = new_run_id()  # this run's identity, given to every node
     try:
         params, namespaces = build_params(args, out)
     except ValueError as err:
         raise UserError(str(err)) from None
     context = checked_context(args, params, namespaces)
+    lock = claim_graph(args, context, namespaces)
+    try:
+        return _launch(args, out, record, params, namespaces, context)
+    finally:
+        lock.release()
+
+
+def _launch(args: argparse.Namespace, out: Path, record: Path | None, params: dict[str, Any],
+            namespaces: list[str], context: Any) -> int:
+    """The run, once everything is checked and the graph is the run's: start, watch, stop,
+    summarize; the exit status."""
+    import yaml
+
+    from marl_ros.errors import UserError
+
     try:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         (out / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
@@ -593,9 +720,10 @@ def _summary(args: argparse.Namespace, run: _Run, status: str, codes: dict[str, 
     summary = {
         "command": ["marl-ros", *sys.argv[1:]], "status": status, "domain": args.domain,
         "algo": args.algo, "method": args.method, "mode": args.mode, "sims": run.namespaces,
-        "seed": args.seed, "wall_time_s": time.monotonic() - run.started,
+        "seed": args.seed, "run_id": args.run_id, "namespace": run.prefix or "/",
+        "wall_time_s": time.monotonic() - run.started,
         "final_stats": final, "episodes_seen": n_episodes, "last_returns": returns,
-        "exit_codes": codes,
+        "exit_codes": codes, "refused_by_the_monitor": dict(run.monitor.rejections.counts),
         "restarts": [vars(r) for r in run.supervisor.restarts],
         "pids": {name: child.pids for name, child in run.supervisor.children.items()},
     }
@@ -617,6 +745,12 @@ def _print_summary(run: _Run, summary: dict[str, Any]) -> None:
         print(f"learning: the first {first[2]} episodes: mean return {first[0]:.4g}, mean "
               f"length {first[1]:.4g} steps; the last {last[2]}: {last[0]:.4g}, "
               f"{last[1]:.4g} steps")
+    refused = {"the learner": final.get("rejected") or 0,
+               "this monitor": sum(summary["refused_by_the_monitor"].values())}
+    if any(refused.values()):
+        print("refused (not of this run, or malformed): " + ", ".join(
+            f"{who} {n:.0f} messages" for who, n in refused.items() if n) +
+            f" (logs/learner.log says which; run {summary['run_id']})")
     for r in run.supervisor.restarts:
         print(f"restarted {r.node} at {r.at_s:.1f} s (it exited with status {r.exit_code}): "
               f"{r.detail}")

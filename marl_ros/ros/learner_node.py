@@ -29,6 +29,15 @@ Lockstep never deadlocks: if a refused observation keeps coming the way a sim re
 unanswered one (spaced by its resend_timeout) while nothing else is acted on, the learner joins
 the sim's episode there.
 
+Run identity (msg_docs/README.md): with `run_id` given (`marl-ros launch` gives every node of a
+run the same), only observations of that run are acted on; unset (0), each stream adopts the
+run id of the first sim acted on, and moves to another only as it re-joins a sim (a sim
+restarted by hand: it keeps re-sending and nothing else comes), never to a replay into a live
+run. A session not seen before is joined only once the stream's running session went quiet
+(one sim per namespace; restarts are rate-limited). sim_info is kept per sim session: the first
+valid one of a session wins, so a forged one cannot displace the sim's own. Every rejection is
+counted by kind and logged at most once per kind every few seconds, with the counts.
+
 Hyper-parameters and features: what is given (`-p`, `--params-file`) wins; the rest comes
 from the recommended configuration of the sim's domain (`marl_ros/configs/<domain>.yaml`, as
 `marl-ros launch` uses it, chosen from the domain in sim_info: `marl_ros.ros.domain_defaults`),
@@ -38,6 +47,9 @@ parameters show the values in use.
 Checkpoints (`Agent.save` format, loadable with `Agent.load`): every `checkpoint_every` steps and
 at the end (max_steps / max_episodes reached, SIGINT or SIGTERM). `resume_from` continues from a
 checkpoint (or from an offline-learned agent file); its learner settings replace the parameters.
+A checkpoint of another algorithm than the one given is refused at start; one of another
+domain or shape than the sim's sim_info (or, without sim_info, its observations) is refused
+before the first step, naming both shapes (exit status 2).
 
 Runtime control (`marl_ros.ros.learner_control`, msg_docs/learner_control.md): the services
 `~/save_checkpoint`, `~/set_learning` (false: deploy, the greedy policy without updates) and
@@ -53,7 +65,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -67,16 +79,20 @@ from marl_ros.core.learners import ALGOS, learner_params
 from marl_ros.ros import messages, topics
 from marl_ros.ros.acceptance import (
     DEFAULT_RESEND_TIMEOUT,
+    HARMLESS_KINDS,
     Act,
+    RejectionLog,
     Rejections,
     SessionState,
     StreamAcceptance,
+    Verdict,
 )
 from marl_ros.ros.domain_defaults import learner_settings
+from marl_ros.ros.identity import SimInfos, info_shape, resume_misfit
 from marl_ros.ros.learner_control import LearnerControl, describe
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
 from marl_ros.ros.procs import wait_for
-from marl_ros.ros.records import MalformedMessage
+from marl_ros.ros.records import MAX_RUN_ID, MalformedMessage
 
 FALLBACK_GAMMA = 0.9
 FINAL_ACK_TIMEOUT = 3.0  # s to let late subscribers get the last messages at the end
@@ -116,6 +132,9 @@ LEARNER_PARAMS = (
               "monitor or the sim, and the recorder)", 0, 1000),
     NodeParam("info_timeout", float, 5.0, "seconds to wait for sim_info when features or gamma "
               "are auto", 0.0, 60.0),
+    NodeParam("run_id", int, 0, "the run served: only its sims' observations are acted on "
+              "(marl-ros launch gives each run its own); 0: each stream adopts its first sim's",
+              0, MAX_RUN_ID),
 )
 
 
@@ -138,13 +157,14 @@ class Stream:
     command_pub: Any
     acceptance: StreamAcceptance[Session]
     observation_topic: str = topics.OBSERVATION
-    info: dict[str, Any] | None = None
     first_seen: float | None = None
     heard_at: float | None = None  # when an observation last came
     wait_log_at: float = 0.0  # quiet seconds at which 'waiting for a sim' is logged next
     steps: int = 0  # learning steps from this stream
     waiting: bytes | None = None  # latest observation, held while the learner waits to start
-    info_checked: Any = None  # the observation spec last found to fit `info`
+    infos: SimInfos = field(default_factory=SimInfos)  # sim_info per sim session
+    info_checked: tuple[int, Any] | None = None  # (session, spec) last found to fit its info
+    misfit_since: float | None = None  # resumed: since when no observation fits the learner
 
     @property
     def label(self) -> str:
@@ -177,10 +197,11 @@ class LearnerNode(LearnerControl, ManagedNode):
         self.mode = p["mode"]
         self._holding = p["wait_for_all_sims"] or p["wait_for_subscribers"] > 0
         self._probe_sent = False
-        self.rejections = Rejections()
+        self.rejections = RejectionLog("observations")
+        self.ignored = Rejections()  # harmless repeats (HARMLESS_KINDS), not rejections
+        self._encoders: dict[int | None, messages.CommandEncoder] = {}  # by run id
         self.agent_template: Agent | None = None  # learner + features, once known
         self.spec: messages.ObservationSpec | None = None
-        self.command_encoder: messages.CommandEncoder | None = None
         self.total_steps = 0
         self.total_episodes = 0
         self.last_return = math.nan
@@ -196,6 +217,7 @@ class LearnerNode(LearnerControl, ManagedNode):
                 agent = Agent.load(p["resume_from"])
             except ValueError as err:
                 raise ParameterError(f"parameter 'resume_from': {err}") from None
+            self._check_resumed_algo(agent)
             self._adopt(agent.learner, agent.features)
             self.total_steps = int(agent.total_steps)
             self.total_episodes = int(agent.episodes)
@@ -204,6 +226,11 @@ class LearnerNode(LearnerControl, ManagedNode):
             self.get_logger().info(
                 f"resumed from {p['resume_from']}: {cfg['algo']}/{cfg['method']}, "
                 f"{self.total_steps} steps, {self.total_episodes} episodes")
+            # a checkpoint already at the end (the learner was killed after its last step)
+            if p["max_steps"] and self.total_steps >= p["max_steps"]:
+                self.stop("max_steps")
+            elif p["max_episodes"] and self.total_episodes >= p["max_episodes"]:
+                self.stop("max_episodes")
 
         self.omega_pub = self.create_publisher(Float64MultiArray, topics.OMEGA,
                                                topics.LATCHED_QOS)
@@ -224,10 +251,21 @@ class LearnerNode(LearnerControl, ManagedNode):
         if self.agent_template is not None:
             self.adopt_built(self.learner)
             self._publish_omega()
+        run = f"run {p['run_id']}" if p["run_id"] else "run: each stream's first sim's"
         self.get_logger().info(
             f"learner {p['algo']}/{self.hyper['method']} seed {p['seed']}, {self.mode}, serving "
-            f"{', '.join(repr(s) for s in namespaces)}; checkpoint "
+            f"{', '.join(repr(s) for s in namespaces)} ({run}); checkpoint "
             f"{p['checkpoint'] or '(none)'}")
+
+    def _check_resumed_algo(self, agent: Agent) -> None:
+        """ParameterError when the checkpoint's algorithm is not the one given."""
+        cfg = agent.learner.config()
+        for name, got in (("algo", cfg["algo"]), ("method", cfg["method"])):
+            given = self.p.get(name, self.hyper.get(name))
+            if name in self.given and given != got:
+                raise ParameterError(
+                    f"parameter 'resume_from': {self.p['resume_from']} is a checkpoint of "
+                    f"{cfg['algo']}/{cfg['method']}, but {name}:={given} was given")
 
     def _serve(self, index: int, namespace: str) -> Stream:
         """The stream of the sim in `namespace`: its command publisher and subscriptions."""
@@ -236,14 +274,16 @@ class LearnerNode(LearnerControl, ManagedNode):
             self.create_publisher(Float64MultiArray, topics.namespaced(namespace, topics.COMMAND),
                                   topics.STEP_QOS),
             StreamAcceptance(lambda: Session(self.new_agent()),
-                             realtime=self.mode == "realtime"),
+                             realtime=self.mode == "realtime", run=self.p["run_id"] or None),
             observation_topic=topics.namespaced(namespace, topics.OBSERVATION))
         self.create_subscription(
             Float64MultiArray, stream.observation_topic,
-            lambda msg: self._on_observation(stream, msg), topics.STEP_QOS, raw=True)
+            lambda msg: self._on_observation(stream, msg), topics.OBSERVATION_READER_QOS,
+            raw=True)
+        # raw: every payload is decoded here (and refused and counted if it must be)
         self.create_subscription(
             String, topics.namespaced(namespace, topics.SIM_INFO),
-            lambda msg: self._on_info(stream, msg), topics.INFO_READER_QOS)
+            lambda msg: self._on_info(stream, msg), topics.INFO_READER_QOS, raw=True)
         return stream
 
     # ----- building the learner -------------------------------------------------------------
@@ -260,7 +300,7 @@ class LearnerNode(LearnerControl, ManagedNode):
         p = self.p
         needs_info = p["features"] == "auto" or p["gamma"] < 0 or not set(self.hyper) <= \
             self.given
-        info = stream.info
+        info = stream.infos.get(obs.session, obs.run)
         if needs_info and info is None:
             now = time.monotonic()
             if stream.first_seen is None:
@@ -300,7 +340,8 @@ class LearnerNode(LearnerControl, ManagedNode):
         """The state features `name` with `params` (`features.domain_features`, as the
         in-process runner builds them), with the domain facts taken from the observations and
         sim_info."""
-        grid_shape = (info["rows"], info["cols"]) if info and "rows" in info else None
+        grid_shape = (info["rows"], info["cols"]) if info and "rows" in info and "cols" in info \
+            else None
         features = domain_features(name, params, state_dim=spec.state_dim,
                                    n_sub_actions=spec.n_sub_actions, grid_shape=grid_shape)
         if features.state_dim != spec.state_dim:
@@ -311,22 +352,42 @@ class LearnerNode(LearnerControl, ManagedNode):
     # ----- messages ---------------------------------------------------------------------------
 
     def _reject(self, kind: str, reason: str, stream: Stream) -> None:
-        if self.rejections.add(kind):
-            self.get_logger().warning(
-                f"rejected observation on {stream.label} ({kind}): {reason}; further "
-                f"'{kind}' rejections are only counted")
+        """Count a refused message and log what RejectionLog says (the first of a kind, then
+        a line per kind every few seconds at most); harmless repeats are counted apart."""
+        if kind in HARMLESS_KINDS:
+            self.ignored.add(kind)
+            return
+        line = self.rejections.note(kind, reason, time.monotonic(), f" on {stream.label}")
+        if line is not None:
+            self.get_logger().warning(line)
 
     def _on_info(self, stream: Stream, msg: Any) -> None:
+        """Keep a sim_info for its session (SimInfos: the first valid one of a session wins);
+        a resumed learner refuses a sim it cannot drive."""
         try:
-            stream.info = messages.decode_sim_info(msg)
-            stream.info_checked = None
+            info = messages.decode_sim_info(msg)
         except MalformedMessage as err:
             self._reject("sim_info-" + err.kind, err.reason, stream)
             return
-        stream.acceptance.resend_timeout = float(
-            stream.info.get("resend_timeout", DEFAULT_RESEND_TIMEOUT))
+        acceptance = stream.acceptance
+        refused = stream.infos.offer(info, acceptance.run, acceptance.sessions, self.spec)
+        if refused is not None:
+            self._reject(*refused, stream)
+        elif self.p["resume_from"] and self.acted == 0 and self.agent_template is not None:
+            misfit = resume_misfit(self.agent_template, *info_shape(info), info["domain"])
+            if misfit is not None:
+                self._refuse_resume(misfit)
+
+    def _refuse_resume(self, why: str) -> None:
+        """Stop before the first step: the resumed checkpoint cannot drive the sim."""
+        self.get_logger().error(f"parameter 'resume_from': {self.p['resume_from']} cannot drive "
+                                f"this sim: {why}; nothing was learned")
+        self.exit_code = 2
+        self.stop("resume_from does not fit the sim")
 
     def _on_observation(self, stream: Stream, msg: Any) -> None:
+        """Decode, check run, sim_info, shape and session, then act as the stream's
+        acceptance decides."""
         if self.stop_reason is not None:
             return
         try:
@@ -334,8 +395,13 @@ class LearnerNode(LearnerControl, ManagedNode):
         except MalformedMessage as err:
             self._reject(err.kind, err.reason, stream)
             return
-        stream.heard_at = time.monotonic()
-        if not self._fits_info(stream, obs.spec):
+        now = time.monotonic()
+        refused = stream.acceptance.check_run(obs.run, obs.episode, obs.step, now)
+        if refused is not None and refused.act is Act.REJECT:
+            self._reject(refused.kind, refused.reason, stream)
+            return
+        stream.heard_at = now
+        if not self._fits_info(stream, obs):
             return
         if self._holding:
             stream.waiting = msg
@@ -343,12 +409,21 @@ class LearnerNode(LearnerControl, ManagedNode):
             return
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
             return
+        refused = stream.acceptance.admit(obs.session, obs.episode, obs.step, now)
+        if refused is not None:
+            self._reject(refused.kind, refused.reason, stream)
+            return
         state, restarted = stream.acceptance.session(obs.session)
         if restarted:
             self.get_logger().info(
                 f"new sim session {obs.session} on {stream.label} (a restarted sim): joining "
                 f"at episode {obs.episode} step {obs.step}")
-        verdict = stream.acceptance.decide(state, obs.episode, obs.step, time.monotonic())
+        self._act(stream, state, obs, stream.acceptance.decide(state, obs.episode, obs.step,
+                                                               now))
+
+    def _act(self, stream: Stream, state: SessionState[Session], obs: messages.Observation,
+             verdict: Verdict) -> None:
+        """Do what the stream's acceptance decided for `obs`."""
         if verdict.act is Act.STEP:
             self._step(stream, state, obs)
         elif verdict.act is Act.BEGIN:
@@ -390,18 +465,22 @@ class LearnerNode(LearnerControl, ManagedNode):
             if held is not None:
                 self._on_observation(s, held)
 
-    def _fits_info(self, stream: Stream, spec: messages.ObservationSpec) -> bool:
-        """An observation must have the shape its sim announced in sim_info (if it did)."""
-        info = stream.info
-        if info is None or stream.info_checked is spec:
+    def _fits_info(self, stream: Stream, obs: messages.Observation) -> bool:
+        """An observation must have the shape its sim announced in the sim_info of its
+        session (if it did)."""
+        info = stream.infos.get(obs.session, obs.run)
+        checked = stream.info_checked
+        if info is None or (checked is not None and checked[0] == obs.session
+                            and checked[1] is obs.spec):
             return True
-        sizes = tuple(info["sub_action_sizes"])
-        if spec.sub_action_sizes != sizes or spec.state_dim != len(info["state_labels"]):
+        spec = obs.spec
+        state_dim, sizes = info_shape(info)
+        if spec.sub_action_sizes != sizes or spec.state_dim != state_dim:
             self._reject("layout", f"observation shape {spec.describe()} is not the one the "
                                    f"sim announced in sim_info (sub-action sizes {sizes}, "
-                                   f"state of {len(info['state_labels'])})", stream)
+                                   f"state of {state_dim})", stream)
             return False
-        stream.info_checked = spec
+        stream.info_checked = (obs.session, spec)
         return True
 
     def _shape_ok(self, stream: Stream, obs: messages.Observation) -> bool:
@@ -430,19 +509,59 @@ class LearnerNode(LearnerControl, ManagedNode):
         learner = self.learner
         if (spec.sub_action_sizes != tuple(learner.sub_action_sizes)
                 or spec.state_dim != self.features.state_dim):
-            self._reject("layout", f"observation shape {spec.describe()} does not fit the "
-                                   f"learner (sub-action sizes {learner.sub_action_sizes}, "
-                                   f"state of {self.features.state_dim})", stream)
+            why = (f"observation shape {spec.describe()} does not fit the learner (sub-action "
+                   f"sizes {learner.sub_action_sizes}, state of {self.features.state_dim})")
+            self._reject("layout", why, stream)
+            if self.p["resume_from"] and self.acted == 0:
+                self._misfit(stream, spec)
             return False
         self.spec = spec
-        self.command_encoder = messages.CommandEncoder(spec.sub_action_names)
+        self._encoders.clear()
         return True
+
+    def _misfit(self, stream: Stream, spec: messages.ObservationSpec) -> None:
+        """A resumed learner that has acted on nothing: when the observations of a sim (one
+        without sim_info) keep not fitting it for info_timeout seconds, it stops."""
+        now = time.monotonic()
+        if stream.misfit_since is None:
+            stream.misfit_since = now
+        elif now - stream.misfit_since >= max(self.p["info_timeout"], 1.0):
+            self._refuse_resume(resume_misfit(self.agent_template, spec.state_dim,
+                                              spec.sub_action_sizes, None) or spec.describe())
+
+    def _encoder(self, run: int | None) -> messages.CommandEncoder:
+        """The command encoder of the current shape for run `run`."""
+        encoder = self._encoders.get(run)
+        if encoder is None:
+            if len(self._encoders) >= 16:  # adopted runs come and go: stay bounded
+                self._encoders.clear()
+            encoder = self._encoders[run] = messages.CommandEncoder(self.spec.sub_action_names,
+                                                                   run)
+        return encoder
 
     def _send(self, stream: Stream, state: SessionState[Session], obs: messages.Observation,
               actions: np.ndarray) -> None:
-        msg = self.command_encoder.serialize(obs.session, obs.episode, obs.step, actions)
+        msg = self._encoder(obs.run).serialize(obs.session, obs.episode, obs.step, actions)
         state.payload.last_command = msg
         stream.command_pub.publish(msg)
+
+    def _acted(self, stream: Stream, state: SessionState[Session], obs: messages.Observation,
+               in_episode: bool) -> None:
+        """Record that `obs` was acted on; say so when it gave the stream its run id."""
+        acceptance = stream.acceptance
+        previous = acceptance.run
+        if acceptance.acted(state, obs.episode, obs.step, time.monotonic(), in_episode,
+                            obs.run):
+            if previous is None:
+                self.get_logger().info(
+                    f"{stream.label}: serving run {obs.run}, its first sim's (run_id not given; "
+                    "give every node of a run -p run_id:=N to fix it)")
+            else:
+                self.get_logger().warning(
+                    f"{stream.label}: run {previous} -> {obs.run}: the sim of run {obs.run} "
+                    f"kept re-sending and nothing of run {previous} came (a sim restarted "
+                    "without run_id)")
+        self.acted += 1
 
     def _begin(self, stream: Stream, state: SessionState[Session],
                obs: messages.Observation) -> None:
@@ -452,8 +571,10 @@ class LearnerNode(LearnerControl, ManagedNode):
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
-        stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(), in_episode=True)
-        self.acted += 1
+        info = stream.infos.get(obs.session, obs.run)  # the sim's re-send period, if it says
+        stream.acceptance.resend_timeout = float(
+            (info or {}).get("resend_timeout", DEFAULT_RESEND_TIMEOUT))
+        self._acted(stream, state, obs, in_episode=True)
         self._send(stream, state, obs, actions)
 
     def _step(self, stream: Stream, state: SessionState[Session],
@@ -479,9 +600,7 @@ class LearnerNode(LearnerControl, ManagedNode):
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
-        stream.acceptance.acted(state, obs.episode, obs.step, time.monotonic(),
-                                in_episode=actions is not None)
-        self.acted += 1
+        self._acted(stream, state, obs, in_episode=actions is not None)
         if learning:
             self._learned(stream, obs)
         if actions is None:
@@ -514,7 +633,7 @@ class LearnerNode(LearnerControl, ManagedNode):
         self.episodes_pub.publish(messages.encode_episode({
             "stream": stream.index, "session": obs.session, "episode": obs.episode,
             "length": agent.last_episode_steps, "return": self.last_return,
-            "steps": self.total_steps,
+            "steps": self.total_steps, "run": obs.run,
         }))
 
     # ----- outputs ----------------------------------------------------------------------------
@@ -542,8 +661,14 @@ class LearnerNode(LearnerControl, ManagedNode):
             "mean_return": (float(np.mean(self.recent_returns)) if self.recent_returns
                             else math.nan),
             "omega_abs_sum": omega_sum, "rejected": self.rejections.total,
+            "run": self.run_id(),
             "streams": sum(1 for s in self.streams if s.acceptance.sessions),
         }
+
+    def run_id(self) -> float:
+        """The run served: the one given, else the first stream's adopted one (NaN before)."""
+        runs = [s.acceptance.run for s in self.streams if s.acceptance.run is not None]
+        return float(self.p["run_id"] or (runs[0] if runs else math.nan))
 
     def _check_start(self) -> None:
         self._try_start()
@@ -591,10 +716,12 @@ class LearnerNode(LearnerControl, ManagedNode):
         per_stream = ", ".join(f"{s.label} {s.steps}" for s in self.streams)
         last = ("no episode finished" if math.isnan(self.last_return)
                 else f"last return {self.last_return:.6g}")
+        ignored = self.ignored.summary()
         self.get_logger().info(
             f"stopped ({self.stop_reason}) after {self.total_steps} steps in total (by this "
             f"process, per stream: {per_stream}), {self.total_episodes} episodes; {last}; "
             f"rejected observations: {self.rejections.summary()}; "
+            f"{'' if ignored == 'none' else f'ignored repeats (harmless): {ignored}; '}"
             f"{'checkpoint ' + path if path else 'no checkpoint written'}"
             f"{'' if theta_ok else '; THETA NOT FINITE'}"
             f"{'' if self.diverged is None else f'; DIVERGED {self.diverged}'}")

@@ -7,6 +7,12 @@ Omega is the exception among the arrays: a true 2-D array in the standard MultiA
 (dim 0 = rows, size N, stride N*N; dim 1 = columns, size N, stride N; row-major data).
 
 Decoding validates everything a message claims and raises `MalformedMessage` naming the problem.
+
+Run ids: the headers of the observation, the command and the controls end with `run`, the
+random id of the run the sim belongs to (msg_docs/README.md, Run identity); `episodes` and
+`learner_stats` carry the learner's. Headers of before run ids (without `run`) are still read,
+so that older recordings can be learned from offline; they decode with `run` None, and the live
+nodes refuse such observations.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import array
 import json
 import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,8 +43,32 @@ from marl_ros.ros.records import (
 
 # ----- observation (sim -> learner) --------------------------------------------------------------
 
-OBS_HEADER = ("session", "episode", "step", "terminal", "truncated")
+#: the ids every header starts with, then (observation) the flags, then the run id
+RUN = "run"
+OBS_HEADER = ("session", "episode", "step", "terminal", "truncated")  # before run ids
+OBS_RUN_HEADER = (*OBS_HEADER, RUN)
 MASK_PREFIX = "mask."
+#: the longest sim_info accepted, in characters (ours are well under 2,000)
+MAX_SIM_INFO = 65536
+
+
+def _header_run(header: Field, names: Sequence[str], what: str) -> bool:
+    """Whether `header` (a record's first field) ends with the run id: `names` plus `run`,
+    or `names` alone (the header of before run ids); MalformedMessage otherwise."""
+    with_run = header.size == len(names) + 1
+    if header.size != len(names) and not with_run:
+        raise MalformedMessage("layout", f"{what} header has {header.size} elements, expected "
+                                         f"{len(names) + 1} ({', '.join(names)}, {RUN})")
+    check_elements(header, (*names, RUN) if with_run else names, what)
+    return with_run
+
+
+def _run_value(data: np.ndarray, at: int | None, what: str) -> int | None:
+    """The run id at `at` in `data` (None when the header has none); MalformedMessage unless
+    it is a non-negative integer."""
+    if at is None:
+        return None
+    return exact_ids(data[at:at + 1], (RUN,), what)[0]
 
 
 @dataclass(frozen=True)
@@ -87,6 +117,7 @@ class Observation:
     substituted: np.ndarray
     masks: list[np.ndarray]
     spec: ObservationSpec
+    run: int | None = None  # the run id (None: a header of before run ids)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -100,16 +131,19 @@ class Observation:
 
 
 class ObservationEncoder:
-    """Builds observation messages for one simulator (the layout is computed once)."""
+    """Builds observation messages for one simulator of run `run` (the layout is computed
+    once; `run` None writes the header of before run ids, which live learners refuse)."""
 
-    def __init__(self, spec: ObservationSpec) -> None:
+    def __init__(self, spec: ObservationSpec, run: int | None = None) -> None:
         self.spec = spec
+        self.run = run
         n = spec.n_sub_actions
         if len(spec.sub_action_names) != n or n == 0:
             raise ValueError("an observation spec needs one name per sub-action")
         choices = spec.sub_action_choices or ((),) * n
+        header = OBS_HEADER if run is None else OBS_RUN_HEADER
         fields = [
-            Field("header", len(OBS_HEADER), OBS_HEADER),
+            Field("header", len(header), header),
             Field("state", spec.state_dim, spec.state_labels),
             Field("reward", n, spec.sub_action_names),
             Field("substituted", n, spec.sub_action_names),
@@ -145,6 +179,8 @@ class ObservationEncoder:
         spec = self.spec
         buf = self._buf
         buf[0:5] = (session, episode, step, float(terminal), float(truncated))
+        if self.run is not None:
+            buf[5] = self.run
         buf[self._state_at:self._state_at + spec.state_dim] = state
         n = spec.n_sub_actions
         buf[self._reward_at:self._reward_at + n] = 0.0 if rewards is None else rewards
@@ -166,6 +202,7 @@ class ObservationLayout:
     substituted: slice | None
     masks: tuple[slice, ...]
     mask_names: tuple[str, ...]
+    run: int | None = None  # where the run id is in `data` (None: a header without one)
 
 
 def observation_layout(record: Record) -> ObservationLayout:
@@ -177,10 +214,7 @@ def observation_layout(record: Record) -> ObservationLayout:
                                          f"[substituted,] mask.<sub-action>...; got "
                                          f"{', '.join(names)}")
     header, state_f, reward_f = fields[0], fields[1], fields[2]
-    if header.size != len(OBS_HEADER):
-        raise MalformedMessage("layout", f"observation header has {header.size} elements, "
-                                         f"expected {len(OBS_HEADER)} ({', '.join(OBS_HEADER)})")
-    check_elements(header, OBS_HEADER, "observation")
+    with_run = _header_run(header, OBS_HEADER, "observation")
     rest = fields[3:]
     subst_f = None
     if rest and rest[0].name == "substituted":
@@ -216,7 +250,7 @@ def observation_layout(record: Record) -> ObservationLayout:
     return ObservationLayout(
         record, spec, span(state_f), span(reward_f),
         None if subst_f is None else span(subst_f), tuple(span(f) for f in rest),
-        tuple(f.name for f in rest),
+        tuple(f.name for f in rest), len(OBS_HEADER) if with_run else None,
     )
 
 
@@ -269,6 +303,7 @@ class ObservationDecoder:
                 raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
         if terminal == 1.0 and truncated == 1.0:
             raise MalformedMessage("value", "observation is both terminal and truncated")
+        run = _run_value(data, layout.run, "observation")
         # The flags (substituted, masks) take few distinct values: validate each pattern once.
         flag_key = (layout, data[layout.reward.stop:layout.masks[-1].stop].tobytes())
         flags = self._flags.get(flag_key)
@@ -279,7 +314,7 @@ class ObservationDecoder:
         substituted, masks = flags
         return Observation(int(session), int(episode), int(step), terminal == 1.0,
                            truncated == 1.0, data[layout.state].copy(), data[layout.reward].copy(),
-                           substituted, list(masks), spec)
+                           substituted, list(masks), spec, run)
 
 
 def _check_flags(layout: ObservationLayout, data: np.ndarray) -> tuple[np.ndarray,
@@ -312,7 +347,8 @@ decode_observation = OBSERVATIONS.decode
 
 # ----- command (learner -> sim) ------------------------------------------------------------------
 
-CMD_HEADER = ("session", "episode", "step")
+CMD_HEADER = ("session", "episode", "step")  # before run ids
+CMD_RUN_HEADER = (*CMD_HEADER, RUN)
 
 
 @dataclass
@@ -324,6 +360,7 @@ class Command:
     episode: int
     step: int
     actions: list[int]
+    run: int | None = None  # the run id (None: a header of before run ids)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -332,13 +369,19 @@ class Command:
 
 
 class CommandEncoder:
-    """Builds command messages for one sub-action layout."""
+    """Builds command messages for one sub-action layout, of run `run` (None: the header of
+    before run ids, which sims still take: the session binds a command to its sim)."""
 
-    def __init__(self, sub_action_names: Sequence[str]) -> None:
+    def __init__(self, sub_action_names: Sequence[str], run: int | None = None) -> None:
         self.names = tuple(sub_action_names)
-        self.record = Record([Field("header", 3, CMD_HEADER),
+        self.run = run
+        header = CMD_HEADER if run is None else CMD_RUN_HEADER
+        self.record = Record([Field("header", len(header), header),
                               Field("action", len(self.names), self.names)])
+        self._header = len(header)
         self._buf = np.zeros(self.record.total)
+        if run is not None:
+            self._buf[3] = run
 
     def encode(self, session: int, episode: int, step: int,
                actions: Sequence[int] | np.ndarray) -> Float64MultiArray:
@@ -354,7 +397,7 @@ class CommandEncoder:
               actions: Sequence[int] | np.ndarray) -> np.ndarray:
         buf = self._buf
         buf[0:3] = (session, episode, step)
-        buf[3:] = actions
+        buf[self._header:] = actions
         return buf
 
 
@@ -369,35 +412,34 @@ def decode_command(msg: Any, sub_action_names: Sequence[str],
         raise MalformedMessage("layout", f"command fields must be header, action; got "
                                          f"{', '.join(record.names)}")
     header, action = record.fields
-    if header.size != 3:
-        raise MalformedMessage("layout", f"command header has {header.size} elements, expected "
-                                         f"3 ({', '.join(CMD_HEADER)})")
-    check_elements(header, CMD_HEADER, "command")
+    with_run = _header_run(header, CMD_HEADER, "command")
     n = len(sub_action_sizes)
     if action.size != n:
         raise MalformedMessage("length", f"command has {action.size} sub-action indices, this "
                                          f"sim has {n} ({', '.join(sub_action_names)})")
     check_elements(action, sub_action_names, "command")
-    return _command_from_values(data.tolist(), sub_action_names, sub_action_sizes)
+    return _command_from_values(data.tolist(), sub_action_names, sub_action_sizes, with_run)
 
 
 def _command_from_values(values: list[float], names: Sequence[str],
-                         sizes: Sequence[int]) -> Command:
+                         sizes: Sequence[int], with_run: bool) -> Command:
     if not all(map(math.isfinite, values)):
         raise MalformedMessage("non-finite", "command has NaN or infinite values")
-    ids = values[:3]
-    for name, v in zip(CMD_HEADER, ids, strict=True):
+    header = CMD_RUN_HEADER if with_run else CMD_HEADER
+    ids = values[:len(header)]
+    for name, v in zip(header, ids, strict=True):
         if not (0.0 <= v < MAX_EXACT_INT) or v != math.floor(v):
             raise MalformedMessage("value", f"command {name} must be a non-negative integer, "
                                             f"got {v!r}")
     actions = []
-    for i, v in enumerate(values[3:]):
+    for i, v in enumerate(values[len(header):]):
         if v != math.floor(v) or not (0 <= v < sizes[i]):
             raise MalformedMessage("index", f"command index of sub-action {i} '{names[i]}' "
                                             f"must be an integer in 0..{sizes[i] - 1}, got "
                                             f"{v!r}")
         actions.append(int(v))
-    return Command(int(ids[0]), int(ids[1]), int(ids[2]), actions)
+    return Command(int(ids[0]), int(ids[1]), int(ids[2]), actions,
+                   int(ids[3]) if with_run else None)
 
 
 class CommandDecoder:
@@ -407,20 +449,21 @@ class CommandDecoder:
     def __init__(self, sub_action_names: Sequence[str], sub_action_sizes: Sequence[int]) -> None:
         self.names = tuple(sub_action_names)
         self.sizes = tuple(sub_action_sizes)
-        self._n = 3 + len(self.sizes)
-        self._format = f"={self._n}d"
-        self._prefixes: dict[int, bytes] = {}  # message length -> validated prefix
+        # message length -> (validated prefix, value format, whether the header has a run)
+        self._prefixes: dict[int, tuple[bytes, str, bool]] = {}
 
     def decode(self, msg: Any) -> Command:
         """`decode_command(msg, ...)` for this sim's sub-actions (a message or its bytes)."""
         if isinstance(msg, bytes):
-            prefix = self._prefixes.get(len(msg))
-            if prefix is not None and msg.startswith(prefix):
-                values = list(struct.unpack_from(self._format, msg, len(prefix)))
-                return _command_from_values(values, self.names, self.sizes)
+            known = self._prefixes.get(len(msg))
+            if known is not None and msg.startswith(known[0]):
+                prefix, values_format, with_run = known
+                values = list(struct.unpack_from(values_format, msg, len(prefix)))
+                return _command_from_values(values, self.names, self.sizes, with_run)
         cmd = decode_command(msg, self.names, self.sizes)
         if isinstance(msg, bytes) and len(self._prefixes) < 16:
-            self._prefixes[len(msg)] = msg[:len(msg) - 8 * self._n]
+            n = len(CMD_HEADER) + (cmd.run is not None) + len(self.sizes)
+            self._prefixes[len(msg)] = (msg[:len(msg) - 8 * n], f"={n}d", cmd.run is not None)
         return cmd
 
 
@@ -472,40 +515,118 @@ SIM_INFO_KEYS = ("domain", "session", "gamma", "episode_cap", "state_labels",
                  "sub_action_names", "sub_action_sizes")
 
 
+def _integer(low: int, high: float = MAX_EXACT_INT) -> Callable[[Any], bool]:
+    """A JSON integer (not a bool) in [low, high)."""
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v < high
+
+
+def _number(low: float, high: float, low_open: bool = False) -> Callable[[Any], bool]:
+    """A finite JSON number (not a bool) in [low, high] ((low, high] when `low_open`)."""
+    def check(v: Any) -> bool:
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            return False
+        return (low < v if low_open else low <= v) and v <= high
+    return check
+
+
+def _list_of(item: Callable[[Any], bool], non_empty: bool = True) -> Callable[[Any], bool]:
+    """A JSON list whose every item passes `item` (non-empty unless told)."""
+    return lambda v: isinstance(v, list) and (bool(v) or not non_empty) and all(map(item, v))
+
+
+def _text(v: Any) -> bool:
+    return isinstance(v, str) and 0 < len(v) <= 200
+
+
+#: what each sim_info key must hold (the required ones are SIM_INFO_KEYS; others are free)
+SIM_INFO_SCHEMA: dict[str, tuple[str, Callable[[Any], bool]]] = {
+    "domain": ("a name (a string of 1 to 200 characters)", _text),
+    "session": ("an integer in 0..2^53-1", _integer(0)),
+    "run": ("an integer in 1..2^53-1", _integer(1)),
+    "gamma": ("a number in [0, 1]", _number(0.0, 1.0)),
+    "episode_cap": ("a positive integer", _integer(1)),
+    "state_labels": ("a non-empty list of names", _list_of(_text)),
+    "sub_action_names": ("a non-empty list of names", _list_of(_text)),
+    "sub_action_sizes": ("a non-empty list of positive integers", _list_of(_integer(1, 2**31))),
+    "sub_action_choices": ("a list of lists of names", _list_of(_list_of(_text), False)),
+    "params": ("a JSON object", lambda v: isinstance(v, dict)),
+    "mode": ("lockstep or realtime", lambda v: v in ("lockstep", "realtime")),
+    "rate_hz": ("a number in (0, 1000]", _number(0.0, 1000.0, low_open=True)),
+    "seed": ("a non-negative integer", _integer(0)),
+    "resend_timeout": ("a number in (0, 60]", _number(0.0, 60.0, low_open=True)),
+    "accepts_reset": ("true or false", lambda v: isinstance(v, bool)),
+    "rows": ("a positive integer", _integer(1, 2**31)),
+    "cols": ("a positive integer", _integer(1, 2**31)),
+    "n_uavs": ("a positive integer", _integer(1, 2**31)),
+    "control_names": ("a list of names", _list_of(_text, False)),
+    "levels": ("a list of lists of numbers",
+               _list_of(_list_of(_number(-math.inf, math.inf), False), False)),
+}
+
+
 def encode_sim_info(info: Mapping[str, Any]) -> String:
-    """sim_info as JSON (sorted keys); ValueError if a required key (SIM_INFO_KEYS) lacks."""
+    """sim_info as JSON (sorted keys); ValueError if a required key (SIM_INFO_KEYS) lacks
+    (what the values must be is checked where it is read: `check_sim_info`)."""
     missing = [k for k in SIM_INFO_KEYS if k not in info]
     if missing:
         raise ValueError(f"sim_info lacks {', '.join(missing)}")
     return String(data=json.dumps(dict(info), sort_keys=True))
 
 
-def decode_sim_info(msg: Any) -> dict[str, Any]:
-    """The sim_info object; MalformedMessage unless it is JSON with every SIM_INFO_KEYS key
-    and a discount in [0, 1]."""
-    if not isinstance(msg, String):
-        raise MalformedMessage("layout", f"expected std_msgs/String, got {type(msg).__name__}")
-    try:
-        info = json.loads(msg.data)
-    except json.JSONDecodeError as err:
-        raise MalformedMessage("layout", f"sim_info is not JSON: {err}") from None
+def check_sim_info(info: Any) -> dict[str, Any]:
+    """`info` if it is a sim_info object by SIM_INFO_SCHEMA (one name per sub-action size,
+    one list of choices per sub-action of its size); MalformedMessage naming the first key
+    that is not ('layout' for a missing key, 'value' for a wrong type or value)."""
     if not isinstance(info, dict):
         raise MalformedMessage("layout", "sim_info must be a JSON object")
     missing = [k for k in SIM_INFO_KEYS if k not in info]
     if missing:
         raise MalformedMessage("layout", f"sim_info lacks {', '.join(missing)}")
-    gamma = info["gamma"]
-    if not isinstance(gamma, int | float) or not 0.0 <= gamma <= 1.0:
-        raise MalformedMessage("value", f"sim_info gamma must be in [0, 1], got {gamma!r}")
+    for key, (meaning, valid) in SIM_INFO_SCHEMA.items():
+        if key in info and not valid(info[key]):
+            raise MalformedMessage("value", f"sim_info {key} must be {meaning}, got "
+                                            f"{json.dumps(info[key])[:80]}")
+    sizes, names = info["sub_action_sizes"], info["sub_action_names"]
+    if len(sizes) != len(names):
+        raise MalformedMessage("value", f"sim_info has {len(names)} sub_action_names for "
+                                        f"{len(sizes)} sub_action_sizes")
+    choices = info.get("sub_action_choices")
+    if choices and [len(c) for c in choices] != sizes:
+        raise MalformedMessage("value", "sim_info sub_action_choices must name each index of "
+                                        "each sub-action (one list per sub-action, of its size)")
     return info
+
+
+def decode_sim_info(msg: Any) -> dict[str, Any]:
+    """The sim_info object of a std_msgs/String (or its serialized bytes, as a raw
+    subscription gets them); MalformedMessage unless it is JSON of at most MAX_SIM_INFO
+    characters that passes `check_sim_info`."""
+    if isinstance(msg, bytes):
+        from marl_ros.ros import cdr  # the CDR read here: rclpy's prints a line per bad one
+
+        text = cdr.string(msg)
+    elif isinstance(msg, String):
+        text = msg.data
+    else:
+        raise MalformedMessage("layout", f"expected std_msgs/String, got {type(msg).__name__}")
+    if len(text) > MAX_SIM_INFO:
+        raise MalformedMessage("layout", f"sim_info has {len(text)} characters, at most "
+                                         f"{MAX_SIM_INFO}")
+    try:
+        info = json.loads(text)
+    except (ValueError, RecursionError) as err:  # RecursionError: nested too deep
+        raise MalformedMessage("layout", f"sim_info is not JSON: {err}") from None
+    return check_sim_info(info)
 
 
 # ----- helicopter pose and controls --------------------------------------------------------------
 
 POSE_FRAME = "world_ned"
 CONTROL_NAMES = ("aileron", "elevator", "rudder", "collective")
-_CONTROLS_RECORD = Record([Field("header", 3, CMD_HEADER),
+_CONTROLS_RECORD = Record([Field("header", 4, CMD_RUN_HEADER),
                            Field("controls", 4, CONTROL_NAMES)])
+_CONTROLS_RECORD_BEFORE_RUNS = Record([Field("header", 3, CMD_HEADER),
+                                       Field("controls", 4, CONTROL_NAMES)])
 
 
 def encode_pose(position: Sequence[float], quaternion_wxyz: Sequence[float], stamp: Any,
@@ -520,24 +641,30 @@ def encode_pose(position: Sequence[float], quaternion_wxyz: Sequence[float], sta
     return msg
 
 
-def encode_controls(session: int, episode: int, step: int,
-                    controls: Sequence[float]) -> Float64MultiArray:
+def encode_controls(session: int, episode: int, step: int, controls: Sequence[float],
+                    run: int | None = None) -> Float64MultiArray:
     """The physical controls (aileron, elevator, rudder, collective) applied for the command
-    of (session, episode, step)."""
-    return _CONTROLS_RECORD.message(np.array([session, episode, step, *controls], float))
+    of (session, episode, step) of run `run` (None: the header of before run ids)."""
+    if run is None:
+        return _CONTROLS_RECORD_BEFORE_RUNS.message(
+            np.array([session, episode, step, *controls], float))
+    return _CONTROLS_RECORD.message(np.array([session, episode, step, run, *controls], float))
 
 
 def decode_controls(msg: Any) -> tuple[tuple[int, int, int], np.ndarray]:
     """((session, episode, step), the four controls); MalformedMessage unless it is the
-    controls layout with finite values."""
+    controls layout (with or without the run id) with finite values."""
     record, data = read_record(msg)
-    if record.signature != _CONTROLS_RECORD.signature:
-        raise MalformedMessage("layout", "controls layout must be header[session,episode,step], "
+    if record.signature not in (_CONTROLS_RECORD.signature,
+                                _CONTROLS_RECORD_BEFORE_RUNS.signature):
+        raise MalformedMessage("layout", "controls layout must be "
+                                         "header[session,episode,step,run], "
                                          "controls[aileron,elevator,rudder,collective]")
     if not np.isfinite(data).all():
         raise MalformedMessage("non-finite", "controls have NaN or infinite values")
-    s, e, k = exact_ids(data[:3], CMD_HEADER, "controls")
-    return (s, e, k), data[3:].copy()
+    header = record.fields[0]
+    s, e, k, *_ = exact_ids(data[:header.size], header.elements, "controls")
+    return (s, e, k), data[header.size:].copy()
 
 
 def encode_controls_wrench(controls: Sequence[float], stamp: Any,
@@ -603,10 +730,20 @@ def decode_omega(msg: Any) -> tuple[np.ndarray, tuple[str, ...]]:
 # ----- learner statistics and episodes -----------------------------------------------------------
 
 STATS_FIELDS = ("steps", "episodes", "steps_per_second", "td_error", "last_return",
-                "mean_return", "omega_abs_sum", "rejected", "streams")
+                "mean_return", "omega_abs_sum", "rejected", RUN, "streams")
 STATS_RECORD = Record([Field("stats", len(STATS_FIELDS), STATS_FIELDS)])
-EPISODE_FIELDS = ("stream", "session", "episode", "length", "return", "steps")
+EPISODE_FIELDS = ("stream", "session", "episode", "length", "return", "steps", RUN)
 EPISODE_RECORD = Record([Field("episode", len(EPISODE_FIELDS), EPISODE_FIELDS)])
+
+
+def _before_runs(record: Record) -> Record:
+    """The one-field `record` without its run element (the layout of before run ids)."""
+    names = tuple(n for n in record.fields[0].elements if n != RUN)
+    return Record([Field(record.fields[0].name, len(names), names)])
+
+
+_STATS_BEFORE_RUNS = _before_runs(STATS_RECORD)
+_EPISODE_BEFORE_RUNS = _before_runs(EPISODE_RECORD)
 
 
 def encode_stats(values: Mapping[str, float]) -> Float64MultiArray:
@@ -615,8 +752,9 @@ def encode_stats(values: Mapping[str, float]) -> Float64MultiArray:
 
 
 def decode_stats(msg: Any) -> dict[str, float]:
-    """The learner statistics by name (STATS_FIELDS); MalformedMessage for another layout."""
-    return _decode_named(msg, STATS_RECORD, "learner stats")
+    """The learner statistics by name (STATS_FIELDS; `run` NaN in the layout of before run
+    ids); MalformedMessage for another layout."""
+    return _decode_named(msg, STATS_RECORD, "learner stats", _STATS_BEFORE_RUNS)
 
 
 def encode_episode(values: Mapping[str, float]) -> Float64MultiArray:
@@ -625,12 +763,19 @@ def encode_episode(values: Mapping[str, float]) -> Float64MultiArray:
 
 
 def decode_episode(msg: Any) -> dict[str, float]:
-    """A finished episode by name (EPISODE_FIELDS); MalformedMessage for another layout."""
-    return _decode_named(msg, EPISODE_RECORD, "episode")
+    """A finished episode by name (EPISODE_FIELDS; `run` NaN in the layout of before run
+    ids); MalformedMessage for another layout."""
+    return _decode_named(msg, EPISODE_RECORD, "episode", _EPISODE_BEFORE_RUNS)
 
 
-def _decode_named(msg: Any, record: Record, what: str) -> dict[str, float]:
+def _decode_named(msg: Any, record: Record, what: str,
+                  before_runs: Record | None = None) -> dict[str, float]:
+    """The values of one-field `record` by element name (also of `before_runs`, its layout
+    of before run ids: then `run` is NaN); MalformedMessage for another layout."""
     got, data = read_record(msg)
+    if before_runs is not None and got.signature == before_runs.signature:
+        values = dict(zip(before_runs.fields[0].elements, data.tolist(), strict=True))
+        return {name: values.get(name, math.nan) for name in record.fields[0].elements}
     if got.signature != record.signature:
         raise MalformedMessage("layout", f"{what} layout must be {record.fields[0].label}")
     return dict(zip(record.fields[0].elements, data.tolist(), strict=True))

@@ -29,6 +29,16 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayou
 
 #: integers travel as float64: exact below this
 MAX_EXACT_INT = 2.0**53
+#: run ids are integers in 1..MAX_RUN_ID (0 says "none given"), exact as float64
+MAX_RUN_ID = 2**53 - 1
+
+
+def new_run_id() -> int:
+    """A random run id (48 bits, never 0): what `marl-ros launch` gives each run, and a node
+    whose `run_id` is not given draws for itself."""
+    import secrets
+
+    return secrets.randbelow(2**48 - 1) + 1
 
 _LABEL = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*)(?:\[([^\[\]]*)\])?$")
 
@@ -189,16 +199,20 @@ class RecordReader:
         if not isinstance(msg, Float64MultiArray):
             raise MalformedMessage("layout", f"expected std_msgs/Float64MultiArray, got "
                                              f"{type(msg).__name__}")
-        if msg.layout.data_offset != 0:
-            raise MalformedMessage("layout", f"data_offset must be 0, got "
-                                             f"{msg.layout.data_offset}")
-        sig = layout_signature(msg)
+        data = np.frombuffer(msg.data, dtype=np.float64) if len(msg.data) else np.zeros(0)
+        return self._record_of(layout_signature(msg), msg.layout.data_offset, data)
+
+    def _record_of(self, sig: tuple[tuple[str, int, int], ...], data_offset: int,
+                   data: np.ndarray) -> tuple[Record, np.ndarray]:
+        """The record of layout `sig` (validated once) with `data`; MalformedMessage if they
+        do not go together."""
+        if data_offset != 0:
+            raise MalformedMessage("layout", f"data_offset must be 0, got {data_offset}")
         record = self._records.get(sig)
         if record is None:
             record = record_of(sig)
             if len(self._records) < self.MAX_LAYOUTS:
                 self._records[sig] = record
-        data = np.frombuffer(msg.data, dtype=np.float64) if len(msg.data) else np.zeros(0)
         if data.shape[0] != record.total:
             raise MalformedMessage("length", f"the layout announces {record.total} values, the "
                                              f"data has {data.shape[0]}")
@@ -209,14 +223,10 @@ class RecordReader:
         if cached is not None and raw.startswith(cached[0]):
             prefix, record = cached
             return record, np.frombuffer(raw, dtype=np.float64, offset=len(prefix))
-        from rclpy.serialization import deserialize_message
+        from marl_ros.ros import cdr  # the CDR read here: rclpy's prints a line per bad one
 
-        try:
-            msg = deserialize_message(raw, Float64MultiArray)
-        except Exception as err:  # noqa: BLE001 - whatever the deserializer dislikes
-            raise MalformedMessage("layout", f"not a serialized Float64MultiArray: "
-                                             f"{err}") from None
-        record, data = self.read(msg)
+        sig, data_offset, data = cdr.float64_multiarray(raw)
+        record, data = self._record_of(sig, data_offset, data)
         split = len(raw) - 8 * record.total
         if split > 0 and raw[split:] == data.tobytes() and \
                 len(self._serialized) < self.MAX_LAYOUTS:

@@ -27,9 +27,14 @@ episode ends (terminal, or truncated at the domain's cap) the sim publishes the 
 observation, resets and publishes the new episode's first observation (in lockstep at once, in
 realtime at the next tick).
 
-Bad commands (wrong layout or length, NaN or inf, indices out of range, another session, stale
-or unknown step ids: `marl_ros.ros.acceptance.CommandAcceptance` decides) are counted, logged
-once per kind and never applied. A repeat of an answer already applied (the learner answered
+Run identity: the sim belongs to run `run_id` (given by `marl-ros launch` to every node of a
+run; unset, 0, the sim draws a random one), announced in sim_info and in every observation's
+header; a command that carries another run id is refused.
+
+Bad commands (wrong layout or length, NaN or inf, indices out of range, another session or
+run, stale or unknown step ids: `marl_ros.ros.acceptance.CommandAcceptance` decides) are
+counted, logged once per kind (then at most a line per kind every few seconds, with the
+counts) and never applied. A repeat of an answer already applied (the learner answered
 the sim's re-send too) is harmless: ignored and counted apart. An index that is in
 range but illegal in the current state is replaced by the domain's documented rule (PST: LOITER
 if legal, else RETREAT), flagged in the observation's `substituted` field and counted.
@@ -51,9 +56,16 @@ from rclpy.duration import Duration
 from std_msgs.msg import Float64MultiArray, String
 
 from marl_ros.ros import diagnostics, messages, topics
-from marl_ros.ros.acceptance import HARMLESS_KINDS, Act, CommandAcceptance, Rejections, Verdict
+from marl_ros.ros.acceptance import (
+    HARMLESS_KINDS,
+    Act,
+    CommandAcceptance,
+    RejectionLog,
+    Rejections,
+    Verdict,
+)
 from marl_ros.ros.node_common import ManagedNode, NodeParam, ParameterError, declare, run_node
-from marl_ros.ros.records import MalformedMessage
+from marl_ros.ros.records import MAX_RUN_ID, MalformedMessage, new_run_id
 from marl_ros.sims import DOMAINS, make_domain
 
 SIM_PARAMS = (
@@ -69,6 +81,9 @@ SIM_PARAMS = (
     NodeParam("wait_for_subscribers", int, 0, "hold the first observation until the "
               "observation topic has this many subscribers (e.g. 2: learner and recorder)", 0,
               1000),
+    NodeParam("run_id", int, 0, "the run this sim belongs to (in sim_info and every "
+              "observation; marl-ros launch gives each run its own); 0: a random one", 0,
+              MAX_RUN_ID),
 )
 #: seconds without a command before the sim's diagnostics say it waits for a learner
 WAITING_AFTER = 2.0
@@ -102,12 +117,14 @@ class SimNode(ManagedNode):
         self.sizes = tuple(env.sub_action_sizes)
         self.spec = messages.ObservationSpec(tuple(env.state_labels), self.names, self.sizes,
                                              tuple(tuple(c) for c in env.sub_action_choices))
-        self.encoder = messages.ObservationEncoder(self.spec)
+        self.run = p["run_id"] or new_run_id()
+        self.encoder = messages.ObservationEncoder(self.spec, self.run)
         self.decoder = messages.CommandDecoder(self.names, self.sizes)
         # Differs on every start, so a learner tells a restarted sim from a stale message.
         self.session = secrets.randbits(48)
-        self.acceptance = CommandAcceptance(self.session, realtime=self.mode == "realtime")
-        self.rejections = Rejections()
+        self.acceptance = CommandAcceptance(self.session, realtime=self.mode == "realtime",
+                                            run=self.run)
+        self.rejections = RejectionLog("commands")
         self.ignored = Rejections()  # harmless repeats (HARMLESS_KINDS), not rejections
         self.substitutions = 0
 
@@ -118,8 +135,9 @@ class SimNode(ManagedNode):
         # raw: commands arrive serialized and are decoded by the contract's fast path
         self.cmd_sub = self.create_subscription(Float64MultiArray, topics.COMMAND,
                                                 self._on_command, topics.STEP_QOS, raw=True)
+        # raw: a payload that is no Float64MultiArray is refused and counted here
         self.create_subscription(Float64MultiArray, topics.RESET, self._on_reset,
-                                 topics.STEP_QOS)
+                                 topics.STEP_QOS, raw=True)
         self._commanded_at: float | None = None  # when a command was last taken
         self._rate = diagnostics.RateMeter()
         self._diagnostics = diagnostics.DiagnosticsPublisher(self, self._report)
@@ -138,13 +156,14 @@ class SimNode(ManagedNode):
         self.get_logger().info(
             f"{domain_name} sim, {self.mode}"
             f"{f' at {self.rate_hz:g} Hz' if self.mode == 'realtime' else ''}, seed "
-            f"{self.seed}, session {self.session}: {self.spec.describe()}; parameters "
-            f"{env.params}")
+            f"{self.seed}, run {self.run}{'' if p['run_id'] else ' (drawn: run_id not given)'}, "
+            f"session {self.session}: {self.spec.describe()}; parameters {env.params}")
 
     def _info(self) -> dict[str, Any]:
         env = self.env
         return {
-            "domain": env.name, "session": self.session, "params": env.params,
+            "domain": env.name, "run": self.run, "session": self.session,
+            "params": env.params,
             "gamma": env.gamma, "episode_cap": env.episode_cap,
             "state_labels": list(env.state_labels),
             "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
@@ -218,10 +237,11 @@ class SimNode(ManagedNode):
         kind = verdict.kind
         if kind in HARMLESS_KINDS:
             self.ignored.add(kind)
-        elif self.rejections.add(kind) and verdict.log is not None:
+            return
+        line = self.rejections.note(kind, verdict.reason, time.monotonic())
+        if line is not None and verdict.log is not None:
             log = self.get_logger().info if verdict.log == "info" else self.get_logger().warning
-            log(f"rejected command ({kind}): {verdict.reason}; further '{kind}' rejections are "
-                "only counted")
+            log(line)
 
     def _on_command(self, msg: bytes) -> None:
         if self._holding:  # a command for the held first observation (see _release)
@@ -232,7 +252,8 @@ class SimNode(ManagedNode):
         except MalformedMessage as err:
             self._reject(Verdict(Act.REJECT, err.kind, err.reason))
             return
-        verdict = self.acceptance.decide(cmd.session, cmd.episode, cmd.step, cmd.actions)
+        verdict = self.acceptance.decide(cmd.session, cmd.episode, cmd.step, cmd.actions,
+                                         cmd.run)
         if verdict.act in (Act.ADVANCE, Act.HOLD):
             self._commanded_at = time.monotonic()
         if verdict.act is Act.ADVANCE:
@@ -241,7 +262,7 @@ class SimNode(ManagedNode):
             self._reject(verdict)
         # Act.HOLD: the realtime tick applies the held command
 
-    def _on_reset(self, msg: Float64MultiArray) -> None:
+    def _on_reset(self, msg: bytes) -> None:
         """A reset request (msg_docs/reset.md): for the current episode of this session, in
         lockstep, the next episode starts now; a repeat of one already applied is ignored."""
         try:
@@ -319,7 +340,8 @@ class SimNode(ManagedNode):
         now = time.monotonic()
         quiet = None if self._commanded_at is None else now - self._commanded_at
         values: dict[str, object] = {
-            "domain": self.env.name, "mode": self.mode, "session": self.session,
+            "domain": self.env.name, "mode": self.mode, "run": self.run,
+            "session": self.session,
             "steps": self.steps_total, "episode": self.acceptance.episode,
             "steps per second": self._rate.rate(self.steps_total),
             "seconds since the last command": "never commanded" if quiet is None else quiet,
@@ -390,7 +412,8 @@ class HelicopterSimNode(SimNode):
     def _published_step(self, answered: tuple[int, int]) -> None:
         stamp = self.get_clock().now().to_msg()
         controls = self.env.controls
-        self.controls_pub.publish(messages.encode_controls(self.session, *answered, controls))
+        self.controls_pub.publish(messages.encode_controls(self.session, *answered, controls,
+                                                           self.run))
         self.wrench_pub.publish(messages.encode_controls_wrench(controls, stamp))
         self._publish_pose()
 

@@ -44,8 +44,19 @@ LATCHED_QOS = reliable_qos(1, latched=True)
 #: how the learner reads sim_info: latched like the writer, but a few samples deep, so that
 #: another publisher on the topic cannot evict the sim's info before the executor takes it.
 INFO_READER_QOS = reliable_qos(10, latched=True)
+#: how the learner reads observations: reliable and keep-all, so that a flood of other messages
+#: on the topic (garbage, a replay) cannot push a real one out of its queue before the executor
+#: takes it (a lost final observation of an episode is never sent again; Fast DDS bounds a
+#: keep-all reader's queue and holds the writers back instead of dropping).
+OBSERVATION_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                    reliability=ReliabilityPolicy.RELIABLE,
+                                    durability=DurabilityPolicy.VOLATILE)
 #: finished episodes: a late subscriber gets the recent ones (up to 1000) when it joins.
 HISTORY_QOS = reliable_qos(1000, latched=True)
+#: how `marl-ros launch` reads them: the same, keep-all (no flood pushes a real one out).
+HISTORY_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: statistics, pose and controls: a stream for people and plots.
 STREAM_QOS = reliable_qos(100, latched=False)
 
