@@ -266,17 +266,16 @@ def config(domain: str, features: dict, hyper: dict, steps: int = 3000) -> dict:
 
 
 @pytest.mark.parametrize(("domain", "features", "hyper"), CONFIGS)
-def test_a_config_file_selects_them_and_run_seed_runs_on_the_python_path(
+def test_a_config_file_selects_them_and_run_seed_runs_them(
         domain, features, hyper) -> None:  # noqa: ANN001
+    """Selected by a config file; run_seed (the Python path) runs them, and the seed group
+    (the compiled fast path, which has every basis: test/test_fast*.py) gives its numbers."""
     cfg = config(domain, features, hyper)
     assert cfg["features"] == features  # the defaults' RBF parameters are not merged in
     agent = build_agent(cfg, "mar", 0)
     assert agent.features.spec() == make_features(**features).spec()
-    reason = fast_path_problem(cfg)
-    assert reason is not None
     if unavailable_reason() is None:
-        assert reason == (f"features {features['name']!r} have no compiled twin (the Python "
-                          "path runs them)")
+        assert fast_path_problem(cfg) is None
     run = run_seed(cfg, "mar", seed=5)
     assert [r["step"] for r in run.records] == [0, 1500, 3000]
     sizes = make_env(cfg).sub_action_sizes

@@ -379,6 +379,8 @@ def test_marl_ros_experiment_runs_method_joint(tmp_path, capsys):
 def test_reproduce_takes_joint_from_the_paper_config(tmp_path):
     paper = yaml.safe_load(paper_text())
     paper["methods"] = ["mar", "joint"]
+    for spec in paper["figures"].values():  # every panel takes the top-level list
+        spec.pop("methods", None)
     config = tmp_path / "paper.yaml"
     config.write_text(yaml.safe_dump(paper))
     tasks = plan(load_paper(config, quick=True), ["fig1a", "fig1b", "fig1c"])

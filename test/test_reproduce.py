@@ -83,7 +83,7 @@ def test_quick_writes_every_output(quick_out: Path) -> None:
         if step % every == 0:
             visited.append((step, *(float(v) for v in result.state[:3])))
 
-    run_seed(figure_config(paper, "fig1c"), "mar", 1, on_step=record)
+    run_seed(figure_config(paper, "fig1c", method="mar"), "mar", 1, on_step=record)
     assert visited == [(int(r["step"]), float(r["xerr"]), float(r["yerr"]), float(r["zerr"]))
                        for r in positions if r["method"] == "mar" and r["seed"] == "1"]
     text = (quick_out / "results.md").read_text()
@@ -108,15 +108,16 @@ def test_results_md_numbers_come_from_the_csvs(quick_out: Path) -> None:
         table_row(section, "mar vs independent", "final return",
                   f"{fmt(float(d.mean()))} +- {fmt(t_ci(d))}", fmt_p(p))
     sweep = rows_of(quick_out / "sweep.csv")
-    cell = [r for r in sweep if r["domain"] == "pst" and r["step_value"] == "0.1"
+    step = repr(load_paper(quick=True)["sweep"]["domains"]["pst"]["step_values"][-1])
+    cell = [r for r in sweep if r["domain"] == "pst" and r["step_value"] == step
             and r["lambda2"] == "0.001"]
     by = {m: np.array([float(r["curve_mean"]) for r in sorted(
         (r for r in cell if r["method"] == m), key=lambda r: int(r["seed"]))])
         for m in ("mar", "independent")}
     d = by["mar"] - by["independent"]
     pst = text.split("### pst")[1].split("###")[0]
-    assert "| 0.1 | " in pst
-    row = table_row(pst, "0.1")
+    assert f"| {step} | " in pst
+    row = table_row(pst, step)
     lam_index = [c.strip() for c in table_row(pst, "alpha \\ lambda2").split("|")].index("0.001")
     assert [c.strip() for c in row.split("|")][lam_index].startswith(
         f"{fmt(float(d.mean()))} +- {fmt(t_ci(d))} (")
@@ -177,7 +178,7 @@ def test_fig4_numbers_come_from_its_csv(quick_out: Path) -> None:
             row = table_row(section, str(n), joint, m, pm(finals[m]), pm(reached[m]))
             if m != "mar":
                 assert f" | {pm(finals['mar'] - finals[m])} | " in row
-    cfg = next(g["cfg"] for g in fig4_groups(paper) if g["n_uavs"] == 6)
+    cfg = next(g["cfg"] for g in fig4_groups(paper, "independent") if g["n_uavs"] == 6)
     assert cfg["domain_params"]["n_uavs"] == 6 and cfg["steps"] == 600
     run = run_seed(cfg, "independent", 2)
     mine = [r for r in rows if r["n_uavs"] == "6" and r["method"] == "independent"

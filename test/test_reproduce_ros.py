@@ -1,5 +1,6 @@
 """End to end: a short lockstep ROS run of the Fig. 1(b) setup (PST, GTD with the learned
-relationship, paper.yaml's hyper-parameters) gives the in-process runner's curve points.
+relationship, paper.yaml's features and hyper-parameters) gives the in-process runner's curve
+points.
 
 Sim and learner are separate processes over real DDS, one pair per curve point in its own
 namespace; each learner stops at that point's step count and writes its checkpoint, which is
@@ -7,6 +8,7 @@ evaluated with the runner's own greedy evaluation and must equal `run_seed`'s re
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from ros_helpers import LEARNER, SIM, same_arrays
@@ -31,7 +33,7 @@ def ros_value(value: Any) -> str:
 
 
 def test_lockstep_ros_run_gives_the_runners_fig1b_curve_points(nodes, tmp_path):
-    cfg = figure_config(load_paper(), "fig1b", run=RUN)
+    cfg = figure_config(load_paper(), "fig1b", method="mar", run=RUN)
     assert cfg["domain"] == "pst" and cfg["algo"] == "gtd"
     reference = run_seed(cfg, "mar", SEED)
     points = {r["step"]: r for r in reference.records}
@@ -50,6 +52,10 @@ def test_lockstep_ros_run_gives_the_runners_fig1b_curve_points(nodes, tmp_path):
         learner_args = ["--ros-args", "-r", f"__ns:={ns}"]
         for name, value in params.items():
             learner_args += ["-p", f"{name}:={ros_value(value)}"]
+        if cfg["features"]:  # the figure's basis, as the node's features parameters
+            rest = json.dumps({k: v for k, v in cfg["features"].items() if k != "name"})
+            learner_args += ["-p", f"features:={cfg['features']['name']}",
+                             "-p", f"features_params:='{rest}'"]  # a YAML string
         learners[step] = nodes.start(LEARNER, *learner_args, name=f"learner_{step}")
 
     for step, proc in learners.items():

@@ -20,6 +20,7 @@ from marl_ros.experiments.reproduce.command import reproduce as run_reproduction
 from marl_ros.experiments.reproduce.execution import FIG4_COLUMNS
 from marl_ros.experiments.reproduce.plan import (
     figure_config,
+    figure_methods,
     load_paper,
     paper_text,
     plan,
@@ -38,9 +39,8 @@ def test_seed_start_runs_the_fresh_seeds_of_direct_runs(tmp_path: Path) -> None:
     text = (tmp_path / "fig1b_pst_gtd.csv").read_text()
     assert {int(r["seed"]) for r in rows_of(tmp_path / "fig1b_pst_gtd.csv")} == {1000, 1001}
     paper = load_paper(quick=True)
-    cfg = figure_config(paper, "fig1b")
-    records = [r for m in paper["methods"] for s in (1000, 1001)
-               for r in run_seed(cfg, m, s).records]
+    records = [r for m in figure_methods(paper, "fig1b") for s in (1000, 1001)
+               for r in run_seed(figure_config(paper, "fig1b", method=m), m, s).records]
     assert text == csv_text(CURVE_COLUMNS, records)
     run_info = json.loads((tmp_path / "run.json").read_text())
     assert (run_info["seed_start"], run_info["seeds"]) == (1000, 2)
@@ -76,7 +76,7 @@ def test_only_fig4_runs_pst_with_each_number_of_uavs(tmp_path: Path) -> None:
     assert tuple(rows[0]) == FIG4_COLUMNS
     assert list(dict.fromkeys((r["n_uavs"], r["method"], r["seed"]) for r in rows)) == [
         (n, m, s) for n in ("2", "6") for m in ("independent", "mar") for s in ("7", "8")]
-    cfg = figure_config(load_paper(config), "fig1b", seeds=2,
+    cfg = figure_config(load_paper(config), "fig1b", seeds=2, method="mar",
                         run={"steps": 300, "eval_every": 150, "eval_episodes": 2,
                              "eval_max_steps": 60}, domain_params={"n_uavs": 6})
     expected = [{"n_uavs": 6, **r} for r in run_seed(cfg, "mar", 8).records]

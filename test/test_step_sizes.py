@@ -196,16 +196,17 @@ def test_explicit_defaults_are_the_learner_without_the_keys(algo: str, method: s
     assert without.n_episodes == 0  # counted for boyan only
 
 
-def test_defaults_keep_the_fast_path_and_options_leave_it_with_the_reason() -> None:
+def test_the_compiled_options_keep_the_fast_path_and_traces_leave_it_with_the_reason() -> None:
     cfg = resolve_config("pst", "gtd", run={"steps": 10, "eval_every": 5, "eval_episodes": 1})
     default = fast_path_problem({**cfg, "hyper": {**cfg["hyper"], **NEW_DEFAULTS}})
     assert default is None or "step_size" not in default
     for option in (dict(step_size="boyan"), dict(step_size="normalized"),
-                   dict(reward_scale=1e-3), dict(hysteresis=0.5), dict(trace_lambda=0.5)):
-        (name, value), = option.items()
+                   dict(reward_scale=1e-3), dict(hysteresis=0.5), dict(rewards="summed")):
         problem = fast_path_problem({**cfg, "hyper": {**cfg["hyper"], **option}})
-        assert problem is not None and f"{name}={value!r}" in problem, problem
-        assert "compiled loop" in problem
+        assert problem == default, (option, problem)  # compiled: test/test_fast.py
+    problem = fast_path_problem({**cfg, "hyper": {**cfg["hyper"], "trace_lambda": 0.5}})
+    assert problem is not None and "trace_lambda=0.5" in problem, problem
+    assert "compiled loop" in problem
 
 
 # ----- seed batches -------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from collections import deque
 from typing import Any
 
 GRAPH_TIMEOUT = 5.0
+FIRST_MESSAGE_TIMEOUT = 20.0  # s that `hz` waits for a first message before it reports
 
 
 def add_parser(subparsers: Any) -> None:
@@ -57,7 +58,9 @@ def add_parser(subparsers: Any) -> None:
     hz.add_argument("topic")
     hz.add_argument("--window", type=int, default=10000, metavar="N",
                     help="rate over the last N messages (default 10000)")
-    hz.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    hz.add_argument("--duration", type=float, metavar="S",
+                    help="stop S seconds after the first message (it waits for that one "
+                         f"up to {FIRST_MESSAGE_TIMEOUT:g} s)")
     hz.set_defaults(func=hz_command)
 
 
@@ -256,6 +259,11 @@ def hz_command(args: argparse.Namespace) -> int:
         stamps: deque[float] = deque(maxlen=args.window)
         graph.node.create_subscription(cls, name, lambda _raw: stamps.append(time.monotonic()),
                                        _qos_for(graph, name), raw=True)
+        # --duration counts from the first message: matching the publishers can take seconds
+        # on a loaded machine, and a window without messages measures nothing
+        waited = time.monotonic()
+        while not stamps and time.monotonic() - waited < FIRST_MESSAGE_TIMEOUT:
+            graph.spin(0.1)
         start = time.monotonic()
         next_report = start + 1.0
         while args.duration is None or time.monotonic() - start < args.duration:
