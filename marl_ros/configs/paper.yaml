@@ -107,11 +107,13 @@ fig2:
 # training steps: does the relationship help more as the number of sub-actions grows? Every
 # parameter not given here is `figure`'s (a PST figure); `run` and `hyper` are merged over its.
 fig4:
-  title: "Fig. 4: PST with 2, 3, 4 and 6 UAVs, GTD, one budget of training steps"
+  title: "Fig. 4: PST with 2, 3 and 4 UAVs, GTD, one budget of training steps"
   figure: fig1b
-  n_uavs: [2, 3, 4, 6]
+  # 6 UAVs left out: joint's 729 joint actions (Theta of 731,000 entries) run on the Python
+  # path at several ms a step, about an hour of CPU per 100,000-step run.
+  n_uavs: [2, 3, 4]
   methods: [mar, independent, joint]
-  seeds: 5                           # joint with 6 UAVs (729 joint actions) runs on the Python path
+  seeds: 5
   run: {steps: 100000, eval_every: 10000, eval_episodes: 5, eval_max_steps: null}
 
 statistics:
@@ -155,7 +157,8 @@ quick:
     fig1b: {run: {steps: 1500, eval_every: 500, eval_episodes: 2, eval_max_steps: 200}}
     fig1c: {run: {steps: 1000, eval_every: 500, eval_episodes: 1, eval_max_steps: 200}}
   fig2: {record_every: 20}
-  fig4: {seeds: 3, run: {steps: 600, eval_every: 300, eval_episodes: 2, eval_max_steps: 100}}
+  fig4: {n_uavs: [2, 3, 4, 6], seeds: 3,
+         run: {steps: 600, eval_every: 300, eval_episodes: 2, eval_max_steps: 100}}
   statistics: {bootstrap_resamples: 200}
   sweep:
     seeds: 2
