@@ -114,8 +114,11 @@ def test_the_methods_are_those_the_config_lists() -> None:
 
 
 @pytest.mark.parametrize(("change", "message"), [
-    ({"fig4": {"n_uavs": [2, 2]}}, "'fig4.n_uavs' must be a list of distinct positive integers"),
-    ({"fig4": {"n_uavs": [0]}}, "'fig4.n_uavs' must be a list of distinct positive integers"),
+    # (in the quick section, which sets its own n_uavs and is what the check below runs)
+    ({"quick": {"fig4": {"n_uavs": [2, 2]}}},
+     "'fig4.n_uavs' must be a list of distinct positive integers"),
+    ({"quick": {"fig4": {"n_uavs": [0]}}},
+     "'fig4.n_uavs' must be a list of distinct positive integers"),
     ({"fig4": {"methods": ["mar", "best"]}}, "unknown method 'best' in 'fig4.methods'"),
     ({"fig4": {"figure": "fig1c"}}, "'fig4.figure' must be a PST figure"),
     ({"quick": {"fig4": {"seeds": 0}}},

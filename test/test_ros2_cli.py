@@ -88,14 +88,19 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
 
     ros2.until(["node", "list", *SPIN], lambda r: set(started) <= set(r.stdout.split()), 60,
                "all four nodes in ros2 node list")
-    noise, described, alpha, info, obs, command, omega_sum = ros2.answered(
+    noise, described, alpha, info, obs, omega_sum = ros2.answered(
         ["param", "get", *SPIN, "/cli_grid/gridworld_sim", "noise"],
         ["param", "describe", *SPIN, "/cli_pst/pst_sim", "n_uavs"],
         ["param", "get", *SPIN, "/learner", "alpha"],
         ["topic", "echo", *ONCE, "--full-length", *SPIN, "/cli_grid/sim_info"],
         ["topic", "echo", *ONCE, *SPIN, "/cli_heli/observation"],
-        ["topic", "info", "-v", *SPIN, "/cli_heli/command"],
         ["topic", "echo", *ONCE, *SPIN, "/omega_abs_sum"])
+    # a fresh `ros2 topic info` may see an endpoint before its node's name
+    # (_NODE_NAME_UNKNOWN_ on a loaded machine): asked again until both names are known
+    command = ros2.until(["topic", "info", "-v", *SPIN, "/cli_heli/command"],
+                         lambda r: "_NODE_NAME_UNKNOWN_" not in r.stdout
+                         and r.stdout.count("Node name:") == 2, 30,
+                         "both endpoints of /cli_heli/command with their node names")
     assert _param_value(noise.stdout) == "0.25"
     n_uavs = next(p for p in DOMAINS["pst"].PARAMETERS if p.name == "n_uavs")
     assert "Parameter name: n_uavs" in described.stdout and "Type: integer" in described.stdout
