@@ -28,10 +28,10 @@ RUN_DIR = runs/make-run-$(shell date +%Y%m%d-%H%M%S)
 run: venv
 	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out $(RUN_DIR) --record $(RUN_DIR)/run.mcap
 
-# Two workers, one test file each at a time (a file's module fixtures are built once): most of
-# the suite waits on child processes and DDS, so the two cores overlap that waiting.
+# One process: the DDS flood tests (test_ros_faults, test_ros_identity) time out when another
+# pytest worker shares the 2 cores (measured: 393 s with `-n 2 --dist loadfile`, but flaky).
 test: venv
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q
 
 lint: venv
 	$(BIN)/ruff check .

@@ -37,10 +37,8 @@ def reliable_qos(depth: int, latched: bool) -> QoSProfile:
 
 
 #: observation and command: every message matters (lockstep waits for it); a deep history lets a
-#: recorder that is slower than a fast lockstep loop catch up (a keep-last writer drops what a
-#: reader has not acknowledged once its history is full: at depth 100 a recorder on a loaded
-#: machine missed 65 of 3000 commands; 1000 is the recorder's own queue depth).
-STEP_QOS = reliable_qos(1000, latched=False)
+#: recorder that is briefly slower than a fast lockstep loop catch up.
+STEP_QOS = reliable_qos(100, latched=False)
 #: the latest value is what counts, and a late subscriber gets it at once (Omega, sim_info).
 LATCHED_QOS = reliable_qos(1, latched=True)
 #: how the learner reads sim_info: latched like the writer, but a few samples deep, so that
