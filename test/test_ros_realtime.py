@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,6 +92,11 @@ def test_topic_list_and_echo_against_live_nodes(live):
         assert run.returncode == 0, run.stdout + run.stderr
 
     types = dict(re.findall(r"^(\S+)\s+\[([^\]]+)\]$", listing.stdout, flags=re.M))
+    deadline = time.monotonic() + 60  # discovery may trickle in: list again until complete
+    while not {"/observation", "/omega", "/episodes", "/pose"} <= set(types) \
+            and time.monotonic() < deadline:
+        listing = cli_parallel(live, ("topic", "list", "--wait", "30"))[0]
+        types = dict(re.findall(r"^(\S+)\s+\[([^\]]+)\]$", listing.stdout, flags=re.M))
     f64ma = "std_msgs/msg/Float64MultiArray"
     expected = {
         "/observation": f64ma, "/command": f64ma, "/sim_info": "std_msgs/msg/String",
