@@ -565,6 +565,12 @@ class LearnerNode(LearnerControl, ManagedNode):
 
     def _begin(self, stream: Stream, state: SessionState[Session],
                obs: messages.Observation) -> None:
+        if obs.terminal or obs.truncated:
+            # Joined at an episode's last observation (a fresh Agent after ~/reset, a
+            # restart): the sim is already resetting, so an answer would only arrive stale.
+            # Wait for the next episode's first observation.
+            self._acted(stream, state, obs, in_episode=False)
+            return
         try:
             with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported
                 actions = state.payload.agent.begin_episode(obs.state, obs.masks)

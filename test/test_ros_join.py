@@ -1,0 +1,114 @@
+"""A learner that joins a sim's stream at an episode's last observation (its first message, or
+the first after ~/reset gave it a fresh Agent) answers nothing there: the sim is already
+resetting, so a command would only arrive stale (the sim logs a warning for it). It takes the
+next episode's first observation. Over real DDS: the learner in its own process, the test
+process as a scripted lockstep sim."""
+
+from __future__ import annotations
+
+import numpy as np
+from ros_helpers import Probe, start_learner
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from marl_ros.ros import messages, topics
+from marl_ros.ros.records import MalformedMessage
+from marl_ros.sims import make_domain
+
+RUN, SESSION = 314159, 2718
+
+
+def _sim_info() -> str:
+    """The sim_info a lockstep gridworld sim of run RUN, session SESSION publishes."""
+    import json
+
+    env = make_domain("gridworld")
+    names, sizes = env.sub_action_names, env.sub_action_sizes
+    return json.dumps({
+        "domain": env.name, "run": RUN, "session": SESSION, "params": env.params,
+        "gamma": env.gamma, "episode_cap": env.episode_cap,
+        "state_labels": list(env.state_labels), "sub_action_names": list(names),
+        "sub_action_sizes": list(sizes),
+        "sub_action_choices": [list(c) for c in env.sub_action_choices],
+        "mode": "lockstep", "rate_hz": 10.0, "seed": 0, "resend_timeout": 1.0,
+        "accepts_reset": True, "rows": int(env.rows), "cols": int(env.cols)})
+
+
+def _seconds(s: float):  # noqa: ANN202 - an rclpy Duration
+    from rclpy.duration import Duration
+
+    return Duration(seconds=s)
+
+
+class ScriptedSim:
+    """Publishes the observations the test chooses and collects the learner's commands."""
+
+    def __init__(self, probe: Probe) -> None:
+        env = make_domain("gridworld")
+        self.probe, self.names, self.sizes = probe, env.sub_action_names, env.sub_action_sizes
+        self.masks = [np.ones(n, bool) for n in self.sizes]
+        self.encoder = messages.ObservationEncoder(
+            messages.ObservationSpec(env.state_labels, self.names, self.sizes), RUN)
+        node = probe.node
+        self.commands: list[tuple[int, int, int]] = []
+        command_sub = node.create_subscription(Float64MultiArray, topics.COMMAND,
+                                               self._on_command, topics.STEP_QOS, raw=True)
+        self.obs_pub = node.create_publisher(Float64MultiArray, topics.OBSERVATION,
+                                             topics.STEP_QOS)
+        info_pub = node.create_publisher(String, topics.SIM_INFO, topics.LATCHED_QOS)
+        info_pub.publish(String(data=_sim_info()))
+        self.reset_client = node.create_client(Trigger, "/learner/reset")
+        # The first observation is sent once: matched both ways before it, and sim_info
+        # received (a learner drops an observation that comes before its sim's sim_info).
+        probe.wait_for(lambda: self.obs_pub.get_subscription_count() >= 1
+                       and command_sub.get_publisher_count() >= 1
+                       and info_pub.get_subscription_count() >= 1
+                       and info_pub.wait_for_all_acked(_seconds(0.1)), 30,
+                       "the learner matched and its sim_info acknowledged")
+
+    def _on_command(self, raw: bytes) -> None:
+        try:
+            cmd = messages.decode_command(raw, self.names, self.sizes)
+        except MalformedMessage:
+            return
+        self.commands.append(cmd.key)
+
+    def observe(self, episode: int, step: int, terminal: bool = False) -> None:
+        self.obs_pub.publish(self.encoder.serialize(
+            SESSION, episode, step, terminal, False, np.array([1.0, 1.0]),
+            None if step == 0 else np.zeros(len(self.masks)), self.masks))
+
+    def answered(self, episode: int, step: int) -> None:
+        """Observe (episode, step), re-sent each second as a sim re-sends, until answered."""
+        key = (SESSION, episode, step)
+        for _ in range(60):
+            self.observe(episode, step)
+            try:
+                self.probe.wait_for(lambda: key in self.commands, 1.0, f"a command for {key}")
+                return
+            except TimeoutError:
+                continue
+        raise AssertionError(f"no command for {key}: got {self.commands}")
+
+    def reset_learner(self) -> None:
+        self.probe.wait_for(lambda: self.reset_client.service_is_ready(), 30, "~/reset")
+        future = self.reset_client.call_async(Trigger.Request())
+        self.probe.wait_for(future.done, 30, "the ~/reset answer")
+        assert future.result().success, future.result().message
+
+
+def test_a_learner_never_answers_an_episodes_last_observation_when_it_joins(nodes, probe):
+    learner = start_learner(nodes, f"run_id:={RUN}")
+    sim = ScriptedSim(probe)
+    # first message the learner sees: the last observation of episode 4
+    sim.observe(4, 7, terminal=True)
+    sim.answered(5, 0)
+    sim.answered(5, 1)
+    # a fresh Agent mid-episode, then that episode ends: nothing to answer until episode 6
+    sim.reset_learner()
+    sim.observe(5, 2, terminal=True)
+    sim.answered(6, 0)
+    assert (SESSION, 4, 7) not in sim.commands and (SESSION, 5, 2) not in sim.commands, \
+        sim.commands
+    log = nodes.log(learner)
+    assert learner.poll() is None and "gridworld" in log and "[WARN]" not in log, log
