@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 from marl_ros.core.agent import Agent
@@ -22,6 +23,9 @@ from marl_ros.ros.procs import DomainLease, python_cmd, spawn, wait_for
 
 START_TIMEOUT = 90.0  # a loaded machine takes long to start four Python processes
 END_TIMEOUT = 120.0
+# The respawned run's length: enough (a few seconds of lockstep) for the test to see the
+# learner start and stop it before the run could end.
+STEPS = 5000
 
 
 class Launch:
@@ -57,6 +61,18 @@ class Launch:
         return int(wait_for(lambda: next((p for p in _pids() if _parent(p) == self.proc.pid
                                           and module in _cmdline(p) and p != old), None),
                             START_TIMEOUT, f"a new {module}"))
+
+    @contextlib.contextmanager
+    def held(self, module: str) -> Iterator[None]:
+        """The child running `module` stopped (SIGSTOP) meanwhile: lockstep makes no step, so
+        the run cannot reach its last step while other children are killed and restarted,
+        however fast the machine."""
+        pid = self.child(module)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            yield
+        finally:
+            os.kill(pid, signal.SIGCONT)
 
     def end(self) -> tuple[int, str, dict]:
         _, err = self.proc.communicate(timeout=END_TIMEOUT)
@@ -123,7 +139,7 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text("/learner:\n  ros__parameters:\n    checkpoint_every: 300\n")
     with DomainLease() as lease_a, DomainLease() as lease_b:
-        respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", "1500", "--respawn",
+        respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", str(STEPS), "--respawn",
                            "--params-file", str(params))
         observed = Launch(tmp_path / "observer", lease_b.env, "--steps", "1500")
         try:
@@ -132,13 +148,15 @@ def test_dying_children_with_and_without_respawn(tmp_path):
                      "the recorder's first chunk on disk")  # something to keep
             observed_recorder = observed.child("marl_ros.recording.recorder")
             os.kill(observed_recorder, signal.SIGKILL)
-            respawned.wait_log("learner", "learning gtd/mar on")
-            respawned.kill_and_wait_for_restart("marl_ros.ros.sim_node")
+            respawned.wait_log("learner", "learning gtd/mar on")  # STEPS: time to get here
+            with respawned.held("marl_ros.ros.learner_node"):
+                respawned.kill_and_wait_for_restart("marl_ros.ros.sim_node")
             wait_for(lambda: (respawned.out / "checkpoint.npz").exists(), START_TIMEOUT,
                      "the first checkpoint")
-            respawned.kill_and_wait_for_restart("marl_ros.ros.learner_node")
-            respawned.wait_log("learner", "resumed from")
-            respawned.kill_and_wait_for_restart("marl_ros.recording.recorder")
+            with respawned.held("marl_ros.ros.sim_node"):
+                respawned.kill_and_wait_for_restart("marl_ros.ros.learner_node")
+                respawned.wait_log("learner", "resumed from")
+                respawned.kill_and_wait_for_restart("marl_ros.recording.recorder")
             ended = [respawned.end(), observed.end()]
         finally:
             respawned.kill_all()
@@ -151,7 +169,7 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     assert [r["node"] for r in summary["restarts"]] == ["sim", "learner", "recorder"]
     assert all(r["exit_code"] == -signal.SIGKILL for r in summary["restarts"])
     assert summary["restarts"][1]["detail"] == f"resumed from {respawned.out / 'checkpoint.npz'}"
-    assert Agent.load(respawned.out / "checkpoint.npz").total_steps == 1500
+    assert Agent.load(respawned.out / "checkpoint.npz").total_steps == STEPS
     parts = [respawned.rec / "run.mcap", respawned.rec / "run_1.mcap"]
     assert summary["recording"]["parts"] == [str(p) for p in parts]
     assert summary["recording"]["stopped"] is None
