@@ -28,10 +28,14 @@ RUN_DIR = runs/make-run-$(shell date +%Y%m%d-%H%M%S)
 run: venv
 	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out $(RUN_DIR) --record $(RUN_DIR)/run.mcap
 
-# One process: the DDS flood tests (test_ros_faults, test_ros_identity) time out when another
-# pytest worker shares the 2 cores (measured: 393 s with `-n 2 --dist loadfile`, but flaky).
+# Two workers (a test file stays on one), then the tests marked `alone` in one process: the DDS
+# flood tests and the lockstep recording time out or drop messages when another worker shares
+# the 2 cores. Both parts run; the exit status fails if either failed.
 test: venv
-	$(BIN)/python -m pytest -q
+	@status=0; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not alone" || status=$$?; \
+	$(BIN)/python -m pytest -q -m alone || status=$$?; \
+	exit $$status
 
 lint: venv
 	$(BIN)/ruff check .

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from ros_helpers import (
     checkpoint_steps,
     in_process_run,
@@ -30,6 +31,9 @@ from marl_ros.ros.records import MalformedMessage
 NAMES = ("vertical", "horizontal")
 GRID = messages.ObservationSpec(("row", "col"), NAMES, (3, 3))
 FAR = 10**6  # a step id no episode reaches
+
+# timing-sensitive under a second pytest worker: run after the rest, alone (Makefile)
+pytestmark = pytest.mark.alone
 
 
 def _record(labels: list[tuple[str, int]], data: list[float]) -> Float64MultiArray:

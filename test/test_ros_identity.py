@@ -50,6 +50,9 @@ GRID = messages.ObservationSpec(("row", "col"), NAMES, SIZES)
 MASKS = [np.ones(3, bool), np.ones(3, bool)]
 LOG_EVERY = 5.0  # acceptance.LOG_EVERY: a line per kind at most this often after the first
 
+# timing-sensitive under a second pytest worker: run after the rest, alone (Makefile)
+pytestmark = pytest.mark.alone
+
 
 def _serialize(msg: object) -> bytes:
     from rclpy.serialization import serialize_message

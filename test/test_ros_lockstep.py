@@ -17,6 +17,9 @@ from marl_ros.ros import messages
 
 STEPS = 3000
 
+# timing-sensitive under a second pytest worker: run after the rest, alone (Makefile)
+pytestmark = pytest.mark.alone
+
 
 def _episodes(path: Path) -> list[dict[str, str]]:
     with path.open() as handle:
