@@ -139,15 +139,17 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text("/learner:\n  ros__parameters:\n    checkpoint_every: 300\n")
     with DomainLease() as lease_a, DomainLease() as lease_b:
-        respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", str(STEPS), "--respawn",
-                           "--params-file", str(params))
         observed = Launch(tmp_path / "observer", lease_b.env, "--steps", "1500")
+        respawned = None
         try:
             observed.wait_log("learner", "learning gtd/mar on")
             wait_for(lambda: (observed.rec / "run.mcap").stat().st_size > 4096, START_TIMEOUT,
                      "the recorder's first chunk on disk")  # something to keep
             observed_recorder = observed.child("marl_ros.recording.recorder")
             os.kill(observed_recorder, signal.SIGKILL)
+            # started now: its STEPS must not be over by the time its learner is seen
+            respawned = Launch(tmp_path / "respawn", lease_a.env, "--steps", str(STEPS),
+                               "--respawn", "--params-file", str(params))
             respawned.wait_log("learner", "learning gtd/mar on")  # STEPS: time to get here
             with respawned.held("marl_ros.ros.learner_node"):
                 respawned.kill_and_wait_for_restart("marl_ros.ros.sim_node")
@@ -159,7 +161,8 @@ def test_dying_children_with_and_without_respawn(tmp_path):
                 respawned.kill_and_wait_for_restart("marl_ros.recording.recorder")
             ended = [respawned.end(), observed.end()]
         finally:
-            respawned.kill_all()
+            if respawned is not None:
+                respawned.kill_all()
             observed.kill_all()
     (code, err, summary), (observed_code, observed_err, observed_summary) = ended
 
