@@ -76,25 +76,30 @@ def bad_observations(real: Float64MultiArray | None) -> list[Float64MultiArray]:
         return []
     good = list(real.data)
     labels = [(d.label, d.size) for d in real.layout.dim]
+    at, start = {}, 0  # where each field starts: header[session,episode,step,terminal,...]
+    for label, size in labels:
+        at[label.split("[")[0]], start = start, start + size
 
     def edited(index: int, value: float) -> Float64MultiArray:
         data = list(good)
         data[index] = value
         return _record(labels, data)
 
+    state = good[at["state"]:at["state"] + 2]
     three = messages.ObservationSpec(("row", "col"), ("a", "b", "c"), (3, 3, 3))
     out = [
         _record([("state", 2), ("header", 5)], good[:7]),  # layout
         _record(labels, good[:-1]),  # length
-        edited(5, math.nan),  # non-finite state
-        edited(7, -math.inf),  # non-finite reward
+        edited(at["state"], math.nan),  # non-finite state
+        edited(at["reward"] + 1, -math.inf),  # non-finite reward
         edited(3, 0.5),  # terminal flag not 0/1
         messages.ObservationEncoder(three).encode(int(good[0]), int(good[1]), int(good[2]) + 1,
-                                                  False, False, good[5:7], None,
+                                                  False, False, state, None,
                                                   [[True] * 3] * 3),  # another shape
     ]
     empty = list(good)
-    empty[11:14] = [0.0, 0.0, 0.0]  # mask.vertical allows nothing
+    vertical = at["mask.vertical"]
+    empty[vertical:vertical + 3] = [0.0, 0.0, 0.0]  # mask.vertical allows nothing
     out.append(_record(labels, empty))
     out.append(edited(2, good[2] + FAR))  # unknown step of the running episode
     if good[2] >= 3:

@@ -1,8 +1,10 @@
-"""A learner that joins a sim's stream at an episode's last observation (its first message, or
-the first after ~/reset gave it a fresh Agent) answers nothing there: the sim is already
-resetting, so a command would only arrive stale (the sim logs a warning for it). It takes the
-next episode's first observation. Over real DDS: the learner in its own process, the test
-process as a scripted lockstep sim."""
+"""Where a learner joins a sim's stream. At an episode's last observation (its first message,
+or the first after ~/reset gave it a fresh Agent) it answers nothing: the sim is already
+resetting, so a command would only arrive stale (the sim logs a warning for it); it takes the
+next episode's first observation. While it holds its start (wait_for_subscribers), a copy of
+the sim's observation forged at a later step does not replace the sim's: joined there, the
+stream would wait for a step the sim never reaches. Over real DDS: the learner in its own
+process, the test process as a scripted lockstep sim."""
 
 from __future__ import annotations
 
@@ -74,6 +76,7 @@ class ScriptedSim:
         self.commands.append(cmd.key)
 
     def observe(self, episode: int, step: int, terminal: bool = False) -> None:
+        """Publish the observation (episode, step) of this sim's run and session."""
         self.obs_pub.publish(self.encoder.serialize(
             SESSION, episode, step, terminal, False, np.array([1.0, 1.0]),
             None if step == 0 else np.zeros(len(self.masks)), self.masks))
@@ -112,3 +115,22 @@ def test_a_learner_never_answers_an_episodes_last_observation_when_it_joins(node
         sim.commands
     log = nodes.log(learner)
     assert learner.poll() is None and "gridworld" in log and "[WARN]" not in log, log
+
+
+def test_a_held_learner_starts_at_the_sims_observation_not_at_a_later_forged_one(nodes, probe):
+    learner = start_learner(nodes, f"run_id:={RUN}", "wait_for_subscribers:=1")
+    sim = ScriptedSim(probe)  # nobody on /episodes yet: the learner holds
+    sim.observe(0, 0)
+    sim.observe(0, 10**6)  # the same run and session, a step the sim never reaches
+    probe.wait_for(lambda: sim.obs_pub.wait_for_all_acked(_seconds(0.1)), 30,
+                   "both observations received")
+    # a subscriber of /episodes: the learner starts
+    probe.node.create_subscription(Float64MultiArray, topics.EPISODES, lambda _m: None,
+                                   topics.HISTORY_QOS, raw=True)
+    try:
+        probe.wait_for(lambda: sim.commands, 60, "the first command")
+    except TimeoutError:
+        raise AssertionError(nodes.log(learner)) from None
+    assert sim.commands[0] == (SESSION, 0, 0), sim.commands
+    sim.answered(0, 1)
+    assert "starting: every sim heard from" in nodes.log(learner)

@@ -161,7 +161,8 @@ class Stream:
     heard_at: float | None = None  # when an observation last came
     wait_log_at: float = 0.0  # quiet seconds at which 'waiting for a sim' is logged next
     steps: int = 0  # learning steps from this stream
-    waiting: bytes | None = None  # latest observation, held while the learner waits to start
+    waiting: bytes | None = None  # the observation held while the learner waits to start
+    waiting_key: tuple[int, int] = (0, 0)  # its (episode, step)
     infos: SimInfos = field(default_factory=SimInfos)  # sim_info per sim session
     info_checked: tuple[int, Any] | None = None  # (session, spec) last found to fit its info
     misfit_since: float | None = None  # resumed: since when no observation fits the learner
@@ -404,7 +405,13 @@ class LearnerNode(LearnerControl, ManagedNode):
         if not self._fits_info(stream, obs):
             return
         if self._holding:
-            stream.waiting = msg
+            key = (obs.episode, obs.step)
+            # A lockstep sim re-sends one observation while nothing answers it: a later step
+            # is not its (a forged or replayed copy, which would leave the stream stuck at a
+            # step the sim never reaches); an earlier one is a restarted sim's.
+            if stream.waiting is None or stream.acceptance.realtime or \
+                    key <= stream.waiting_key:
+                stream.waiting, stream.waiting_key = msg, key
             self._try_start()
             return
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
