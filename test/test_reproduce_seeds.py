@@ -19,11 +19,13 @@ from marl_ros.experiments.plots import CURVE_COLUMNS
 from marl_ros.experiments.reproduce.command import reproduce as run_reproduction
 from marl_ros.experiments.reproduce.execution import FIG4_COLUMNS
 from marl_ros.experiments.reproduce.plan import (
+    PARTS,
     figure_config,
     figure_methods,
     load_paper,
     paper_text,
     plan,
+    selected_parts,
 )
 from marl_ros.experiments.runs import features_for, greedy_evaluation, make_env, run_seed
 from marl_ros.experiments.tables import csv_text
@@ -146,6 +148,22 @@ def test_a_bad_paper_config_is_one_clear_error(tmp_path: Path, change: dict,
         run_reproduction(tmp_path / "out", quick=True, config=path, show_progress=False)
     assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
     assert not (tmp_path / "out" / "run.json").exists()
+
+
+def test_a_config_of_before_fig4_runs_the_rest_and_refuses_only_fig4(tmp_path: Path) -> None:
+    paper = yaml.safe_load(paper_text())
+    del paper["fig4"]
+    path = tmp_path / "before_fig4.yaml"
+    path.write_text(yaml.safe_dump(paper))
+    loaded = load_paper(path)
+    assert selected_parts(loaded) == [p for p in PARTS if p != "fig4"]
+    assert selected_parts(load_paper()) == list(PARTS)
+    assert selected_parts(loaded, ["sweep", "fig1a"]) == ["fig1a", "sweep"]
+    result = reproduce("--out", str(tmp_path / "out"), "--config", str(path), "--only", "fig4")
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
+        "marl-ros reproduce: error: the paper config has no 'fig4' mapping (n_uavs, seeds, "
+        "run, methods)"], result.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_bad_seed_start_and_config_are_one_line_each(tmp_path: Path) -> None:

@@ -29,7 +29,15 @@ import yaml
 from marl_ros.errors import UserError
 from marl_ros.experiments.config import package_versions
 from marl_ros.experiments.groups import BATCH_SEEDS
-from marl_ros.experiments.reproduce.plan import FIG4, PARTS, Task, load_paper, paper_text, plan
+from marl_ros.experiments.reproduce.plan import (
+    FIG4,
+    PARTS,
+    Task,
+    load_paper,
+    paper_text,
+    plan,
+    selected_parts,
+)
 
 # execution, figures and report (numpy, the learners, matplotlib) are imported where they run:
 # the parser is built for `marl-ros --help` too.
@@ -76,7 +84,7 @@ def reproduce(
         if seed_start < 0:
             raise ValueError(f"--seed-start must be >= 0, got {seed_start}")
         paper["seed_start"] = int(seed_start)
-    parts = list(PARTS) if not only else [p for p in PARTS if p in set(only)]
+    parts = selected_parts(paper, only)
     tasks = plan(paper, parts, batch_seeds)  # a bad configuration fails here: nothing written
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()

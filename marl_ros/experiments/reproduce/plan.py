@@ -218,8 +218,19 @@ def fig4_groups(paper: Mapping[str, Any], method: str | None = None) -> list[dic
 
 def fig4_methods(paper: Mapping[str, Any]) -> list[str]:
     """The methods Fig. 4 compares: its own `methods`, else those of its figure."""
-    spec = paper[FIG4]
+    spec = paper.get(FIG4)
+    if not isinstance(spec, Mapping):
+        raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
     return list(spec.get("methods") or figure_methods(paper, spec.get("figure", "fig1b")))
+
+
+def selected_parts(paper: Mapping[str, Any], only: Sequence[str] | None = None) -> list[str]:
+    """The parts to run, in PARTS order: those of `only` (--only), else all; without --only a
+    config of before Fig. 4 (no `fig4` section) runs the rest. (`--only fig4` with such a
+    config is refused while planning.)"""
+    if only:
+        return [p for p in PARTS if p in set(only)]
+    return [p for p in PARTS if p != FIG4 or FIG4 in paper]
 
 
 def plan(paper: Mapping[str, Any], parts: Sequence[str],
