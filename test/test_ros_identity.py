@@ -67,7 +67,7 @@ def _observation(run: int | None, session: int, episode: int, step: int) -> byte
 
 class Attacker:
     """The test process's forged input on the hand-started run's topics, and what it sees of
-    the real messages (the latest observation, the sim's sim_info, commands per key)."""
+    the real messages (the latest observation, the sim's sim_info)."""
 
     def __init__(self, probe: Probe) -> None:
         self.probe = probe
@@ -75,11 +75,8 @@ class Attacker:
         self.latest: messages.Observation | None = None
         self.early: bytes | None = None  # a real observation of step 3 or later, kept
         self.info: dict | None = None
-        self.commands: dict[tuple[int, int, int], int] = {}
         self.stats: list[dict[str, float]] = []
         node.create_subscription(Float64MultiArray, "/observation", self._on_observation,
-                                 topics.STEP_QOS, raw=True)
-        node.create_subscription(Float64MultiArray, "/command", self._on_command,
                                  topics.STEP_QOS, raw=True)
         node.create_subscription(String, "/sim_info", self._on_info, topics.INFO_READER_QOS,
                                  raw=True)
@@ -98,15 +95,9 @@ class Attacker:
             return
         if obs.run == RUN and obs.session == (self.info or {}).get("session"):
             self.latest = obs
-            if self.early is None and obs.step >= 3:  # old by the time it is flooded
+            # old by the time it is flooded; one the learner answers (not an episode's last)
+            if self.early is None and obs.step >= 3 and not (obs.terminal or obs.truncated):
                 self.early = raw
-
-    def _on_command(self, raw: bytes) -> None:
-        try:
-            cmd = messages.decode_command(raw, NAMES, SIZES)
-        except MalformedMessage:
-            return
-        self.commands[cmd.key] = self.commands.get(cmd.key, 0) + 1
 
     def _on_info(self, raw: bytes) -> None:  # the sim's, not our own forgeries
         try:
@@ -278,8 +269,20 @@ def _hand_run(nodes: Processes, probe: Probe, tmp: Path, lease: DomainLease) -> 
     return {"refused": refused, "alive": alive, "codes": codes, "checkpoint": checkpoint,
             "learner_log": nodes.log(learner), "sim_log": nodes.log(sim),
             "recorder_log": nodes.log(recorder), "recording": rec, "attack_s": attack_s,
-            "stale_commands": attacker.commands.get(stale_key, 0), "domain": lease.domain_id,
+            "stale_commands": _commands_for(rec, stale_key), "domain": lease.domain_id,
             "info": attacker.info, "refused_out": tmp / "refused"}
+
+
+def _commands_for(rec: Path, key: tuple[int, int, int]) -> int:
+    """The commands for (session, episode, step) `key` in the recording. (The recorder keeps
+    them all; the probe, which takes one message per spin, may drop some from its queue.)"""
+    count = 0
+    for m in open_recording(rec).messages(["/command"]):
+        try:
+            count += messages.decode_command(m.data, NAMES, SIZES).key == key
+        except MalformedMessage:
+            continue
+    return count
 
 
 def _lines_per_kind(log: str, what: str) -> dict[str, int]:
