@@ -1,6 +1,6 @@
 """Lockstep speed of the ROS service against its ceiling, measured side by side in one run.
 
-    .venv/bin/python bench/ros_loop.py [--domain gridworld] [--steps 6000] [--rounds 3]
+    .venv/bin/python bench/ros_loop.py [--domain gridworld] [--steps 6000] [--rounds 5]
 
 - ceiling: a bare rclpy ping-pong between two processes of messages of exactly the sizes and
   layouts of the domain's observation (ping) and command (pong), same QoS and executor, no work;
@@ -9,8 +9,9 @@
 
 Both move serialized messages (raw publish / raw subscription), as the nodes do; the ping-pong
 echoes a sequence number so that exactly one message is in flight. Rounds alternate between the
-two so that machine load affects both alike; the medians and their ratio are printed (target:
-ratio >= 0.7). For reference, a ping-pong of rclpy message objects (what a plain rclpy loop
+two so that machine load affects both alike; the medians, their ratio and the median of the
+rounds' own ratios (each round's pair is measured seconds apart) are printed (target: ratio
+>= 0.7). For reference, a ping-pong of rclpy message objects (what a plain rclpy loop
 does) with the EventsExecutor the nodes use, and once with the SingleThreadedExecutor.
 `--pin` places ping and sim on CPU 0, pong and learner on CPU 1.
 """
@@ -208,7 +209,7 @@ def main() -> int:
     parser.add_argument("--domain", default="gridworld", choices=("gridworld", "pst",
                                                                    "helicopter"))
     parser.add_argument("--steps", type=int, default=6000, help="measured steps per round")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--pin", action="store_true",
                         help="run ping and sim on CPU 0, pong and learner on CPU 1 (taskset), "
                         "so that both measurements have the same placement")
@@ -232,13 +233,16 @@ def main() -> int:
                   f"{rates[-1] / ceilings[-1]:.2f}", flush=True)
         single = ping_pong(lease.env, args.domain, args.steps, "single")
     c, s, t = (statistics.median(x) for x in (ceilings, rates, typed))
+    # each round's two measurements are seconds apart: their ratio is the paired one
+    paired = statistics.median(r / p for r, p in zip(rates, ceilings, strict=True))
     placement = "pinned to CPUs 0 and 1" if args.pin else "placed by the OS"
     print(f"\n{args.domain}, lockstep, 2 processes ({placement}), {args.steps} steps per "
           f"round, {args.rounds} rounds, medians:")
     print(f"  bare rclpy ping-pong of the same serialized messages (ceiling): {c:7.0f} "
           "round trips/s")
     print(f"  sim node + learner node (gtd/mar, learning every step):       {s:7.0f} steps/s")
-    print(f"  ratio: {s / c:.2f}  (target >= 0.70)")
+    print(f"  ratio of the medians: {s / c:.2f}; median of the rounds' ratios (paired): "
+          f"{paired:.2f}  (target >= 0.70)")
     print("  for reference, bare ping-pong of rclpy message objects: "
           f"{t:7.0f}/s with the EventsExecutor, {single:7.0f}/s with the SingleThreadedExecutor")
     return 0
