@@ -8,13 +8,17 @@ process, the test process as a scripted lockstep sim."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
+from rclpy.duration import Duration
 from ros_helpers import Probe, start_learner
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from marl_ros.ros import messages, topics
 from marl_ros.ros.records import MalformedMessage
+from marl_ros.ros.sim_node import sim_info
 from marl_ros.sims import make_domain
 
 RUN, SESSION = 314159, 2718
@@ -22,24 +26,8 @@ RUN, SESSION = 314159, 2718
 
 def _sim_info() -> str:
     """The sim_info a lockstep gridworld sim of run RUN, session SESSION publishes."""
-    import json
-
-    env = make_domain("gridworld")
-    names, sizes = env.sub_action_names, env.sub_action_sizes
-    return json.dumps({
-        "domain": env.name, "run": RUN, "session": SESSION, "params": env.params,
-        "gamma": env.gamma, "episode_cap": env.episode_cap,
-        "state_labels": list(env.state_labels), "sub_action_names": list(names),
-        "sub_action_sizes": list(sizes),
-        "sub_action_choices": [list(c) for c in env.sub_action_choices],
-        "mode": "lockstep", "rate_hz": 10.0, "seed": 0, "resend_timeout": 1.0,
-        "accepts_reset": True, "rows": int(env.rows), "cols": int(env.cols)})
-
-
-def _seconds(s: float):  # noqa: ANN202 - an rclpy Duration
-    from rclpy.duration import Duration
-
-    return Duration(seconds=s)
+    return json.dumps(sim_info(make_domain("gridworld"), run=RUN, session=SESSION,
+                               mode="lockstep", rate_hz=10.0, seed=0, resend_timeout=1.0))
 
 
 class ScriptedSim:
@@ -65,7 +53,7 @@ class ScriptedSim:
         probe.wait_for(lambda: self.obs_pub.get_subscription_count() >= 1
                        and command_sub.get_publisher_count() >= 1
                        and info_pub.get_subscription_count() >= 1
-                       and info_pub.wait_for_all_acked(_seconds(0.1)), 30,
+                       and info_pub.wait_for_all_acked(Duration(seconds=0.1)), 30,
                        "the learner matched and its sim_info acknowledged")
 
     def _on_command(self, raw: bytes) -> None:
@@ -122,7 +110,7 @@ def test_a_held_learner_starts_at_the_sims_observation_not_at_a_later_forged_one
     sim = ScriptedSim(probe)  # nobody on /episodes yet: the learner holds
     sim.observe(0, 0)
     sim.observe(0, 10**6)  # the same run and session, a step the sim never reaches
-    probe.wait_for(lambda: sim.obs_pub.wait_for_all_acked(_seconds(0.1)), 30,
+    probe.wait_for(lambda: sim.obs_pub.wait_for_all_acked(Duration(seconds=0.1)), 30,
                    "both observations received")
     # a subscriber of /episodes: the learner starts
     probe.node.create_subscription(Float64MultiArray, topics.EPISODES, lambda _m: None,

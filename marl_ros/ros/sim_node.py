@@ -91,7 +91,7 @@ WAITING_AFTER = 2.0
 
 class SimNode(ManagedNode):
     """Publishes one observation per step of its domain (`DOMAIN`) and steps on commands.
-    Subclasses add their domain's sim_info facts (`_info_extras`) and extra topics
+    Subclasses add their domain's sim_info facts (`info_extras`) and extra topics
     (`_create_publishers`, `_published_reset`, `_published_step`)."""
 
     DOMAIN: ClassVar[str]
@@ -160,22 +160,14 @@ class SimNode(ManagedNode):
             f"session {self.session}: {self.spec.describe()}; parameters {env.params}")
 
     def _info(self) -> dict[str, Any]:
-        env = self.env
-        return {
-            "domain": env.name, "run": self.run, "session": self.session,
-            "params": env.params,
-            "gamma": env.gamma, "episode_cap": env.episode_cap,
-            "state_labels": list(env.state_labels),
-            "sub_action_names": list(self.names), "sub_action_sizes": list(self.sizes),
-            "sub_action_choices": [list(c) for c in env.sub_action_choices],
-            "mode": self.mode, "rate_hz": self.rate_hz, "seed": self.seed,
-            "resend_timeout": self.resend_timeout,
-            "accepts_reset": self.mode == "lockstep", **self._info_extras(),
-        }
+        return sim_info(self.env, run=self.run, session=self.session, mode=self.mode,
+                        rate_hz=self.rate_hz, seed=self.seed,
+                        resend_timeout=self.resend_timeout)
 
     # ----- what a domain adds ---------------------------------------------------------------
 
-    def _info_extras(self) -> dict[str, Any]:
+    @staticmethod
+    def info_extras(env: Any) -> dict[str, Any]:
         """The domain's own facts for sim_info (what a learner builds its features from)."""
         return {}
 
@@ -375,8 +367,9 @@ class GridworldSimNode(SimNode):
 
     DOMAIN = "gridworld"
 
-    def _info_extras(self) -> dict[str, Any]:
-        return {"rows": int(self.env.rows), "cols": int(self.env.cols)}
+    @staticmethod
+    def info_extras(env: Any) -> dict[str, Any]:
+        return {"rows": int(env.rows), "cols": int(env.cols)}
 
 
 class PstSimNode(SimNode):
@@ -384,8 +377,9 @@ class PstSimNode(SimNode):
 
     DOMAIN = "pst"
 
-    def _info_extras(self) -> dict[str, Any]:
-        return {"n_uavs": int(self.env.n_uavs)}
+    @staticmethod
+    def info_extras(env: Any) -> dict[str, Any]:
+        return {"n_uavs": int(env.n_uavs)}
 
 
 class HelicopterSimNode(SimNode):
@@ -395,9 +389,10 @@ class HelicopterSimNode(SimNode):
 
     DOMAIN = "helicopter"
 
-    def _info_extras(self) -> dict[str, Any]:
-        return {"control_names": list(self.env.control_names),
-                "levels": [list(lv) for lv in self.env.levels]}
+    @staticmethod
+    def info_extras(env: Any) -> dict[str, Any]:
+        return {"control_names": list(env.control_names),
+                "levels": [list(lv) for lv in env.levels]}
 
     def _create_publishers(self) -> None:
         self.pose_pub = self.create_publisher(PoseStamped, topics.POSE, topics.STREAM_QOS)
@@ -426,6 +421,22 @@ class HelicopterSimNode(SimNode):
 #: the sim node of every domain
 SIM_NODES: dict[str, type[SimNode]] = {
     cls.DOMAIN: cls for cls in (GridworldSimNode, PstSimNode, HelicopterSimNode)}
+
+
+def sim_info(env: Any, *, run: int, session: int, mode: str, rate_hz: float, seed: int,
+             resend_timeout: float) -> dict[str, Any]:
+    """The sim_info object (msg_docs/sim_info.md) a sim of domain `env` publishes, with its
+    domain's own facts (`info_extras`)."""
+    return {
+        "domain": env.name, "run": run, "session": session, "params": env.params,
+        "gamma": env.gamma, "episode_cap": env.episode_cap,
+        "state_labels": list(env.state_labels),
+        "sub_action_names": list(env.sub_action_names),
+        "sub_action_sizes": list(env.sub_action_sizes),
+        "sub_action_choices": [list(c) for c in env.sub_action_choices],
+        "mode": mode, "rate_hz": rate_hz, "seed": seed, "resend_timeout": resend_timeout,
+        "accepts_reset": mode == "lockstep", **SIM_NODES[env.name].info_extras(env),
+    }
 
 
 def main(domain: str, args: list[str] | None = None) -> int:

@@ -185,13 +185,19 @@ def sweep_methods(paper: Mapping[str, Any]) -> list[str]:
     return paper["sweep"].get("methods", SWEEP_METHODS)
 
 
+def _fig4_spec(paper: Mapping[str, Any]) -> Mapping[str, Any]:
+    """paper.yaml's `fig4` mapping; ValueError when the config has none."""
+    spec = paper.get(FIG4)
+    if not isinstance(spec, Mapping):
+        raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
+    return spec
+
+
 def fig4_groups(paper: Mapping[str, Any], method: str | None = None) -> list[dict[str, Any]]:
     """One entry per number of UAVs of Fig. 4 (paper.yaml's `fig4`: `n_uavs`, `seeds`, `run`,
     `hyper` over those of its PST `figure`, default fig1b, and for `method` that figure's
     `method_hyper`): its id, n_uavs and run configuration."""
-    spec = paper.get(FIG4)
-    if not isinstance(spec, Mapping):
-        raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
+    spec = _fig4_spec(paper)
     fig = spec.get("figure", "fig1b")
     if fig not in paper["figures"]:
         raise ValueError(f"'fig4.figure' must name a figure of the paper config, got {fig!r}")
@@ -218,9 +224,7 @@ def fig4_groups(paper: Mapping[str, Any], method: str | None = None) -> list[dic
 
 def fig4_methods(paper: Mapping[str, Any]) -> list[str]:
     """The methods Fig. 4 compares: its own `methods`, else those of its figure."""
-    spec = paper.get(FIG4)
-    if not isinstance(spec, Mapping):
-        raise ValueError("the paper config has no 'fig4' mapping (n_uavs, seeds, run, methods)")
+    spec = _fig4_spec(paper)
     return list(spec.get("methods") or figure_methods(paper, spec.get("figure", "fig1b")))
 
 
