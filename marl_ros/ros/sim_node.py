@@ -369,6 +369,7 @@ class GridworldSimNode(SimNode):
 
     @staticmethod
     def info_extras(env: Any) -> dict[str, Any]:
+        """The map's rows and cols."""
         return {"rows": int(env.rows), "cols": int(env.cols)}
 
 
@@ -379,6 +380,7 @@ class PstSimNode(SimNode):
 
     @staticmethod
     def info_extras(env: Any) -> dict[str, Any]:
+        """The number of UAVs."""
         return {"n_uavs": int(env.n_uavs)}
 
 
@@ -391,6 +393,7 @@ class HelicopterSimNode(SimNode):
 
     @staticmethod
     def info_extras(env: Any) -> dict[str, Any]:
+        """The control names and each sub-action index's levels."""
         return {"control_names": list(env.control_names),
                 "levels": [list(lv) for lv in env.levels]}
 
