@@ -20,6 +20,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOL
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@if [ -x $(ROS2_TOOLS)/install.sh ]; then $(ROS2_TOOLS)/install.sh $(VENV); \
 	else echo "no $(ROS2_TOOLS): the ros2 command-line tests will not run"; fi
+	$(BIN)/marl-ros compile
 	@touch $(STAMP)
 
 # The main job: GridWorld sim, learner and recorder as separate ROS 2 nodes, learning in

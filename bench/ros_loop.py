@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import queue
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -158,10 +160,30 @@ def ping_pong(env: dict[str, str], domain: str, trips: int, variant: str = "raw"
 # ----- the service --------------------------------------------------------------------------------
 
 
-def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
+def _wait_for_line(proc: subprocess.Popen[str], starts: tuple[str, ...], timeout: float) -> str:
+    """Drain `proc`'s output in a thread; return the first line containing one of `starts`
+    (waiting at most `timeout` s), the rest of the output being drained meanwhile."""
+    found: queue.Queue[str] = queue.Queue()
+
+    def drain() -> None:
+        for line in proc.stdout or ():
+            if any(s in line for s in starts):
+                found.put(line.strip())
+
+    threading.Thread(target=drain, daemon=True).start()
+    try:
+        return found.get(timeout=timeout)
+    except queue.Empty:
+        raise RuntimeError(f"the learner did not say {starts[0]!r} within {timeout} s") from None
+
+
+def service(env: dict[str, str], domain: str, steps: int, warmup: int,
+            compiled: bool = True) -> float:
     """Lockstep steps per second of sim node + learner node, from the arrival times of the
     learner's statistics (published at 20 Hz here) between `warmup` and `warmup + steps`.
-    This process must already have the ROS environment of `env`."""
+    The sim starts once the learner's compiled steps are loaded (`compiled`), or at once
+    with `-p compiled:=false` (the Python path). This process must already have the ROS
+    environment of `env`."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -183,12 +205,19 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
                              ifc.STREAM_QOS)
     monitor = SingleThreadedExecutor(context=context)
     monitor.add_node(node)
-    sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain, "--ros-args",
-                                "-p", "seed:=0"], env=env)
     learner = procs.spawn(PIN[1] + [sys.executable, "-m", "marl_ros.ros.learner_node", "--ros-args",
                            "-p", f"max_steps:={total}", "-p", "stats_rate_hz:=20.0",
-                           "-p", "seed:=0"], env=env)
+                           "-p", "seed:=0", "-p", f"compiled:={str(compiled).lower()}"],
+                          env=env)
+    sim = None
     try:
+        if compiled:  # the kernels load in the background: measure once they run
+            line = _wait_for_line(learner, ("compiled learner steps ready",
+                                            "learning on the Python path"), 300.0)
+            if "Python path" in line:
+                raise RuntimeError(f"the learner runs the Python path: {line}")
+        sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain,
+                                    "--ros-args", "-p", "seed:=0"], env=env)
         deadline = time.monotonic() + 300
         while learner.poll() is None and time.monotonic() < deadline:
             monitor.spin_once(timeout_sec=0.1)
@@ -196,10 +225,10 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int) -> float:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         procs.stop(learner)
-        procs.stop(sim)
+        if sim is not None:
+            procs.stop(sim)
     if len(samples) < 2:
-        raise RuntimeError("the learner published too few statistics to measure a rate:\n"
-                           + (learner.stdout.read() if learner.stdout else ""))
+        raise RuntimeError("the learner published too few statistics to measure a rate")
     (t0, s0), (t1, s1) = samples[0], samples[-1]
     return (s1 - s0) / (t1 - t0)
 
@@ -223,16 +252,19 @@ def main() -> int:
     with procs.DomainLease() as lease:
         for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
             os.environ[key] = lease.env[key]
-        ceilings, rates, typed = [], [], []
+        ceilings, rates, typed, python = [], [], [], []
         for r in range(args.rounds):
             ceilings.append(ping_pong(lease.env, args.domain, args.steps, "raw"))
             rates.append(service(lease.env, args.domain, args.steps, warmup=2000))
+            python.append(service(lease.env, args.domain, args.steps, warmup=2000,
+                                  compiled=False))
             typed.append(ping_pong(lease.env, args.domain, args.steps, "typed"))
             print(f"round {r + 1}: ping-pong {ceilings[-1]:6.0f}/s (typed messages "
                   f"{typed[-1]:6.0f}/s)   sim+learner {rates[-1]:6.0f} steps/s   ratio "
-                  f"{rates[-1] / ceilings[-1]:.2f}", flush=True)
+                  f"{rates[-1] / ceilings[-1]:.2f}   (Python learner {python[-1]:6.0f} steps/s, "
+                  f"ratio {python[-1] / ceilings[-1]:.2f})", flush=True)
         single = ping_pong(lease.env, args.domain, args.steps, "single")
-    c, s, t = (statistics.median(x) for x in (ceilings, rates, typed))
+    c, s, t, py = (statistics.median(x) for x in (ceilings, rates, typed, python))
     # each round's two measurements are seconds apart: their ratio is the paired one
     paired = statistics.median(r / p for r, p in zip(rates, ceilings, strict=True))
     placement = "pinned to CPUs 0 and 1" if args.pin else "placed by the OS"
@@ -241,6 +273,8 @@ def main() -> int:
     print(f"  bare rclpy ping-pong of the same serialized messages (ceiling): {c:7.0f} "
           "round trips/s")
     print(f"  sim node + learner node (gtd/mar, learning every step):       {s:7.0f} steps/s")
+    print(f"  the same with the learner on the Python path (compiled:=false): {py:7.0f} "
+          f"steps/s (ratio {py / c:.2f})")
     print(f"  ratio of the medians: {s / c:.2f}; median of the rounds' ratios (paired): "
           f"{paired:.2f}  (target >= 0.70)")
     print("  for reference, bare ping-pong of rclpy message objects: "

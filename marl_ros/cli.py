@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marl_ros.experiments.experiment",
     "marl_ros.experiments.reproduce.command",
     "marl_ros.experiments.tuning",
+    "marl_ros.experiments.compile_command",
     "marl_ros.recording.record_command",
     "marl_ros.recording.replay",
     "marl_ros.recording.inspection",

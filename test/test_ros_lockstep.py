@@ -9,7 +9,15 @@ import re
 from pathlib import Path
 
 import pytest
-from ros_helpers import in_process_run, marl_ros_cli, same_arrays, stopped_steps
+from ros_helpers import (
+    in_process_run,
+    marl_ros_cli,
+    same_arrays,
+    start_learner,
+    start_sim,
+    stopped_steps,
+    wait_until,
+)
 
 from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
@@ -89,3 +97,26 @@ def test_one_learner_serves_two_sims_in_two_namespaces(ros_env, tmp_path):
     streams = {row["stream"] for row in _episodes(out / "episodes.csv")}
     assert streams == {"0", "1"}
     assert Agent.load(out / "checkpoint.npz").total_steps == STEPS
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_learner_node_on_either_path_gives_the_in_process_numbers(compiled, nodes,
+                                                                      tmp_path):
+    """The learner node acting and learning in compiled code (its kernels loaded before the sim
+    starts, so every step runs them) or on the Python path (`compiled:=false`): the in-process
+    Python run's Theta, Omega and episodes, bit for bit."""
+    steps, seed = 2000, 6
+    checkpoint = tmp_path / "learner.npz"
+    learner = start_learner(nodes, f"seed:={seed}", f"max_steps:={steps}",
+                            f"checkpoint:={checkpoint}", f"compiled:={str(compiled).lower()}")
+    if compiled:
+        wait_until(lambda: "compiled learner steps ready" in nodes.log(learner), 300,
+                   "the learner's compiled steps to load")
+    start_sim(nodes, "gridworld", f"seed:={seed}")
+    assert nodes.finish(learner, 120) == 0, nodes.log(learner)
+    log = nodes.log(learner)
+    assert ("compiled learner steps ready" in log) == compiled, log
+    ros = Agent.load(checkpoint)
+    agent, returns = in_process_run("gridworld", seed, steps)
+    assert ros.total_steps == steps and ros.episodes == len(returns) > 0
+    assert same_arrays(ros.theta, agent.theta) and same_arrays(ros.omega, agent.omega)

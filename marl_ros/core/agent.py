@@ -76,6 +76,9 @@ class Agent:
                 f"{features.n_features}"
             )
         self.learner = learner
+        # What acts and learns: the learner itself, or the same steps compiled
+        # (`core.fast.steps.CompiledSteps`); the two give the same bits, step for step.
+        self.steps: Any = learner
         self.features = features
         self.n_sub_actions = learner.n_sub_actions
         self._zero_phi = np.zeros(features.n_features)
@@ -100,7 +103,7 @@ class Agent:
         return the first composite action. An unfinished episode is dropped without learning."""
         phi = self._phi_of(state)
         self._phi = phi
-        self._actions = self.learner.act(phi, self.learner.legal_array(masks))
+        self._actions = self.steps.act(phi, self.learner.legal_array(masks))
         self.episode_steps = 0
         self.episode_return = 0.0
         return self._actions.copy()
@@ -135,11 +138,11 @@ class Agent:
         else:
             next_phi = self._phi_of(next_state)
             legal = learner.legal_array(masks)
-            next_actions = learner.act(next_phi, legal)
+            next_actions = self.steps.act(next_phi, legal)
             if on_next_action is not None and not truncated:
                 on_next_action(next_actions.copy())
-        learner.update(Transition(self._phi, self._actions, r, next_phi, next_actions, legal,
-                                  bool(terminal)))
+        self.steps.update(Transition(self._phi, self._actions, r, next_phi, next_actions, legal,
+                                     bool(terminal)))
         self.total_steps += 1
         self.episode_steps += 1
         self.episode_return += float(r.sum())

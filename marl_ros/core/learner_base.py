@@ -120,6 +120,9 @@ class Learner:
         self._keep: np.ndarray | None = None if keep.all() else keep.astype(float)
         self.rng = learner_rng(self.seed)
         self.lambda2_eff = 0.0 if self.method == "plain" else self.lambda2
+        # Counts the changes made from outside `update` (set_hyper, set_parameters,
+        # load_state_dict): whoever keeps something derived from the state checks it.
+        self.revision = 0
         self._init_arrays()
 
     def _init_arrays(self) -> None:
@@ -166,6 +169,7 @@ class Learner:
         setattr(self, name, value)
         self.lambda2_eff = 0.0 if self.method == "plain" else self.lambda2
         self._hyper_changed()
+        self.revision += 1
 
     def _hyper_changed(self) -> None:
         """Recompute what is cached from the hyper-parameters (subclasses)."""
@@ -224,6 +228,7 @@ class Learner:
                 v, om.floored_weights(np.maximum(w, 0.0) / w.sum(), self.omega_floor)
             )
         self._refresh()
+        self.revision += 1
 
     def _refresh(self) -> None:
         """Recompute what is cached from Theta and Omega (subclasses)."""
@@ -342,6 +347,7 @@ class Learner:
         except KeyError as err:
             raise ValueError(f"checkpoint lacks the entry {err}") from None
         self._after_load(state)
+        self.revision += 1
 
     def _after_load(self, state: dict[str, np.ndarray]) -> None:
         """Subclass hook: restore the rest and recompute cached matrices."""

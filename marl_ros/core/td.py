@@ -123,7 +123,7 @@ def python_only_options(hyper: Mapping[str, Any]) -> list[str]:
     """The options beyond Algorithm 4 that a TD learner's hyper-parameters (given,
     unvalidated) set: a step size schedule, team rewards, reward scaling, hysteresis, traces
     (as `name=value`; empty: Algorithm 4 itself). Which of them the compiled fast path runs is
-    `marl_ros.experiments.fast_runs.COMPILED_OPTIONS` (all but traces)."""
+    `marl_ros.core.fast.COMPILED_OPTIONS` (all but traces)."""
     differs = {"step_size": "constant", "reward_scale": 1.0, "rewards": "own",
                "hysteresis": 1.0, "trace_lambda": 0.0}
     return [f"{name}={hyper[name]!r}" for name, default in differs.items()

@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from marl_ros.core.agent import evaluation_rng, evaluation_seed
-from marl_ros.core.td import python_only_options
 from marl_ros.experiments.runs import (
     SeedRun,
     build_agent,
@@ -36,10 +35,6 @@ from marl_ros.experiments.runs import (
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
-# the options beyond Algorithm 4 (`td.python_only_options`) that the compiled loop has too
-COMPILED_OPTIONS = ("step_size", "reward_scale", "rewards", "hysteresis")
-
-
 def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0,
                       method: str | None = None) -> str | None:
     """None when `run_seed_fast(cfg, ..., method)` can run this configuration, else why not."""
@@ -49,10 +44,11 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return "method joint runs on the Python path"
     if cfg.get("algo") not in ("gtd", "gq"):
         return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
-    options = [option for option in python_only_options(cfg.get("hyper") or {})
-               if option.split("=")[0] not in COMPILED_OPTIONS]
-    if options:
-        return f"{', '.join(options)}: the compiled loop does not have this option"
+    from marl_ros.core.fast import options_problem
+
+    problem = options_problem(cfg.get("hyper") or {})
+    if problem is not None:
+        return problem
     if on_step is not None and record_every < 1:
         return "on_step for every step needs the Python path"
     env = make_env(cfg)

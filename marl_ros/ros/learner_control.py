@@ -36,6 +36,7 @@ from marl_ros.core import omega as om
 from marl_ros.core.agent import Agent, evaluation_rng
 from marl_ros.core.deploy import FrozenPolicy
 from marl_ros.core.divergence import DivergenceWatch, likely_cause
+from marl_ros.core.fast.background import BackgroundSteps
 from marl_ros.core.learners import ALGOS, learner_params, make_learner
 from marl_ros.core.params import ParamSpec
 from marl_ros.ros import diagnostics
@@ -113,6 +114,7 @@ class LearnerControl:
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_timer(1.0, self._check_waiting)
         self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._report)
+        self.compiled = BackgroundSteps(self.p["compiled"], self._compiled_ready)
 
     # ----- the learner's policy ----------------------------------------------------------------
 
@@ -125,6 +127,19 @@ class LearnerControl:
         """An Agent for one sim session: the learner, or its frozen greedy policy."""
         policy = self.learner if self.updating else FrozenPolicy(self.learner, self._deploy_rng)
         return Agent(policy, self.features)
+
+    def attach_steps(self, agent: Agent) -> None:
+        """Let a learning agent act and learn through the compiled steps once they are ready
+        (the same numbers, so it may switch at any step)."""
+        if agent.learner is self.learner:
+            agent.steps = self.compiled.steps_for(self.learner)
+
+    def _compiled_ready(self, seconds: float, problem: str | None) -> None:
+        # called from the loading thread (the logger is thread-safe)
+        if problem is None:
+            self.get_logger().info(f"compiled learner steps ready ({seconds:.1f} s to load)")
+        elif problem != "off":
+            self.get_logger().info(f"learning on the Python path: {problem}")
 
     def _switch_agents(self) -> None:
         """Every session gets a new Agent (it joins its episode at its next observation)."""

@@ -132,6 +132,9 @@ LEARNER_PARAMS = (
               "monitor or the sim, and the recorder)", 0, 1000),
     NodeParam("info_timeout", float, 5.0, "seconds to wait for sim_info when features or gamma "
               "are auto", 0.0, 60.0),
+    NodeParam("compiled", bool, True, "act and learn in compiled code (gtd, gq) once its "
+              "kernels have loaded in the background (`marl-ros compile` caches them); the "
+              "Python path meanwhile, with the same numbers"),
     NodeParam("run_id", int, 0, "the run served: only its sims' observations are acted on "
               "(marl-ros launch gives each run its own); 0: each stream adopts its first sim's",
               0, MAX_RUN_ID),
@@ -578,9 +581,11 @@ class LearnerNode(LearnerControl, ManagedNode):
             # Wait for the next episode's first observation.
             self._acted(stream, state, obs, in_episode=False)
             return
+        agent = state.payload.agent
+        self.attach_steps(agent)
         try:
             with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported
-                actions = state.payload.agent.begin_episode(obs.state, obs.masks)
+                actions = agent.begin_episode(obs.state, obs.masks)
         except ValueError as err:
             self._reject("value", str(err), stream)
             return
@@ -596,6 +601,7 @@ class LearnerNode(LearnerControl, ManagedNode):
         if not agent.in_episode:  # a new Agent (learning switched, reset, divergence): join
             self._begin(stream, state, obs)
             return
+        self.attach_steps(agent)
         learning = self.updating
         steps = self.total_steps + 1
         last = learning and bool(self.p["max_steps"]) and steps >= self.p["max_steps"]

@@ -37,6 +37,11 @@ numpy's), with the reason when it cannot.
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
+from typing import Any
+
+#: the options beyond Algorithm 4 (`td.python_only_options`) that the compiled code has too
+COMPILED_OPTIONS = ("step_size", "reward_scale", "rewards", "hysteresis")
 
 
 @functools.lru_cache(maxsize=1)
@@ -58,3 +63,15 @@ def unavailable_reason() -> str | None:
 def available() -> bool:
     """Whether the compiled fast path can run in this process."""
     return unavailable_reason() is None
+
+
+def options_problem(hyper: Mapping[str, Any]) -> str | None:
+    """None when the compiled code has every option these TD hyper-parameters set, else
+    which it lacks."""
+    from marl_ros.core.td import python_only_options
+
+    options = [option for option in python_only_options(hyper)
+               if option.split("=")[0] not in COMPILED_OPTIONS]
+    if options:
+        return f"{', '.join(options)}: the compiled loop does not have this option"
+    return None

@@ -1,0 +1,185 @@
+"""One transition at a time in compiled code, for a learner that Python drives step by step (the
+learner node: each step waits for a message, so the whole-run loops of `loop` do not apply).
+
+    steps = CompiledSteps(learner)       # a gtd or gq learner (`steps_problem` says if not)
+    agent.steps = steps                  # Agent calls steps.act / steps.update instead
+
+`act(phi, legal)` is `Learner.act` (Q = phi Theta, N (A + 1) uniforms from the learner's own
+generator, epsilon-greedy) and `update(transition)` is `GTD.update` (`gtd.update`: Eq. 10, Eq. 11
+when due, the counters). Both work on the learner's own arrays: the compiled state is made of
+views into its `td_state` (the counters are copied in and out around each update), so the
+learner is always current and a run may switch between the two paths at any step and stay
+bit-identical (`test_fast_steps.py`). A change made from outside (`set_hyper`,
+`set_parameters`, a checkpoint: the learner's `revision`) re-binds before the next call.
+
+Why a StructRef: numba unboxes a NamedTuple argument field by field and a numpy Generator
+through its Python attributes, about 10-20 us per call, more than the work. The learner's
+parameters, state, work arrays and generator are bound once in a StructRef (unboxed as one
+pointer), so a call costs about 1 us plus the work; its kernels are cached on disk like the
+rest (`cache`). `warm_up()` compiles them (or loads them) on a throw-away learner.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numba import njit, types
+from numba.experimental import structref
+
+from marl_ros.core import td as ref
+from marl_ros.core.fast import (
+    cache,  # noqa: F401  (before the first cached function)
+    options_problem,
+)
+from marl_ros.core.fast.gtd import GTDState, act, pack, update
+from marl_ros.core.fast.native import vec_mat
+from marl_ros.core.transitions import Transition
+
+
+@structref.register
+class BoundType(types.StructRef):
+    """The numba type of `Bound`."""
+
+    def preprocess_fields(self, fields: Any) -> tuple[tuple[str, Any], ...]:
+        """Plain (not literal) field types, so that every learner shares one compiled type."""
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class Bound(structref.StructRefProxy):
+    """A learner's compiled parameters (`GTDParams`), state (`GTDState`), work arrays and
+    generator, passed to the kernels as one object."""
+
+
+structref.define_proxy(Bound, BoundType, ["params", "tdstate", "work", "rng"])
+
+
+@njit(cache=True)
+def _act(bound, phi, legal, actions):
+    """`Learner.act` with the learner's epsilon and generator."""
+    p = bound.params
+    act(p, bound.tdstate.theta, phi, legal, p.epsilon, bound.rng, bound.work.q, bound.work.u,
+        actions)
+
+
+@njit(cache=True)
+def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, terminal, counters):
+    """`GTD.update`. Q(s', .) is recomputed (the same product `act` made with the same Theta,
+    so the same bits): the update never depends on which call acted last. `counters` are the
+    learner's [n_updates, n_rejected, n_omega_updates, n_episodes], in and out."""
+    p, st, w = bound.params, bound.tdstate, bound.work
+    st.counters[:] = counters
+    if not terminal:
+        vec_mat(next_phi, st.theta.reshape((p.f, p.a * p.n)), w.q)
+    update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal)
+    counters[:] = st.counters
+
+
+def steps_problem(learner: Any) -> str | None:
+    """None when `CompiledSteps(learner)` can run, else why not."""
+    if type(learner) not in (ref.GTD, ref.GreedyGQ):
+        return f"the compiled steps run gtd and gq learners, not {type(learner).__name__}"
+    if learner.n_sub_actions < 2:
+        return "one sub-action: numpy's products take other BLAS routines"
+    return options_problem(learner.hyper)
+
+
+class CompiledSteps:
+    """`act` and `update` of one gtd or gq learner in compiled code (see the module
+    docstring); anything else (greedy acting, another generator) is the learner's own."""
+
+    def __init__(self, learner: ref.GTD, perturb: tuple[int, float] | None = None) -> None:
+        """`perturb=(k, rel)` (tests only): after update k, Theta's largest entry is scaled by
+        1 + rel (`gtd.pack`), which the equality tests must see."""
+        problem = steps_problem(learner)
+        if problem is not None:
+            raise ValueError(f"no compiled steps for this learner: {problem}")
+        self.learner = learner
+        n, a, f = learner.n_sub_actions, learner.n_indices, learner.n_features
+        # the kernels' argument buffers: always writable and contiguous (one compiled type)
+        self._legal = np.zeros((n, a), np.bool_)
+        self._phi, self._next_phi = np.zeros(f), np.zeros(f)
+        self._actions, self._next_actions = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        self._rewards = np.zeros(n)
+        self._counters = np.zeros(4, np.int64)
+        self._perturb = (-1, 0.0) if perturb is None else perturb
+        self._bind()
+
+    def _bind(self) -> None:
+        learner = self.learner
+        ts = learner.td_state
+        params, copied, work = pack(learner, *self._perturb)
+        state = GTDState(  # views into the learner's arrays, except step_scalar and counters
+            ts.theta[0], ts.vectors_t[0].reshape(-1), ts.weights[0], ts.step_matrices[0],
+            copied.step_scalar, ts.explicit[:1], copied.counters, ts.last_td_error[0],
+            copied.secondary if ts.secondary is None else ts.secondary[0], copied.signed_zero)
+        for view, owner in ((state.theta, ts.theta), (state.vectors, ts.vectors_t),
+                            (state.weights, ts.weights), (state.step_matrix, ts.step_matrices),
+                            (state.last_td, ts.last_td_error)):
+            if not np.shares_memory(view, owner):  # pragma: no cover - a layout numpy changed
+                raise RuntimeError("compiled steps: a learner array could not be viewed")
+        self._bound = Bound(params, state, work, learner.rng)
+        self._bound_to = (learner.revision, learner.td_params, ts, learner.rng)
+
+    def _current(self) -> Bound:
+        learner = self.learner
+        bound_to = self._bound_to
+        if (learner.revision != bound_to[0] or learner.td_params is not bound_to[1]
+                or learner.td_state is not bound_to[2] or learner.rng is not bound_to[3]):
+            self._bind()
+        return self._bound
+
+    def act(self, phi: np.ndarray, legal: np.ndarray | None = None, greedy: bool = False,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        """`Learner.act`: compiled for the learner's own epsilon-greedy draw."""
+        learner = self.learner
+        if greedy or rng is not None:
+            return learner.act(phi, legal, greedy, rng)
+        bound = self._current()
+        np.copyto(self._phi, phi)
+        np.copyto(self._legal, learner.padding_legal if legal is None else legal)
+        actions = np.empty(learner.n_sub_actions, np.int64)
+        _act(bound, self._phi, self._legal, actions)
+        return actions
+
+    def update(self, transition: Transition) -> None:
+        """`GTD.update` of one transition."""
+        tr = transition
+        if tr.next_actions is None and not tr.terminal and self.learner.target == "sarsa":
+            self.learner.update(tr)  # no a': gtd takes the greedy target (`td.td_errors`)
+            return
+        bound = self._current()
+        ts = self.learner.td_state
+        np.copyto(self._phi, tr.phi)
+        np.copyto(self._actions, tr.actions)
+        np.copyto(self._rewards, tr.rewards)
+        np.copyto(self._next_phi, tr.next_phi)
+        if tr.next_actions is not None:
+            np.copyto(self._next_actions, tr.next_actions)
+        np.copyto(self._legal, tr.next_legal)
+        counters = self._counters
+        counters[0], counters[1] = ts.n_updates[0], ts.n_rejected[0]
+        counters[2], counters[3] = ts.n_omega_updates[0], ts.n_episodes[0]
+        _update(bound, self._phi, self._actions, self._rewards, self._next_phi,
+                self._next_actions, self._legal, bool(tr.terminal), counters)
+        ts.n_updates[0], ts.n_rejected[0] = counters[0], counters[1]
+        ts.n_omega_updates[0], ts.n_episodes[0] = counters[2], counters[3]
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) the kernels on a throw-away learner; the seconds it
+    took. Every gtd and gq learner then runs them without compiling."""
+    from marl_ros.core.learners import make_learner
+
+    started = time.perf_counter()
+    for algo in ("gtd", "gq"):
+        learner = make_learner(algo, "mar", n_features=2, sub_action_sizes=[2, 2], gamma=0.9,
+                               seed=0)
+        steps = CompiledSteps(learner)
+        phi = np.array([1.0, 0.5])
+        legal = np.ones((2, 2), bool)
+        actions = steps.act(phi, legal)
+        steps.update(Transition(phi, actions, np.ones(2), phi, actions, legal, False))
+    return time.perf_counter() - started
+

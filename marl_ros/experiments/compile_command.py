@@ -1,0 +1,56 @@
+"""`marl-ros compile`: fill numba's on-disk cache with the compiled kernels ahead of time.
+
+    marl-ros compile            # the learner node's per-step kernels (core.fast.steps)
+    marl-ros compile --runs     # and the whole-run kernels of in-process runs, per domain
+
+Without it everything still works: the learner node runs the Python path while it loads or
+compiles its kernels in the background, and an in-process run compiles on its first use (about a
+minute per domain with an empty cache, about a second once cached). `make venv` runs
+`marl-ros compile`. The cache is the package's own `__pycache__` when writable, else the user's
+cache directory (`NUMBA_CACHE_DIR` overrides both).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+from marl_ros.errors import UserError
+from marl_ros.names import DOMAIN_NAMES
+
+
+def compile_kernels(runs: bool = False, report: Any = print) -> None:
+    """Compile or load every kernel asked for, reporting the seconds each part took."""
+    from marl_ros.core.fast import unavailable_reason
+
+    problem = unavailable_reason()
+    if problem is not None:
+        raise UserError(f"the compiled fast path cannot run here: {problem}")
+    from marl_ros.core.fast.steps import warm_up
+
+    report(f"per-step kernels (learner node): {warm_up():.1f} s")
+    if not runs:
+        return
+    from marl_ros.experiments.config import resolve_config
+    from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
+
+    for domain in DOMAIN_NAMES:
+        cfg = resolve_config(domain, "gtd", run={"steps": 2, "eval_every": 2,
+                                                 "eval_episodes": 1, "eval_max_steps": 2})
+        if fast_path_problem(cfg) is not None:
+            report(f"{domain}: runs on the Python path ({fast_path_problem(cfg)})")
+            continue
+        started = time.perf_counter()
+        run_seed_fast(cfg, "mar", 0)
+        report(f"whole-run kernels, {domain}: {time.perf_counter() - started:.1f} s")
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `marl-ros compile`."""
+    parser = subparsers.add_parser(
+        "compile", help="compile the fast path's kernels into numba's cache, ahead of time",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", action="store_true",
+                        help="also the whole-run kernels of in-process runs, per domain")
+    parser.set_defaults(func=lambda args: compile_kernels(args.runs) or 0)

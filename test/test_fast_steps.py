@@ -1,0 +1,185 @@
+"""The compiled per-step kernels (`marl_ros.core.fast.steps`, what the learner node runs) against
+the Python path of record, driven through `Agent` exactly as the node drives it: every action,
+Theta, Omega, the counters and the TD errors, bit for bit, for every domain, algorithm and
+method, with the options the compiled code has, when the two paths alternate step by step, and
+across changes made from outside (`set_hyper`, `set_parameters`, a checkpoint). A planted 1e-15
+relative error in Theta is caught. Nothing is compared with a tolerance."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+from marl_ros.core.agent import Agent
+from marl_ros.core.fast.background import BackgroundSteps
+from marl_ros.core.fast.steps import CompiledSteps, steps_problem
+from marl_ros.core.learners import make_learner
+from marl_ros.experiments.config import resolve_config
+from marl_ros.experiments.runs import build_agent, make_env
+
+# The first test may compile the kernels (an empty numba cache: about half a minute).
+pytestmark = pytest.mark.timeout(600)
+
+STEPS = {"gridworld": 1200, "pst": 800, "helicopter": 600}
+
+
+def _agent(domain: str, algo: str, method: str, seed: int, **hyper: object) -> tuple:
+    cfg = resolve_config(domain, algo, None, hyper, {"steps": STEPS[domain]})
+    env = make_env(cfg)
+    return env, build_agent(cfg, method, seed, env)
+
+
+def _trace(domain: str, algo: str, method: str, path: str, seed: int = 3,
+           perturb: tuple[int, float] | None = None, between=None, **hyper: object) -> dict:
+    """A training run of STEPS[domain] steps through `Agent`; path "python", "compiled" or
+    "alternate" (a new choice every step). `between(agent, step)` may change the learner from
+    outside between steps. Returns every action and the final state."""
+    env, agent = _agent(domain, algo, method, seed, **hyper)
+    learner = agent.learner
+    compiled = CompiledSteps(learner, perturb) if path != "python" else None
+    actions = agent.begin_episode(env.reset(seed=seed), env.valid_mask())
+    taken, td_errors = [], []
+    for step in range(STEPS[domain]):
+        if path == "alternate":
+            agent.steps = compiled if step % 2 else learner
+        elif path == "compiled":
+            agent.steps = compiled
+        if between is not None:
+            between(agent, step)
+        taken.append(actions.tolist())
+        result = env.step(actions.tolist())
+        actions = agent.step(result.rewards, result.state, result.terminal, result.truncated,
+                             env.valid_mask())
+        td_errors.append(learner.last_td_error.tolist())
+        if actions is None:
+            actions = agent.begin_episode(env.reset(), env.valid_mask())
+    return {"actions": taken, "td_errors": td_errors, "theta": learner.theta,
+            "omega": learner.omega, "step": learner.step_mode,
+            "counters": (learner.n_updates, learner.n_rejected, learner.n_omega_updates,
+                         learner.n_episodes),
+            "rng": learner.rng.bit_generator.state["state"], "episodes": agent.episodes}
+
+
+def _assert_same(got: dict, want: dict) -> None:
+    assert got["actions"] == want["actions"]
+    assert got["td_errors"] == want["td_errors"]
+    np.testing.assert_array_equal(got["theta"], want["theta"], strict=True)
+    np.testing.assert_array_equal(got["omega"], want["omega"], strict=True)
+    assert (got["step"], got["counters"], got["rng"], got["episodes"]) == \
+        (want["step"], want["counters"], want["rng"], want["episodes"])
+
+
+@pytest.mark.parametrize("domain, algo, method", list(itertools.product(
+    ("gridworld", "pst", "helicopter"), ("gtd", "gq"), ("mar", "independent", "plain"))))
+def test_compiled_steps_give_the_python_path_bit_for_bit(domain, algo, method):
+    want = _trace(domain, algo, method, "python")
+    assert want["theta"].any() and want["counters"][0] == STEPS[domain]
+    _assert_same(_trace(domain, algo, method, "compiled"), want)
+    _assert_same(_trace(domain, algo, method, "alternate"), want)
+
+
+@pytest.mark.parametrize("domain, hyper", [
+    ("pst", {"step_size": "boyan", "rewards": "summed", "target": "greedy"}),
+    ("gridworld", {"step_size": "normalized", "reward_scale": 0.5, "hysteresis": 0.5,
+                   "regularizer_step": "implicit", "omega_every": 7}),
+    ("helicopter", {"regularizer_step": "explicit", "lambda2": 0.01}),
+])
+def test_the_compiled_options_too(domain, hyper):
+    want = _trace(domain, "gtd", "mar", "python", **hyper)
+    _assert_same(_trace(domain, "gtd", "mar", "alternate", **hyper), want)
+
+
+def test_a_diverging_step_size_rejects_the_same_updates():
+    """Theta overflows: updates are rejected, Q values reach inf/NaN, Eq. 11's scaled path."""
+    hyper = {"alpha": 50.0, "regularizer_step": "explicit", "lambda1": 0.0, "lambda2": 0.0}
+    with np.errstate(all="ignore"):
+        want = _trace("helicopter", "gtd", "mar", "python", seed=1, **hyper)
+        assert want["counters"][1] > 0  # rejected updates happened
+        _assert_same(_trace("helicopter", "gtd", "mar", "alternate", seed=1, **hyper), want)
+
+
+def test_changes_from_outside_are_seen():
+    """The node changes a running learner: `ros2 param set` (set_hyper), the divergence
+    watch's warm start (set_parameters) and a checkpoint put back (load_state_dict)."""
+    saved = {}
+
+    def between(agent: Agent, step: int) -> None:
+        learner = agent.learner
+        if step == 200:
+            learner.set_hyper("alpha", 0.05)
+            learner.set_hyper("epsilon", 0.3)
+        elif step == 400:
+            saved.update(learner.state_dict())
+        elif step == 500:
+            learner.set_parameters(learner.theta * -0.5, np.diag([0.7, 0.3]))
+        elif step == 700:
+            learner.load_state_dict(saved)
+
+    want = _trace("gridworld", "gtd", "mar", "python", between=between)
+    _assert_same(_trace("gridworld", "gtd", "mar", "compiled", between=between), want)
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "pst", "helicopter"])
+def test_planted_perturbation_is_caught(domain):
+    want = _trace(domain, "gtd", "mar", "python")
+    _assert_same(_trace(domain, "gtd", "mar", "compiled", perturb=(300, 0.0)), want)
+    with pytest.raises(AssertionError):
+        _assert_same(_trace(domain, "gtd", "mar", "compiled", perturb=(300, 1e-15)), want)
+
+
+def test_greedy_acting_and_other_generators_stay_on_the_learner():
+    env, agent = _agent("gridworld", "gtd", "mar", 0)
+    learner, phi = agent.learner, agent.features(np.asarray(env.reset(seed=0), float))
+    steps = CompiledSteps(learner)
+    legal = learner.legal_array(env.valid_mask())
+    before = learner.rng.bit_generator.state
+    a = steps.act(phi, legal, rng=np.random.default_rng(5))
+    b = learner.act(phi, legal, rng=np.random.default_rng(5))
+    assert a.tolist() == b.tolist() and learner.rng.bit_generator.state == before
+    greedy = steps.act(phi, legal, greedy=True)  # ties broken by the learner's generator
+    after = learner.rng.bit_generator.state
+    learner.rng.bit_generator.state = before
+    assert learner.act(phi, legal, greedy=True).tolist() == greedy.tolist()
+    assert learner.rng.bit_generator.state == after
+
+
+@pytest.mark.parametrize("config, reason", [
+    ({"algo": "lspi"}, "not LSPI"),
+    ({"method": "joint"}, "not JointLearner"),
+    ({"trace_lambda": 0.5}, "trace_lambda=0.5"),
+    ({"sub_action_sizes": [3]}, "one sub-action"),
+])
+def test_what_has_no_compiled_steps_says_why(config, reason):
+    args = {"algo": "gtd", "method": "mar", "n_features": 4, "sub_action_sizes": [2, 3],
+            "gamma": 0.9, "seed": 0, **config}
+    learner = make_learner(**args)
+    problem = steps_problem(learner)
+    assert problem is not None and reason.removeprefix("not ") in problem
+    with pytest.raises(ValueError, match="no compiled steps"):
+        CompiledSteps(learner)
+
+
+def _wait(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not within {timeout} s: {what}")
+        time.sleep(0.05)
+
+
+def test_background_loading_switches_once_ready():
+    reports = []
+    background = BackgroundSteps(True, lambda seconds, problem: reports.append(problem))
+    _, agent = _agent("pst", "gtd", "mar", 0)
+    lspi = make_learner("lspi", "mar", 4, [2, 2], 0.9, 0)
+    _wait(lambda: reports, 300, "the kernels to load")
+    assert reports == [None] and background.ready
+    steps = background.steps_for(agent.learner)
+    assert isinstance(steps, CompiledSteps) and steps.learner is agent.learner
+    assert background.steps_for(agent.learner) is steps  # one per learner
+    assert background.steps_for(lspi) is lspi  # no compiled twin: the learner itself
+    off = BackgroundSteps(False)
+    assert off.steps_for(agent.learner) is agent.learner and off.problem == "off"
