@@ -86,14 +86,19 @@ def single_seed(steps: int, python_steps: int) -> None:
 
 
 def _worker(args: tuple[int, int, int]) -> float:
+    from threadpoolctl import threadpool_limits
+
     from marl_ros.experiments.fast_runs import run_seed_fast
 
     seeds, steps, first = args
-    run_seed_fast(bench_config("pst", 10), "mar", 0)  # the cache, before the clock
-    started = time.perf_counter()
-    for seed in range(first, first + seeds):
-        run_seed_fast(bench_config("pst", steps), "mar", seed)
-    return time.perf_counter() - started
+    # as the scheduler's workers do: one BLAS thread per process (a spawned child does not
+    # inherit the parent's limit, and two processes' BLAS threads would contend for 2 cores)
+    with threadpool_limits(1, user_api="blas"):
+        run_seed_fast(bench_config("pst", 10), "mar", 0)  # the cache, before the clock
+        started = time.perf_counter()
+        for seed in range(first, first + seeds):
+            run_seed_fast(bench_config("pst", steps), "mar", seed)
+        return time.perf_counter() - started
 
 
 def two_cores(steps: int, seeds_per_process: int) -> None:

@@ -177,13 +177,24 @@ def _wait_for_line(proc: subprocess.Popen[str], starts: tuple[str, ...], timeout
         raise RuntimeError(f"the learner did not say {starts[0]!r} within {timeout} s") from None
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process `pid` so far (from /proc; 0.0 where there is none)."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            fields = handle.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def service(env: dict[str, str], domain: str, steps: int, warmup: int,
-            compiled: bool = True) -> float:
+            compiled: bool = True) -> tuple[float, float, float]:
     """Lockstep steps per second of sim node + learner node, from the arrival times of the
     learner's statistics (published at 20 Hz here) between `warmup` and `warmup + steps`.
     The sim starts once the learner's compiled steps are loaded (`compiled`), or at once
-    with `-p compiled:=false` (the Python path). This process must already have the ROS
-    environment of `env`."""
+    with `-p compiled:=false` (the Python path). Returns (steps/s, learner CPU us per step,
+    sim CPU us per step), the CPU from /proc over the same window. This process must already
+    have the ROS environment of `env`."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -191,7 +202,8 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
     from marl_ros.ros import contract as ifc
 
     total = warmup + steps
-    samples: list[tuple[float, float]] = []
+    samples: list[tuple[float, float, float, float]] = []
+    pids: dict[str, int] = {}
     context = rclpy.Context()
     rclpy.init(context=context)
     node = Node("bench_monitor", context=context)  # before the nodes start: no discovery race
@@ -199,7 +211,8 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
     def on_stats(msg: ifc.Float64MultiArray) -> None:
         steps_now = ifc.decode_stats(msg)["steps"]
         if warmup <= steps_now < total:
-            samples.append((time.perf_counter(), steps_now))
+            samples.append((time.perf_counter(), steps_now, _cpu_seconds(pids["learner"]),
+                            _cpu_seconds(pids.get("sim", 0))))
 
     node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, on_stats,
                              ifc.STREAM_QOS)
@@ -209,6 +222,7 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
                            "-p", f"max_steps:={total}", "-p", "stats_rate_hz:=20.0",
                            "-p", "seed:=0", "-p", f"compiled:={str(compiled).lower()}"],
                           env=env)
+    pids["learner"] = learner.pid
     sim = None
     try:
         if compiled:  # the kernels load in the background: measure once they run
@@ -218,6 +232,7 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
                 raise RuntimeError(f"the learner runs the Python path: {line}")
         sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain,
                                     "--ros-args", "-p", "seed:=0"], env=env)
+        pids["sim"] = sim.pid
         deadline = time.monotonic() + 300
         while learner.poll() is None and time.monotonic() < deadline:
             monitor.spin_once(timeout_sec=0.1)
@@ -229,8 +244,8 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
             procs.stop(sim)
     if len(samples) < 2:
         raise RuntimeError("the learner published too few statistics to measure a rate")
-    (t0, s0), (t1, s1) = samples[0], samples[-1]
-    return (s1 - s0) / (t1 - t0)
+    (t0, s0, l0, m0), (t1, s1, l1, m1) = samples[0], samples[-1]
+    return (s1 - s0) / (t1 - t0), 1e6 * (l1 - l0) / (s1 - s0), 1e6 * (m1 - m0) / (s1 - s0)
 
 
 def main() -> int:
@@ -252,17 +267,22 @@ def main() -> int:
     with procs.DomainLease() as lease:
         for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
             os.environ[key] = lease.env[key]
-        ceilings, rates, typed, python = [], [], [], []
+        ceilings, rates, typed, python, cpu, py_cpu = [], [], [], [], [], []
         for r in range(args.rounds):
             ceilings.append(ping_pong(lease.env, args.domain, args.steps, "raw"))
-            rates.append(service(lease.env, args.domain, args.steps, warmup=2000))
-            python.append(service(lease.env, args.domain, args.steps, warmup=2000,
-                                  compiled=False))
+            rate, learner_us, sim_us = service(lease.env, args.domain, args.steps, warmup=2000)
+            rates.append(rate)
+            cpu.append((learner_us, sim_us))
+            rate, learner_us, sim_us = service(lease.env, args.domain, args.steps, warmup=2000,
+                                               compiled=False)
+            python.append(rate)
+            py_cpu.append((learner_us, sim_us))
             typed.append(ping_pong(lease.env, args.domain, args.steps, "typed"))
-            print(f"round {r + 1}: ping-pong {ceilings[-1]:6.0f}/s (typed messages "
-                  f"{typed[-1]:6.0f}/s)   sim+learner {rates[-1]:6.0f} steps/s   ratio "
-                  f"{rates[-1] / ceilings[-1]:.2f}   (Python learner {python[-1]:6.0f} steps/s, "
-                  f"ratio {python[-1] / ceilings[-1]:.2f})", flush=True)
+            print(f"round {r + 1}: ping-pong {ceilings[-1]:6.0f}/s (typed {typed[-1]:6.0f}/s)  "
+                  f"sim+learner {rates[-1]:6.0f} steps/s, ratio {rates[-1] / ceilings[-1]:.2f}, "
+                  f"CPU us/step learner {cpu[-1][0]:4.0f} sim {cpu[-1][1]:4.0f}  |  Python "
+                  f"learner {python[-1]:6.0f} steps/s, ratio {python[-1] / ceilings[-1]:.2f}, "
+                  f"CPU learner {py_cpu[-1][0]:4.0f} sim {py_cpu[-1][1]:4.0f}", flush=True)
         single = ping_pong(lease.env, args.domain, args.steps, "single")
     c, s, t, py = (statistics.median(x) for x in (ceilings, rates, typed, python))
     # each round's two measurements are seconds apart: their ratio is the paired one
@@ -275,6 +295,11 @@ def main() -> int:
     print(f"  sim node + learner node (gtd/mar, learning every step):       {s:7.0f} steps/s")
     print(f"  the same with the learner on the Python path (compiled:=false): {py:7.0f} "
           f"steps/s (ratio {py / c:.2f})")
+    for label, values in (("compiled learner", cpu), ("Python learner  ", py_cpu)):
+        learner_us = statistics.median(v[0] for v in values)
+        sim_us = statistics.median(v[1] for v in values)
+        print(f"  CPU per step, {label}: learner process {learner_us:5.0f} us, sim process "
+              f"{sim_us:5.0f} us (medians; all threads, DDS's included)")
     print(f"  ratio of the medians: {s / c:.2f}; median of the rounds' ratios (paired): "
           f"{paired:.2f}  (target >= 0.70)")
     print("  for reference, bare ping-pong of rclpy message objects: "

@@ -7,7 +7,7 @@ learner node: each step waits for a message, so the whole-run loops of `loop` do
 `act(phi, legal)` is `Learner.act` (Q = phi Theta, N (A + 1) uniforms from the learner's own
 generator, epsilon-greedy) and `update(transition)` is `GTD.update` (`gtd.update`: Eq. 10, Eq. 11
 when due, the counters). Both work on the learner's own arrays: the compiled state is made of
-views into its `td_state` (the counters are copied in and out around each update), so the
+views into its `td_state` (the counters are read and written around each update), so the
 learner is always current and a run may switch between the two paths at any step and stay
 bit-identical (`test_fast_steps.py`). A change made from outside (`set_hyper`,
 `set_parameters`, a checkpoint: the learner's `revision`) re-binds before the next call.
@@ -33,7 +33,16 @@ from marl_ros.core.fast import (
     cache,  # noqa: F401  (before the first cached function)
     options_problem,
 )
-from marl_ros.core.fast.gtd import GTDState, act, pack, update
+from marl_ros.core.fast.gtd import (
+    EPISODES,
+    OMEGA_UPDATES,
+    REJECTED,
+    UPDATES,
+    GTDState,
+    act,
+    pack,
+    update,
+)
 from marl_ros.core.fast.native import vec_mat
 from marl_ros.core.transitions import Transition
 
@@ -64,16 +73,20 @@ def _act(bound, phi, legal, actions):
 
 
 @njit(cache=True)
-def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, terminal, counters):
+def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, terminal, updates,
+            rejected, omega_updates, episodes):
     """`GTD.update`. Q(s', .) is recomputed (the same product `act` made with the same Theta,
-    so the same bits): the update never depends on which call acted last. `counters` are the
-    learner's [n_updates, n_rejected, n_omega_updates, n_episodes], in and out."""
+    so the same bits): the update never depends on which call acted last. The counters are
+    the learner's own (1,) arrays, read before and written after."""
     p, st, w = bound.params, bound.tdstate, bound.work
-    st.counters[:] = counters
+    c = st.counters
+    c[UPDATES], c[REJECTED] = updates[0], rejected[0]
+    c[OMEGA_UPDATES], c[EPISODES] = omega_updates[0], episodes[0]
     if not terminal:
         vec_mat(next_phi, st.theta.reshape((p.f, p.a * p.n)), w.q)
     update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal)
-    counters[:] = st.counters
+    updates[0], rejected[0] = c[UPDATES], c[REJECTED]
+    omega_updates[0], episodes[0] = c[OMEGA_UPDATES], c[EPISODES]
 
 
 def steps_problem(learner: Any) -> str | None:
@@ -102,7 +115,6 @@ class CompiledSteps:
         self._phi, self._next_phi = np.zeros(f), np.zeros(f)
         self._actions, self._next_actions = np.zeros(n, np.int64), np.zeros(n, np.int64)
         self._rewards = np.zeros(n)
-        self._counters = np.zeros(4, np.int64)
         self._perturb = (-1, 0.0) if perturb is None else perturb
         self._bind()
 
@@ -158,13 +170,9 @@ class CompiledSteps:
         if tr.next_actions is not None:
             np.copyto(self._next_actions, tr.next_actions)
         np.copyto(self._legal, tr.next_legal)
-        counters = self._counters
-        counters[0], counters[1] = ts.n_updates[0], ts.n_rejected[0]
-        counters[2], counters[3] = ts.n_omega_updates[0], ts.n_episodes[0]
         _update(bound, self._phi, self._actions, self._rewards, self._next_phi,
-                self._next_actions, self._legal, bool(tr.terminal), counters)
-        ts.n_updates[0], ts.n_rejected[0] = counters[0], counters[1]
-        ts.n_omega_updates[0], ts.n_episodes[0] = counters[2], counters[3]
+                self._next_actions, self._legal, bool(tr.terminal), ts.n_updates,
+                ts.n_rejected, ts.n_omega_updates, ts.n_episodes)
 
 
 def warm_up() -> float:
