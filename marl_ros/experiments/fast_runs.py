@@ -35,6 +35,7 @@ from marl_ros.experiments.runs import (
 from marl_ros.sims import gridworld, helicopter, pst
 from marl_ros.sims.domain import StepResult
 
+
 def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every: int = 0,
                       method: str | None = None) -> str | None:
     """None when `run_seed_fast(cfg, ..., method)` can run this configuration, else why not."""
