@@ -4,7 +4,8 @@ target, the step size schedules, reward scaling and summing, hysteresis, Eq. 11 
 shift and the eigenvalue floor, the regularizer step's refresh, greedy evaluation) in
 numba-compiled loops, Python being called only between segments (evaluation points,
 progress reports). `marl_ros.experiments.fast_runs` drives it; the Python code stays the spec of
-record.
+record. `steps` has the per-transition kernels for a learner that Python drives step by step
+(the learner node, through `Agent.steps`; `background` loads them in a thread).
 
 Design (why numba, why this shape):
 
