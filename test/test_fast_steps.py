@@ -8,6 +8,9 @@ relative error in Theta is caught. Nothing is compared with a tolerance."""
 from __future__ import annotations
 
 import itertools
+import re
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -183,3 +186,10 @@ def test_background_loading_switches_once_ready():
     assert background.steps_for(lspi) is lspi  # no compiled twin: the learner itself
     off = BackgroundSteps(False)
     assert off.steps_for(agent.learner) is agent.learner and off.problem == "off"
+
+
+def test_marl_ros_compile_loads_the_kernels_ahead_of_time():
+    run = subprocess.run([sys.executable, "-m", "marl_ros.cli", "compile"], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n", run.stdout), run.stdout
