@@ -7,6 +7,7 @@ relative error in Theta is caught. Nothing is compared with a tolerance."""
 
 from __future__ import annotations
 
+import copy
 import itertools
 import re
 import subprocess
@@ -20,6 +21,7 @@ from marl_ros.core.agent import Agent
 from marl_ros.core.fast.background import BackgroundSteps
 from marl_ros.core.fast.steps import CompiledSteps, steps_problem
 from marl_ros.core.learners import make_learner
+from marl_ros.core.transitions import Transition
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import build_agent, make_env
 
@@ -70,6 +72,7 @@ def _assert_same(got: dict, want: dict) -> None:
     assert got["actions"] == want["actions"]
     assert got["td_errors"] == want["td_errors"]
     np.testing.assert_array_equal(got["theta"], want["theta"], strict=True)
+    assert got["theta"].tobytes() == want["theta"].tobytes()  # the signs of zeros too
     np.testing.assert_array_equal(got["omega"], want["omega"], strict=True)
     assert (got["step"], got["counters"], got["rng"], got["episodes"]) == \
         (want["step"], want["counters"], want["rng"], want["episodes"])
@@ -89,6 +92,8 @@ def test_compiled_steps_give_the_python_path_bit_for_bit(domain, algo, method):
     ("gridworld", {"step_size": "normalized", "reward_scale": 0.5, "hysteresis": 0.5,
                    "regularizer_step": "implicit", "omega_every": 7}),
     ("helicopter", {"regularizer_step": "explicit", "lambda2": 0.01}),
+    # a negative scalar step (1 - alpha lambda1 = -0.5): zeros of Theta become -0.0
+    ("gridworld", {"regularizer_step": "explicit", "lambda1": 15.0, "lambda2": 0.0}),
 ])
 def test_the_compiled_options_too(domain, hyper):
     want = _trace(domain, "gtd", "mar", "python", **hyper)
@@ -193,3 +198,23 @@ def test_marl_ros_compile_loads_the_kernels_ahead_of_time():
                          text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n", run.stdout), run.stdout
+
+
+def test_a_negative_zero_left_by_the_other_path_is_seen():
+    """Theta may hold -0.0 after the Python path's steps (an underflow does it); the compiled
+    TD part then must not skip the features that are 0 (`gtd.add_to_block`)."""
+    env, agent = _agent("gridworld", "gtd", "independent", 0, regularizer_step="implicit")
+    learner = agent.learner
+    steps = CompiledSteps(learner)
+    phi = agent.features(np.asarray(env.reset(seed=0), float))
+    legal = learner.legal_array(env.valid_mask())
+    actions = learner.act(phi, legal)
+    step = Transition(phi, actions, np.array([1.0, -1.0]), phi, actions, legal, False)
+    learner.update(step)  # the Python path
+    theta = learner.td_state.theta[0]
+    theta[theta == 0.0] = -0.0  # what an underflow leaves there
+    twin = copy.deepcopy(learner)
+    steps.update(step)
+    twin.update(step)
+    assert np.signbit(learner.theta).any()
+    assert learner.theta.tobytes() == twin.theta.tobytes()

@@ -145,8 +145,7 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                   ts.n_episodes[0]], np.int64),
         ts.last_td_error[0].copy(),
         np.zeros((0, 0)) if ts.secondary is None else ts.secondary[0].copy(),
-        np.array([any(bool((np.signbit(x) & (x == 0.0)).any())
-                      for x in (ts.theta, ts.secondary) if x is not None)]))
+        np.array([holds_negative_zero(ts)]))
     k = a * n
     work = GTDWork(np.empty(k), np.empty(k), np.empty(n * (a + 1)), np.empty(n),
                    np.empty((f * a, n)), np.empty((n, n)), np.empty(n), np.empty(n * n),
@@ -155,6 +154,12 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                    np.empty(n), np.empty(k), np.zeros(n, np.int64), np.empty(n), np.empty(f),
                    np.zeros(f, np.int64), np.zeros(f, np.int64))
     return params, state, work
+
+
+def holds_negative_zero(ts: ref.TDState) -> bool:
+    """Whether Theta or w of a learner's state hold -0.0 (`GTDState.signed_zero`)."""
+    return any(bool((np.signbit(x) & (x == 0.0)).any()) for x in (ts.theta, ts.secondary)
+               if x is not None)
 
 
 def relationship(state: GTDState) -> om.Relationship:

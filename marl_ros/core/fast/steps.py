@@ -40,6 +40,7 @@ from marl_ros.core.fast.gtd import (
     UPDATES,
     GTDState,
     act,
+    holds_negative_zero,
     pack,
     update,
 )
@@ -133,6 +134,12 @@ class CompiledSteps:
                 raise RuntimeError("compiled steps: a learner array could not be viewed")
         self._bound = Bound(params, state, work, learner.rng)
         self._bound_to = (learner.revision, learner.td_params, ts, learner.rng)
+        self._signed_zero = copied.signed_zero
+        self._updated_to = self._update_count()
+
+    def _update_count(self) -> int:
+        ts = self.learner.td_state
+        return int(ts.n_updates[0]) + int(ts.n_rejected[0])
 
     def _current(self) -> Bound:
         learner = self.learner
@@ -163,6 +170,10 @@ class CompiledSteps:
             return
         bound = self._current()
         ts = self.learner.td_state
+        if self._update_count() != self._updated_to:
+            # another path updated the learner since our last update: whether Theta or w hold
+            # -0.0 (`gtd.add_to_block`) is recomputed, as `gtd.pack` does
+            self._signed_zero[0] = holds_negative_zero(ts)
         np.copyto(self._phi, tr.phi)
         np.copyto(self._actions, tr.actions)
         np.copyto(self._rewards, tr.rewards)
@@ -173,6 +184,7 @@ class CompiledSteps:
         _update(bound, self._phi, self._actions, self._rewards, self._next_phi,
                 self._next_actions, self._legal, bool(tr.terminal), ts.n_updates,
                 ts.n_rejected, ts.n_omega_updates, ts.n_episodes)
+        self._updated_to = self._update_count()
 
 
 def warm_up() -> float:
