@@ -17,6 +17,8 @@ and all of them share one learner: experience is pooled into one Theta and one O
 lockstep sim the sequence of calls is exactly the in-process runner's (`Agent.begin_episode` on
 the first observation of an episode, `Agent.step` on each next one), so Theta, Omega and the
 returns are bit-identical to `marl_ros.experiments.experiment.run_seed` with the same seeds.
+A gtd or gq learner acts and learns through compiled kernels (`marl_ros.core.fast.steps`) once
+they have loaded in the background (`compiled:=false`: never); the numbers are the same.
 
 Which observation is acted on (per stream, lockstep; decided by
 `marl_ros.ros.acceptance.StreamAcceptance`): the next step of the current episode, the
