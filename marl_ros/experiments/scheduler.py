@@ -4,10 +4,15 @@ not depend on where a task ran: each task seeds everything it uses itself."""
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import os
 import queue as queue_mod
+import signal
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from multiprocessing.managers import SyncManager
 from typing import Any, TypeVar
 
 from threadpoolctl import threadpool_limits
@@ -62,14 +67,32 @@ def _run_one(run: Callable[[T, Progress | None], R], task: T, progress_queue: An
         return run(task, None if progress_queue is None else progress_queue.put)
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _end_with_parent(parent: int) -> None:
+    """The initializer of the pool's workers and of its progress queue's server: each ends
+    when the scheduling process ends, however that ends (SIGTERM, kill -9), instead of running
+    its task on, unseen, for up to hours."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+    if os.getppid() != parent:  # the parent ended before the line above
+        os._exit(1)
+
+
 def _run_in_pool(run: Callable[[T, Progress | None], R], tasks: Sequence[T],
                  order: Sequence[int], jobs: int, done: Callable[[int, R], None],
                  on_progress: Progress | None) -> None:
     ctx = multiprocessing.get_context("spawn")
-    manager = ctx.Manager() if on_progress is not None else None
+    manager = None
+    if on_progress is not None:  # the progress queue's server process ends with us too
+        manager = SyncManager(ctx=ctx)
+        manager.start(_end_with_parent, (os.getpid(),))
     try:
         progress_queue = manager.Queue() if manager is not None else None
-        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
+                                 initializer=_end_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             futures: dict[Future[R], int] = {
                 pool.submit(_run_one, run, tasks[k], progress_queue): k for k in order}
             pending = set(futures)
