@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import queue
 import statistics
 import subprocess
 import sys
@@ -160,21 +159,33 @@ def ping_pong(env: dict[str, str], domain: str, trips: int, variant: str = "raw"
 # ----- the service --------------------------------------------------------------------------------
 
 
-def _wait_for_line(proc: subprocess.Popen[str], starts: tuple[str, ...], timeout: float) -> str:
-    """Drain `proc`'s output in a thread; return the first line containing one of `starts`
-    (waiting at most `timeout` s), the rest of the output being drained meanwhile."""
-    found: queue.Queue[str] = queue.Queue()
+class _Output:
+    """Drains a child's output in a thread (so that it never blocks on a full pipe), keeping
+    its lines; `wait_for(starts)` returns the first line that contains one of `starts`."""
 
-    def drain() -> None:
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        threading.Thread(target=self._drain, args=(proc,), daemon=True).start()
+
+    def _drain(self, proc: subprocess.Popen[str]) -> None:
         for line in proc.stdout or ():
-            if any(s in line for s in starts):
-                found.put(line.strip())
+            with self._new:
+                self.lines.append(line.rstrip())
+                self._new.notify_all()
 
-    threading.Thread(target=drain, daemon=True).start()
-    try:
-        return found.get(timeout=timeout)
-    except queue.Empty:
-        raise RuntimeError(f"the learner did not say {starts[0]!r} within {timeout} s") from None
+    def wait_for(self, starts: tuple[str, ...], timeout: float) -> str:
+        deadline = time.monotonic() + timeout
+        with self._new:
+            while True:
+                for line in self.lines:
+                    if any(s in line for s in starts):
+                        return line
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RuntimeError(f"the learner did not say {starts[0]!r} within "
+                                       f"{timeout} s")
+                self._new.wait(left)
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -223,11 +234,12 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
                            "-p", "seed:=0", "-p", f"compiled:={str(compiled).lower()}"],
                           env=env)
     pids["learner"] = learner.pid
+    output = _Output(learner)
     sim = None
     try:
         if compiled:  # the kernels load in the background: measure once they run
-            line = _wait_for_line(learner, ("compiled learner steps ready",
-                                            "learning on the Python path"), 300.0)
+            line = output.wait_for(("compiled learner steps ready",
+                                    "learning on the Python path"), 300.0)
             if "Python path" in line:
                 raise RuntimeError(f"the learner runs the Python path: {line}")
         sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain,
@@ -243,7 +255,8 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
         if sim is not None:
             procs.stop(sim)
     if len(samples) < 2:
-        raise RuntimeError("the learner published too few statistics to measure a rate")
+        raise RuntimeError("the learner published too few statistics to measure a rate; its "
+                           "output:\n" + "\n".join(output.lines[-20:]))
     (t0, s0, l0, m0), (t1, s1, l1, m1) = samples[0], samples[-1]
     return (s1 - s0) / (t1 - t0), 1e6 * (l1 - l0) / (s1 - s0), 1e6 * (m1 - m0) / (s1 - s0)
 
