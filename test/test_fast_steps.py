@@ -12,7 +12,6 @@ import itertools
 import re
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -24,6 +23,7 @@ from marl_ros.core.learners import make_learner
 from marl_ros.core.transitions import Transition
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import build_agent, make_env
+from marl_ros.ros.procs import wait_for
 
 # The first test may compile the kernels (an empty numba cache: about half a minute).
 pytestmark = pytest.mark.timeout(600)
@@ -170,20 +170,12 @@ def test_what_has_no_compiled_steps_says_why(config, reason):
         CompiledSteps(learner)
 
 
-def _wait(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout} s: {what}")
-        time.sleep(0.05)
-
-
 def test_background_loading_switches_once_ready():
     reports = []
     background = BackgroundSteps(True, lambda seconds, problem: reports.append(problem))
     _, agent = _agent("pst", "gtd", "mar", 0)
     lspi = make_learner("lspi", "mar", 4, [2, 2], 0.9, 0)
-    _wait(lambda: reports, 300, "the kernels to load")
+    wait_for(lambda: reports, 300, "the kernels to load", poll=0.05)
     assert reports == [None] and background.ready
     steps = background.steps_for(agent.learner)
     assert isinstance(steps, CompiledSteps) and steps.learner is agent.learner

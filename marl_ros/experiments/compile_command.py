@@ -38,8 +38,9 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
     for domain in DOMAIN_NAMES:
         cfg = resolve_config(domain, "gtd", run={"steps": 2, "eval_every": 2,
                                                  "eval_episodes": 1, "eval_max_steps": 2})
-        if fast_path_problem(cfg) is not None:
-            report(f"{domain}: runs on the Python path ({fast_path_problem(cfg)})")
+        problem = fast_path_problem(cfg)
+        if problem is not None:
+            report(f"{domain}: runs on the Python path ({problem})")
             continue
         started = time.perf_counter()
         run_seed_fast(cfg, "mar", 0)

@@ -127,11 +127,6 @@ class CompiledSteps:
             ts.theta[0], ts.vectors_t[0].reshape(-1), ts.weights[0], ts.step_matrices[0],
             copied.step_scalar, ts.explicit[:1], copied.counters, ts.last_td_error[0],
             copied.secondary if ts.secondary is None else ts.secondary[0], copied.signed_zero)
-        for view, owner in ((state.theta, ts.theta), (state.vectors, ts.vectors_t),
-                            (state.weights, ts.weights), (state.step_matrix, ts.step_matrices),
-                            (state.last_td, ts.last_td_error)):
-            if not np.shares_memory(view, owner):  # pragma: no cover - a layout numpy changed
-                raise RuntimeError("compiled steps: a learner array could not be viewed")
         self._bound = Bound(params, state, work, learner.rng)
         self._bound_to = (learner.revision, learner.td_params, ts, learner.rng)
         self._signed_zero = copied.signed_zero
@@ -170,7 +165,8 @@ class CompiledSteps:
             return
         bound = self._current()
         ts = self.learner.td_state
-        if self._update_count() != self._updated_to:
+        seen = self._update_count()
+        if seen != self._updated_to:
             # another path updated the learner since our last update: whether Theta or w hold
             # -0.0 (`gtd.add_to_block`) is recomputed, as `gtd.pack` does
             self._signed_zero[0] = holds_negative_zero(ts)
@@ -184,7 +180,7 @@ class CompiledSteps:
         _update(bound, self._phi, self._actions, self._rewards, self._next_phi,
                 self._next_actions, self._legal, bool(tr.terminal), ts.n_updates,
                 ts.n_rejected, ts.n_omega_updates, ts.n_episodes)
-        self._updated_to = self._update_count()
+        self._updated_to = seen + 1  # an update is counted as done or as rejected
 
 
 def warm_up() -> float:
