@@ -3,12 +3,16 @@ or the first after ~/reset gave it a fresh Agent) it answers nothing: the sim is
 resetting, so a command would only arrive stale (the sim logs a warning for it); it takes the
 next episode's first observation. While it holds its start (wait_for_subscribers), a copy of
 the sim's observation forged at a later step does not replace the sim's: joined there, the
-stream would wait for a step the sim never reaches. Over real DDS: the learner in its own
-process, the test process as a scripted lockstep sim."""
+stream would wait for a step the sim never reaches. A first observation taken before its sim's
+sim_info (both waiting at once) is kept until the sim_info comes, not dropped: the learner is
+built from both, and a lockstep sim re-sends only a second later. Over real DDS: the learner
+in its own process, the test process as a scripted lockstep sim."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
 
 import numpy as np
 from rclpy.duration import Duration
@@ -33,7 +37,7 @@ def _sim_info() -> str:
 class ScriptedSim:
     """Publishes the observations the test chooses and collects the learner's commands."""
 
-    def __init__(self, probe: Probe) -> None:
+    def __init__(self, probe: Probe, announce: bool = True) -> None:
         env = make_domain("gridworld")
         self.probe, self.names, self.sizes = probe, env.sub_action_names, env.sub_action_sizes
         self.masks = [np.ones(n, bool) for n in self.sizes]
@@ -45,16 +49,21 @@ class ScriptedSim:
                                                self._on_command, topics.STEP_QOS, raw=True)
         self.obs_pub = node.create_publisher(Float64MultiArray, topics.OBSERVATION,
                                              topics.STEP_QOS)
-        info_pub = node.create_publisher(String, topics.SIM_INFO, topics.LATCHED_QOS)
-        info_pub.publish(String(data=_sim_info()))
+        self.info_pub = node.create_publisher(String, topics.SIM_INFO, topics.LATCHED_QOS)
         self.reset_client = node.create_client(Trigger, "/learner/reset")
-        # The first observation is sent once: matched both ways before it, and sim_info
-        # received (a learner drops an observation that comes before its sim's sim_info).
         probe.wait_for(lambda: self.obs_pub.get_subscription_count() >= 1
                        and command_sub.get_publisher_count() >= 1
-                       and info_pub.get_subscription_count() >= 1
-                       and info_pub.wait_for_all_acked(Duration(seconds=0.1)), 30,
-                       "the learner matched and its sim_info acknowledged")
+                       and self.info_pub.get_subscription_count() >= 1, 30,
+                       "the learner matched")
+        if announce:
+            # sim_info received before the first observation, as a sim sends them.
+            self.announce()
+            probe.wait_for(lambda: self.info_pub.wait_for_all_acked(Duration(seconds=0.1)), 30,
+                           "the sim_info acknowledged")
+
+    def announce(self) -> None:
+        """Publish this sim's sim_info."""
+        self.info_pub.publish(String(data=_sim_info()))
 
     def _on_command(self, raw: bytes) -> None:
         try:
@@ -122,3 +131,22 @@ def test_a_held_learner_starts_at_the_sims_observation_not_at_a_later_forged_one
     assert sim.commands[0] == (SESSION, 0, 0), sim.commands
     sim.answered(0, 1)
     assert "starting: every sim heard from" in nodes.log(learner)
+
+
+def test_a_first_observation_taken_before_its_sim_info_is_kept_until_it_comes(nodes, probe):
+    learner = start_learner(nodes, f"run_id:={RUN}")
+    sim = ScriptedSim(probe, announce=False)
+    # Stopped, the learner finds both in its queues at once when it goes on; the observation
+    # is sent once (a sim re-sends it only a second later).
+    os.kill(learner.pid, signal.SIGSTOP)
+    try:
+        sim.announce()
+        sim.observe(0, 0)
+        probe.spin(0.05)
+    finally:
+        os.kill(learner.pid, signal.SIGCONT)
+    try:
+        probe.wait_for(lambda: sim.commands, 30, "the first command")
+    except TimeoutError:
+        raise AssertionError(nodes.log(learner)) from None
+    assert sim.commands == [(SESSION, 0, 0)], sim.commands

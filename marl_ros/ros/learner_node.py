@@ -166,8 +166,11 @@ class Stream:
     heard_at: float | None = None  # when an observation last came
     wait_log_at: float = 0.0  # quiet seconds at which 'waiting for a sim' is logged next
     steps: int = 0  # learning steps from this stream
-    waiting: bytes | None = None  # the observation held while the learner waits to start
+    # the observation held while the learner waits to start, or for the sim_info it is built
+    # from (taken when both were ready, the observation may come first)
+    waiting: bytes | None = None
     waiting_key: tuple[int, int] = (0, 0)  # its (episode, step)
+    needs_info: bool = False  # the learner cannot be built before this stream's sim_info
     infos: SimInfos = field(default_factory=SimInfos)  # sim_info per sim session
     info_checked: tuple[int, Any] | None = None  # (session, spec) last found to fit its info
     misfit_since: float | None = None  # resumed: since when no observation fits the learner
@@ -312,7 +315,8 @@ class LearnerNode(LearnerControl, ManagedNode):
             if stream.first_seen is None:
                 stream.first_seen = now
             if now - stream.first_seen < p["info_timeout"]:
-                return False  # the sim re-sends its observation; sim_info is latched
+                stream.needs_info = True  # kept until the sim_info (latched) comes
+                return False
             self.get_logger().warning(
                 f"no sim_info from {stream.label} after {p['info_timeout']:g} s: using rbf "
                 f"features, gamma {FALLBACK_GAMMA} and the node's default hyper-parameters")
@@ -379,10 +383,15 @@ class LearnerNode(LearnerControl, ManagedNode):
         refused = stream.infos.offer(info, acceptance.run, acceptance.sessions, self.spec)
         if refused is not None:
             self._reject(*refused, stream)
-        elif self.p["resume_from"] and self.acted == 0 and self.agent_template is not None:
+            return
+        if self.p["resume_from"] and self.acted == 0 and self.agent_template is not None:
             misfit = resume_misfit(self.agent_template, *info_shape(info), info["domain"])
             if misfit is not None:
                 self._refuse_resume(misfit)
+                return
+        if stream.waiting is not None and not self._holding:  # it waited for this sim_info
+            held, stream.waiting = stream.waiting, None
+            self._on_observation(stream, held)
 
     def _refuse_resume(self, why: str) -> None:
         """Stop before the first step: the resumed checkpoint cannot drive the sim."""
@@ -410,16 +419,13 @@ class LearnerNode(LearnerControl, ManagedNode):
         if not self._fits_info(stream, obs):
             return
         if self._holding:
-            key = (obs.episode, obs.step)
-            # A lockstep sim re-sends one observation while nothing answers it: a later step
-            # is not its (a forged or replayed copy, which would leave the stream stuck at a
-            # step the sim never reaches); an earlier one is a restarted sim's.
-            if stream.waiting is None or stream.acceptance.realtime or \
-                    key <= stream.waiting_key:
-                stream.waiting, stream.waiting_key = msg, key
+            self._keep(stream, obs, msg)
             self._try_start()
             return
+        stream.needs_info = False
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
+            if stream.needs_info:
+                self._keep(stream, obs, msg)
             return
         refused = stream.acceptance.admit(obs.session, obs.episode, obs.step, now)
         if refused is not None:
@@ -432,6 +438,16 @@ class LearnerNode(LearnerControl, ManagedNode):
                 f"at episode {obs.episode} step {obs.step}")
         self._act(stream, state, obs, stream.acceptance.decide(state, obs.episode, obs.step,
                                                                now))
+
+    @staticmethod
+    def _keep(stream: Stream, obs: messages.Observation, msg: bytes) -> None:
+        """Keep `msg` to act on later (at the start, or when its sim_info comes)."""
+        key = (obs.episode, obs.step)
+        # A lockstep sim re-sends one observation while nothing answers it: a later step is
+        # not its (a forged or replayed copy, which would leave the stream stuck at a step the
+        # sim never reaches); an earlier one is a restarted sim's.
+        if stream.waiting is None or stream.acceptance.realtime or key <= stream.waiting_key:
+            stream.waiting, stream.waiting_key = msg, key
 
     def _act(self, stream: Stream, state: SessionState[Session], obs: messages.Observation,
              verdict: Verdict) -> None:
