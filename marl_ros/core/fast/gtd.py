@@ -184,6 +184,14 @@ def unpack(state: GTDState, learner: ref.GTD) -> ref.GTD:
     return learner
 
 
+# The helpers of `update` that take the NamedTuples are inlined into it. A call of a compiled
+# function takes a reference to every array of each tuple it is passed (GTDState and GTDWork
+# hold 30), an atomic increment and decrement each, which numba cannot prune across the calls
+# the helper makes itself: perf put half of a PST step in NRT_incref/NRT_decref. Inlined, 2
+# processes of PST gtd/mar went from 255-285k to 328-338k seed-steps/s (same bits).
+_inlined = njit(cache=True, inline="always")
+
+
 # ----- acting ---------------------------------------------------------------------------------
 
 
@@ -255,7 +263,7 @@ def greedy_value(q, legal, i, n, a):
 # ----- the update (Eq. 10) ----------------------------------------------------------------------
 
 
-@njit(cache=True)
+@_inlined
 def regularize(p, st, w):
     """`GTD._regularize`: Theta <- Theta R (a scalar, or the N x N step matrix)."""
     flat = st.theta.reshape(-1)
@@ -283,7 +291,7 @@ def regularize(p, st, w):
         flat[:] = mixed
 
 
-@njit(cache=True)
+@_inlined
 def step_size(p, st, w, phi):
     """`td.step_sizes` for one seed: alpha, or the schedule's alpha_t: boyan alpha (N0 + 1) /
     (N0 + (episodes + 1)^1.1) / norm(phi), normalized alpha / norm(phi), a norm that is not
@@ -302,7 +310,7 @@ def step_size(p, st, w, phi):
     return decay / norm
 
 
-@njit(cache=True)
+@_inlined
 def _td_errors(p, w, actions, rewards, next_actions, legal, terminal):
     """delta_i into `w.delta` from Q(s, .) in `w.q_sa` and Q(s', .) in `w.q` (the greedy next
     indices into `w.greedy` for the greedy target), with the rewards the learner learns from
@@ -371,7 +379,7 @@ def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, termi
             refresh_step(p, st, w, p.alpha)
 
 
-@njit(cache=True)
+@_inlined
 def _secondary_terms(p, st, w, phi, actions, next_phi, terminal, alpha):
     """`td._secondary_terms`: w_i += beta (delta_i - w_i . phi_i) phi_i and theta_i -=
     alpha gamma (w_i . phi_i) phi'_i at the greedy next index (none when terminal); with a
@@ -429,7 +437,7 @@ def _plant(theta, relative):
 # ----- Omega (Eq. 11) and the regularizer step ----------------------------------------------
 
 
-@njit(cache=True)
+@_inlined
 def update_omega(p, st, w):
     """`Learner._update_omega` = `omega.relationship_unchecked(Theta, eps, floor)`."""
     n = p.n
@@ -514,7 +522,7 @@ def _floored_weights(root, floor, out):
     out[:] = w / numpy_sum(w)
 
 
-@njit(cache=True)
+@_inlined
 def refresh_step(p, st, w, alpha):
     """`td.refresh_step` at step size `alpha`: the step's mode (auto: explicit while alpha
     max(M) is small) and R = I - alpha M or (I + alpha M)^-1 from Omega's eigendecomposition;
@@ -547,7 +555,7 @@ def refresh_step(p, st, w, alpha):
         mat_mat(w.spectral, True, st.vectors, False, st.step_matrix, n, n, n)
 
 
-@njit(cache=True)
+@_inlined
 def _gram(p, theta, w):
     """theta.T @ theta into w.gram (loops or BLAS, as planned)."""
     if p.loop_q:
