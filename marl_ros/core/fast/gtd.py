@@ -184,11 +184,12 @@ def unpack(state: GTDState, learner: ref.GTD) -> ref.GTD:
     return learner
 
 
-# The helpers of `update` that take the NamedTuples are inlined into it. A call of a compiled
-# function takes a reference to every array of each tuple it is passed (GTDState and GTDWork
-# hold 30), an atomic increment and decrement each, which numba cannot prune across the calls
-# the helper makes itself: perf put half of a PST step in NRT_incref/NRT_decref. Inlined, 2
-# processes of PST gtd/mar went from 255-285k to 328-338k seed-steps/s (same bits).
+# `act`, `update` and the helpers of `update` that take the NamedTuples are inlined (into the
+# whole-run loop and the node's steps). A call of a compiled function takes a reference to every
+# array of each tuple it is passed (GTDState and GTDWork hold 30), an atomic increment and
+# decrement each, which numba cannot prune across the calls the function makes itself: perf put
+# half of a PST step in NRT_incref/NRT_decref. Inlined, one PST gtd/mar seed went from 145k to
+# 180k steps/s, 2 processes from 255-285k to 319-338k seed-steps/s (the same bits).
 _inlined = njit(cache=True, inline="always")
 
 
@@ -223,7 +224,7 @@ def choose(q, legal, epsilon, u, n, a, actions):
         actions[i] = best
 
 
-@njit(cache=True)
+@_inlined
 def act(p, theta, phi, legal, epsilon, rng, q, u, actions):
     """`Learner.act`: Q = phi @ Theta into `q`, N * (A + 1) uniforms, epsilon-greedy."""
     vec_mat(phi, theta.reshape((p.f, p.a * p.n)), q)
@@ -333,7 +334,7 @@ def _td_errors(p, w, actions, rewards, next_actions, legal, terminal):
             w.delta[i] = reward + p.gamma * target - q_sa
 
 
-@njit(cache=True)
+@_inlined
 def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal):
     """`td.td_update` (gtd, Greedy-GQ) from (s, a, r, s', a'); Q(s', .) must be in `w.q` (the
     act in s' just computed it with the same Theta) unless `terminal`. The step size alpha_t

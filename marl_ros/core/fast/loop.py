@@ -47,7 +47,7 @@ def make_lane(n_features: int, n_sub_actions: int, n_indices: int, state_dim: in
                 np.zeros((n, n_indices), np.bool_), np.zeros(1, np.int64))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # see gtd._inlined
 def _observe(sim_p, sim_s, basis, td_p, lane, phi):
     """phi(s) and the legal indices of the current state."""
     phi_into(basis, lane.obs, phi)
