@@ -25,6 +25,11 @@ Design (why numba, why this shape):
   `standard_normal()` and `integers()` give numpy's bits and advance the Python object's
   state). `native.check()` verifies the bindings against numpy and
   scipy at start-up and the fast path is not used unless they agree.
+- Few calls that pass the tuples: at each call of a compiled function numba takes a reference
+  to every array of every NamedTuple argument (an atomic increment, and a decrement at the
+  return) and prunes those pairs only in functions that call nothing else. Half of a PST step
+  went there, so `act`, `update` and the helpers of `update` are inlined (`gtd._inlined`): one
+  PST gtd/mar seed went from 145k to 180k steps/s.
 - The domains (`sims`) and features (`basis`) are transcriptions; their constants come from the
   Python modules through the parameter tuples, so there is one source of truth.
 - Start-up: `njit(cache=True)` everywhere, cached next to the sources or, for a read-only
