@@ -225,8 +225,8 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
             samples.append((time.perf_counter(), steps_now, _cpu_seconds(pids["learner"]),
                             _cpu_seconds(pids.get("sim", 0))))
 
-    node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, on_stats,
-                             ifc.STREAM_QOS)
+    stats_sub = node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, on_stats,
+                                         ifc.STREAM_QOS)
     monitor = SingleThreadedExecutor(context=context)
     monitor.add_node(node)
     learner = procs.spawn(PIN[1] + [sys.executable, "-m", "marl_ros.ros.learner_node", "--ros-args",
@@ -242,6 +242,14 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
                                     "learning on the Python path"), 300.0)
             if "Python path" in line:
                 raise RuntimeError(f"the learner runs the Python path: {line}")
+        # the sim only once this monitor hears the learner: a fast run can be over before a
+        # late discovery (a round of 7,000 steps took 2.6 s and left no statistics here)
+        deadline = time.monotonic() + 60
+        while stats_sub.get_publisher_count() < 1:
+            if time.monotonic() > deadline or learner.poll() is not None:
+                raise RuntimeError("the monitor never matched the learner's statistics; its "
+                                   "output:\n" + "\n".join(output.lines[-20:]))
+            monitor.spin_once(timeout_sec=0.05)
         sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain,
                                     "--ros-args", "-p", "seed:=0"], env=env)
         pids["sim"] = sim.pid
