@@ -244,12 +244,14 @@ def service(env: dict[str, str], domain: str, steps: int, warmup: int,
                 raise RuntimeError(f"the learner runs the Python path: {line}")
         # the sim only once this monitor hears the learner: a fast run can be over before a
         # late discovery (a round of 7,000 steps took 2.6 s and left no statistics here)
-        deadline = time.monotonic() + 60
-        while stats_sub.get_publisher_count() < 1:
-            if time.monotonic() > deadline or learner.poll() is not None:
-                raise RuntimeError("the monitor never matched the learner's statistics; its "
-                                   "output:\n" + "\n".join(output.lines[-20:]))
+        def matched() -> bool:
             monitor.spin_once(timeout_sec=0.05)
+            return stats_sub.get_publisher_count() >= 1 or learner.poll() is not None
+
+        procs.wait_for(matched, 60.0, "the monitor to match the learner's statistics", poll=0.0)
+        if learner.poll() is not None:
+            raise RuntimeError("the learner ended before the sim started; its output:\n"
+                               + "\n".join(output.lines[-20:]))
         sim = procs.spawn(PIN[0] + [sys.executable, "-m", "marl_ros.ros.sim_node", domain,
                                     "--ros-args", "-p", "seed:=0"], env=env)
         pids["sim"] = sim.pid

@@ -170,7 +170,6 @@ class Stream:
     # from (taken when both were ready, the observation may come first)
     waiting: bytes | None = None
     waiting_key: tuple[int, int] = (0, 0)  # its (episode, step)
-    needs_info: bool = False  # the learner cannot be built before this stream's sim_info
     infos: SimInfos = field(default_factory=SimInfos)  # sim_info per sim session
     info_checked: tuple[int, Any] | None = None  # (session, spec) last found to fit its info
     misfit_since: float | None = None  # resumed: since when no observation fits the learner
@@ -315,8 +314,7 @@ class LearnerNode(LearnerControl, ManagedNode):
             if stream.first_seen is None:
                 stream.first_seen = now
             if now - stream.first_seen < p["info_timeout"]:
-                stream.needs_info = True  # kept until the sim_info (latched) comes
-                return False
+                return False  # the observation is kept until the sim_info (latched) comes
             self.get_logger().warning(
                 f"no sim_info from {stream.label} after {p['info_timeout']:g} s: using rbf "
                 f"features, gamma {FALLBACK_GAMMA} and the node's default hyper-parameters")
@@ -389,9 +387,14 @@ class LearnerNode(LearnerControl, ManagedNode):
             if misfit is not None:
                 self._refuse_resume(misfit)
                 return
-        if stream.waiting is not None and not self._holding:  # it waited for this sim_info
+        if stream.waiting is not None and not self._holding and self._awaits_info():
             held, stream.waiting = stream.waiting, None
             self._on_observation(stream, held)
+
+    def _awaits_info(self) -> bool:
+        """Whether the learner is still to be built and waits for a sim_info to build it
+        (`_create_learner` refused without stopping the node)."""
+        return self.agent_template is None and self.stop_reason is None
 
     def _refuse_resume(self, why: str) -> None:
         """Stop before the first step: the resumed checkpoint cannot drive the sim."""
@@ -422,9 +425,8 @@ class LearnerNode(LearnerControl, ManagedNode):
             self._keep(stream, obs, msg)
             self._try_start()
             return
-        stream.needs_info = False
         if obs.spec is not self.spec and not self._shape_ok(stream, obs):
-            if stream.needs_info:
+            if self._awaits_info():
                 self._keep(stream, obs, msg)
             return
         refused = stream.acceptance.admit(obs.session, obs.episode, obs.step, now)
