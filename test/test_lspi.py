@@ -4,6 +4,8 @@ GridWorld."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -191,6 +193,38 @@ def test_one_chunk_gives_the_whole_batch_products_bit_for_bit() -> None:
     resid = sum(float(np.sum((batch.rewards[:, i] - p @ theta[:, i]) ** 2))
                 for i, p in enumerate(ref))
     assert rows.squared_residuals(theta) == resid
+
+
+@pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])
+def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
+        keep_bytes: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One-hot features (Psi written only where phi or phi' is not +0.0), with -0.0 and
+    negative entries among them and terminal rows (gamma * a negative entry is -0.0 there):
+    every chunk of Psi has the bytes of the whole-batch formulas, and so have the products."""
+    rng = np.random.default_rng(30)
+    t = 1500
+    batch = random_batch(rng, t)
+    one_hot = np.zeros((t, F))
+    one_hot[np.arange(t), rng.integers(0, F, t)] = rng.choice([1.0, -2.5, -0.0], t)
+    next_hot = np.zeros((t, F))
+    next_hot[np.arange(t), rng.integers(0, F, t)] = rng.choice([1.0, -0.5, -0.0], t)
+    batch = dataclasses.replace(batch, phi=one_hot, next_phi=next_hot)
+    learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
+    theta = rng.normal(size=(F * 3, 3))
+    learner.set_parameters(theta)
+    ref = whole_batch_psi(batch, theta, 0.9)
+    whole = PsiRows(learner, batch)
+    for i, (gram, rhs) in enumerate(whole.normal_sums()):
+        assert gram.tobytes() == (ref[i].T @ ref[i]).tobytes()
+        assert rhs.tobytes() == (ref[i].T @ batch.rewards[:, i]).tobytes()
+    monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
+    monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", keep_bytes)
+    rows = PsiRows(learner, batch)
+    assert len(rows.bounds) == 6
+    for i in range(len(SIZES)):
+        for _ in range(2):  # a second pass: kept chunks, or remade ones
+            for start, stop, psi in rows.chunks(i):
+                assert psi.tobytes() == ref[i][start:stop].tobytes()
 
 
 @pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])

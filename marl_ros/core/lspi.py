@@ -303,7 +303,12 @@ class PsiRows:
     of Psi comes from the same operations (phi, 0.0 - discount, phi - discount, 0.0), the
     products of one chunk are the whole-batch products for a batch of one chunk, and a residual
     from kept chunks does not depend on the chunking (the matrix-vector product works row by
-    row, in groups of rows that a multiple of 64 does not split)."""
+    row, in groups of rows that a multiple of 64 does not split).
+
+    For sparse features (one-hot, tiles: at most a quarter of the entries not +0.0), Psi is
+    written only where phi or phi' has an entry that is not +0.0: elsewhere the whole-row writes
+    put +0.0 into zeros and subtract gamma * (+0.0) = +0.0, which leaves every entry as it is,
+    -0.0 included. The positions are kept with the kept chunks (made once for every i)."""
 
     def __init__(self, learner: LSPI, batch: Transitions) -> None:
         t, f, a, n = len(batch), learner.n_features, learner.n_indices, learner.n_sub_actions
@@ -317,26 +322,52 @@ class PsiRows:
         self._at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
         keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
         self._kept: dict[tuple[int, int], np.ndarray] | None = {} if keep else None
+        self._sparse: dict[tuple[str, int], tuple[np.ndarray, np.ndarray] | None] = {}
+
+    def _entries(self, name: str, start: int, stop: int) -> \
+            tuple[np.ndarray, np.ndarray] | None:
+        """(rows within the chunk, features) of the entries of batch.<name> (phi or next_phi)
+        in rows start..stop-1 that are not +0.0, row by row; None when they are more than a
+        quarter of all (dense features: whole rows are written)."""
+        key = (name, start)
+        if key in self._sparse:
+            return self._sparse[key]
+        block = getattr(self.batch, name)[start:stop]
+        written = (block != 0.0) | np.signbit(block)
+        entries = np.nonzero(written) if 4 * np.count_nonzero(written) <= block.size else None
+        if self._kept is not None:
+            self._sparse[key] = entries
+        return entries
 
     def phi(self, i: int, start: int, stop: int) -> np.ndarray:
         """phi_i(s_t, a_t^i) for rows start..stop-1, (rows, f * a): phi in the columns of the
         row's index a_t^i, 0.0 elsewhere."""
         out = np.zeros((stop - start) * self.f * self.a)
-        np.put(out, self._at[:stop - start] + self.batch.actions[start:stop, i, None],
-               self.batch.phi[start:stop])
+        entries = self._entries("phi", start, stop)
+        if entries is None:
+            np.put(out, self._at[:stop - start] + self.batch.actions[start:stop, i, None],
+                   self.batch.phi[start:stop])
+        else:
+            rows, features = entries
+            np.put(out, self._at[rows, features] + self.batch.actions[start + rows, i],
+                   self.batch.phi[start + rows, features])
         return out.reshape(stop - start, self.f * self.a)
-
-    def _discounted_next(self, start: int, stop: int) -> np.ndarray:
-        """gamma phi(s'_t) for rows start..stop-1 (0.0 where s'_t is terminal)."""
-        return self.discount[start:stop, None] * self.batch.next_phi[start:stop]
 
     def psi(self, i: int, start: int, stop: int) -> np.ndarray:
         """psi_i^t = phi_i(s_t, a_t^i) - gamma phi_i(s'_t, pi_i(s'_t)) for rows start..stop-1
         (the second term 0 at a terminal s'_t), (rows, f * a)."""
         out = self.phi(i, start, stop)
         flat = out.reshape(-1)
-        at = self._at[:stop - start] + self.pi[start:stop, i, None]
-        np.put(flat, at, np.take(flat, at) - self._discounted_next(start, stop))
+        entries = self._entries("next_phi", start, stop)
+        if entries is None:
+            at = self._at[:stop - start] + self.pi[start:stop, i, None]
+            discounted = self.discount[start:stop, None] * self.batch.next_phi[start:stop]
+        else:
+            rows, features = entries
+            at = self._at[rows, features] + self.pi[start + rows, i]
+            discounted = self.discount[start + rows] * self.batch.next_phi[start + rows,
+                                                                          features]
+        np.put(flat, at, np.take(flat, at) - discounted)
         return out
 
     def chunks(self, i: int) -> Iterator[tuple[int, int, np.ndarray]]:
