@@ -322,35 +322,34 @@ class PsiRows:
         self._at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
         keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
         self._kept: dict[tuple[int, int], np.ndarray] | None = {} if keep else None
-        self._sparse: dict[tuple[str, int], tuple[np.ndarray, np.ndarray] | None] = {}
+        self._entries_kept: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
-    def _entries(self, name: str, start: int, stop: int) -> \
-            tuple[np.ndarray, np.ndarray] | None:
-        """(rows within the chunk, features) of the entries of batch.<name> (phi or next_phi)
-        in rows start..stop-1 that are not +0.0, row by row; None when they are more than a
-        quarter of all (dense features: whole rows are written)."""
+    def _entries(self, name: str, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index arrays (rows of the batch, features) of the entries of batch.<name> (phi or
+        next_phi) in rows start..stop-1 that are written: those that are not +0.0, row by
+        row, or every entry (a (rows, 1) and a (1, f) array) when they are more than a quarter
+        of all (dense features)."""
         key = (name, start)
-        if key in self._sparse:
-            return self._sparse[key]
+        if key in self._entries_kept:
+            return self._entries_kept[key]
         block = getattr(self.batch, name)[start:stop]
         written = (block != 0.0) | np.signbit(block)
-        entries = np.nonzero(written) if 4 * np.count_nonzero(written) <= block.size else None
+        if 4 * np.count_nonzero(written) <= block.size:
+            rows, features = np.nonzero(written)
+            entries = (start + rows, features)
+        else:
+            entries = (np.arange(start, stop)[:, None], np.arange(self.f)[None, :])
         if self._kept is not None:
-            self._sparse[key] = entries
+            self._entries_kept[key] = entries
         return entries
 
     def phi(self, i: int, start: int, stop: int) -> np.ndarray:
         """phi_i(s_t, a_t^i) for rows start..stop-1, (rows, f * a): phi in the columns of the
         row's index a_t^i, 0.0 elsewhere."""
         out = np.zeros((stop - start) * self.f * self.a)
-        entries = self._entries("phi", start, stop)
-        if entries is None:
-            np.put(out, self._at[:stop - start] + self.batch.actions[start:stop, i, None],
-                   self.batch.phi[start:stop])
-        else:
-            rows, features = entries
-            np.put(out, self._at[rows, features] + self.batch.actions[start + rows, i],
-                   self.batch.phi[start + rows, features])
+        rows, features = self._entries("phi", start, stop)
+        np.put(out, self._at[rows - start, features] + self.batch.actions[rows, i],
+               self.batch.phi[rows, features])
         return out.reshape(stop - start, self.f * self.a)
 
     def psi(self, i: int, start: int, stop: int) -> np.ndarray:
@@ -358,16 +357,10 @@ class PsiRows:
         (the second term 0 at a terminal s'_t), (rows, f * a)."""
         out = self.phi(i, start, stop)
         flat = out.reshape(-1)
-        entries = self._entries("next_phi", start, stop)
-        if entries is None:
-            at = self._at[:stop - start] + self.pi[start:stop, i, None]
-            discounted = self.discount[start:stop, None] * self.batch.next_phi[start:stop]
-        else:
-            rows, features = entries
-            at = self._at[rows, features] + self.pi[start + rows, i]
-            discounted = self.discount[start + rows] * self.batch.next_phi[start + rows,
-                                                                          features]
-        np.put(flat, at, np.take(flat, at) - discounted)
+        rows, features = self._entries("next_phi", start, stop)
+        at = self._at[rows - start, features] + self.pi[rows, i]
+        np.put(flat, at, np.take(flat, at) - self.discount[rows] * self.batch.next_phi[rows,
+                                                                                     features])
         return out
 
     def chunks(self, i: int) -> Iterator[tuple[int, int, np.ndarray]]:
