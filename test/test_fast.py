@@ -38,6 +38,13 @@ def config(domain: str, algo: str = "gtd", features: dict | None = None, **hyper
     return cfg
 
 
+def cfg_features(cfg: dict) -> int:
+    """F of a configuration's features."""
+    from marl_ros.experiments.runs import features_for, make_env
+
+    return features_for(make_env(cfg), cfg["features"]).n_features
+
+
 def bits(x: object) -> bytes:
     """The exact bits of an array (or number): equal bits, not merely equal values."""
     return np.asarray(x, dtype=float).tobytes()
@@ -129,6 +136,36 @@ def test_fast_pst_pairs_equal_python(features: dict, algo: str, method: str) -> 
     fast, ref = compare(config("pst", algo, features), method)
     assert_same_run(fast, ref)
     assert fast.theta.shape == ((430 if "pairs" in features else 1465) * 3, 3)
+
+
+@pytest.mark.parametrize(("domain", "algo", "target"), [
+    (domain, algo, target) for domain in ("gridworld", "pst", "helicopter")
+    for algo, target in (("gtd", "sarsa"), ("gtd", "greedy"), ("gq", None))])
+def test_fast_joint_run_equals_python(domain: str, algo: str, target: str | None) -> None:
+    """Method joint: the inner learner (one sub-action of J joint indices) acts and learns in
+    joint indices, on the summed reward, while the domain steps with composite actions."""
+    cfg = config(domain, algo, **({} if target is None else {"target": target}))
+    fast, ref = compare(cfg, "joint")
+    assert_same_run(fast, ref)
+    joint = {"gridworld": 9, "pst": 27, "helicopter": 64}[domain]
+    assert fast.theta.shape == (cfg_features(cfg) * joint, 1)
+    assert bits(fast.omegas[-1]) == bits(np.eye(fast.omegas.shape[1]) / fast.omegas.shape[1])
+
+
+@pytest.mark.parametrize("n_uavs", [2, 4])
+def test_fast_joint_pst_of_the_paper_equals_python(n_uavs: int) -> None:
+    """Fig. 1(b)'s and Fig. 4's form: pairwise features, boyan step, the team reward, greedy
+    target, 9 and 81 joint actions; a planted 1e-15 in the joint Theta is caught."""
+    cfg = resolve_config("pst", "gtd", {"domain_params": {"n_uavs": n_uavs},
+                                        "features": PST_PAIRS[0]},
+                         {"step_size": "boyan", "boyan_n0": 3000.0, "rewards": "summed",
+                          "target": "greedy", "alpha": 0.8}, RUNS["pst"])
+    cfg["eval_max_steps"] = EVAL_CAP
+    fast, ref = compare(cfg, "joint")
+    assert_same_run(fast, ref)
+    assert fast.theta.shape[0] % 3 ** n_uavs == 0
+    with pytest.raises(AssertionError):
+        assert_same_run(run_seed_fast(cfg, "joint", 3, perturb=(700, 1e-15)), ref)
 
 
 def test_fast_signed_zeros_equal_python() -> None:

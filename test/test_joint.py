@@ -346,14 +346,14 @@ def gridworld_gtd(steps: int = 10000):
 
 def test_run_seed_with_method_joint_learns_gridworld():
     cfg = gridworld_gtd()
-    assert fast_path_problem(cfg, method="joint") == "method joint runs on the Python path"
+    assert fast_path_problem(cfg, method="joint") is None  # compiled (test_fast.py)
     assert not batchable(cfg, "joint") and batchable(cfg, "mar")
     run = run_seed(cfg, "joint", 0)
     returns = [r["eval_return"] for r in run.records]
     assert returns[-1] > returns[0] and returns[-1] > 0.9, returns
     assert run.theta.shape == (54 * 9, 1) and np.array_equal(run.omegas[-1], np.eye(2) / 2)
     assert {r["omega_abs_sum"] for r in run.records} == {1.0}
-    again = run_seed_group(gridworld_gtd(2000), "joint", [0, 1, 2])  # no fast path, no batch
+    again = run_seed_group(gridworld_gtd(2000), "joint", [0, 1, 2])  # no batch
     for seed, group_run in enumerate(again):
         alone = run_seed(gridworld_gtd(2000), "joint", seed)
         assert group_run.records == alone.records

@@ -13,7 +13,7 @@
 #
 # Budget: 5 tuning seeds (100-104) per point. The protocol takes any number (`--seeds 20` runs
 # 100-119); 5 is what fitted the compute of the session that made the committed choice (the
-# joint method runs on the Python path, about 100 s per 200,000-step PST run).
+# joint method then ran on the Python path, about 100 s per 200,000-step PST run).
 
 seed_start: 100
 seeds: 5

@@ -1,7 +1,10 @@
 """`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
 several times to tens of times faster. `fast_path_problem(cfg, ...)` says whether a run
-qualifies (the `gtd` or `gq` learner on GridWorld, PST or the helicopter, at least 2
-sub-actions, numba importable and its bindings equal to numpy's) and `run_seed_fast` runs it.
+qualifies (the `gtd` or `gq` learner, any method `joint` included, on GridWorld, PST or the
+helicopter, at least 2 sub-actions, numba importable and its bindings equal to numpy's) and
+`run_seed_fast` runs it. Method joint runs its inner learner (one sub-action of J joint
+indices) in the compiled loop, which maps joint indices to composite actions
+(`loop.Lane`).
 
 The runner builds the same objects as `run_seed` (domains, agent: every parameter is validated
 there), packs them into the compiled tuples, and runs the compiled loop between the evaluation
@@ -23,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from marl_ros.core.agent import evaluation_rng, evaluation_seed
+from marl_ros.core.joint import JointLearner
 from marl_ros.experiments.runs import (
     SeedRun,
     build_agent,
@@ -41,8 +45,6 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
     """None when `run_seed_fast(cfg, ..., method)` can run this configuration, else why not."""
     if os.environ.get("MARL_ROS_FAST", "1") == "0":
         return "MARL_ROS_FAST=0"
-    if method == "joint":
-        return "method joint runs on the Python path"
     if cfg.get("algo") not in ("gtd", "gq"):
         return f"the fast path runs gtd and gq, not {cfg.get('algo')!r}"
     from marl_ros.core.fast import options_problem
@@ -57,6 +59,9 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
         return f"no compiled domain for {env!r}"
     if len(env.sub_action_sizes) < 2:
         return "one sub-action: numpy's products take other BLAS routines"
+    # joint's inner learner has one sub-action of J indices, but it is `plain` (Omega = 1, a
+    # scalar regularizer step): its products are the gemv of Q and element-wise arithmetic,
+    # which numpy computes the same way for any N
     from marl_ros.core.fast import unavailable_reason
 
     problem = unavailable_reason()
@@ -124,13 +129,16 @@ class _Run:
         env, eval_env = make_env(cfg), make_env(cfg)
         self.agent = build_agent(cfg, method, seed, env)
         learner = self.agent.learner
+        # joint: the compiled learner is the inner one (one sub-action of J joint indices)
+        self.inner = learner.inner if isinstance(learner, JointLearner) else learner
+        table = learner.actions.table if isinstance(learner, JointLearner) else None
         self.sim, self.train_state = pack_domain(env)
         _, self.eval_state = pack_domain(eval_env)
         self.basis = basis.pack_features(self.agent.features)
         self.eval_basis = basis.pack_features(self.agent.features)
         at, rel = perturb if perturb is not None else (-1, 0.0)
-        self.params, self.state, self.work = gtd.pack(learner, at, rel)
-        sizes = (learner.n_features, learner.n_sub_actions, learner.n_indices, env.state_dim)
+        self.params, self.state, self.work = gtd.pack(self.inner, at, rel)
+        sizes = (learner.n_features, learner.padding_legal, env.state_dim, table)
         self.lane, self.eval_lane = loop.make_lane(*sizes), loop.make_lane(*sizes)
         episodes = int(cfg["eval_episodes"])
         cap = cfg.get("eval_max_steps")
@@ -146,7 +154,8 @@ class _Run:
             self.sim, self.eval_state, self.eval_basis, self.params, self.state.theta,
             self.work, self.eval_lane, np.random.default_rng(evaluation_seed(self.seed)),
             evaluation_rng(self.seed), self.eval_cap, self.returns, self.lengths, self.reached)
-        omega = self.gtd.relationship(self.state).omega
+        omega = (self.agent.learner.omega if self.inner is not self.agent.learner
+                 else self.gtd.relationship(self.state).omega)  # joint: I/N, fixed
         self.omegas.append(omega)
         ev = summarize_episodes(self.returns, self.lengths, self.reached)
         self.records.append(curve_record(self.cfg, self.method, self.seed, step, ev, omega))
@@ -166,7 +175,8 @@ class _Run:
 
     def finish(self, total: int, wall: float) -> SeedRun:
         """The learner gets the compiled state back; the run's `SeedRun`."""
-        learner = self.gtd.unpack(self.state, self.agent.learner)
+        self.gtd.unpack(self.state, self.inner)
+        learner = self.agent.learner
         self.agent.episodes = int(self.lane.episodes[0])
         self.agent.total_steps = total
         stats = {

@@ -234,17 +234,18 @@ def act(p, theta, phi, legal, epsilon, rng, q, u, actions):
 
 
 @njit(cache=True)
-def legal_indices(p, legal):
-    """`learners.legal_array` after the domain filled `legal`: padding indices removed, a
-    sub-action without a legal index gets all of its indices."""
-    for i in range(p.n):
+def legal_indices(padding, legal):
+    """`learners.legal_array` after the domain filled `legal` (N, A): padding indices removed,
+    a sub-action without a legal index gets all of its indices."""
+    n, a = legal.shape
+    for i in range(n):
         some = False
-        for j in range(p.a):
-            legal[i, j] = legal[i, j] and p.padding[i, j]
+        for j in range(a):
+            legal[i, j] = legal[i, j] and padding[i, j]
             some = some or legal[i, j]
         if not some:
-            for j in range(p.a):
-                legal[i, j] = p.padding[i, j]
+            for j in range(a):
+                legal[i, j] = padding[i, j]
 
 
 @njit(cache=True)

@@ -27,7 +27,12 @@ RECORD_REWARD, RECORD_TERMINAL, RECORD_TRUNCATED = 0, 1, 2
 
 class Lane(NamedTuple):
     """The agent's side of one run: current and next features and actions, the observation and
-    rewards of the last step, the legal indices, and the count of ended episodes."""
+    rewards of the last step, the legal indices, and the count of ended episodes.
+
+    Method joint (`marl_ros.core.joint`): the learner is the inner one of a single sub-action
+    of J indices; it acts and learns in joint indices (`joint_*`, row j of `table` is the
+    composite action of joint index j) while the domain steps with the composite actions. The
+    other methods have J = 0 and never touch the `joint_*` arrays."""
 
     phi: np.ndarray  # (F,)
     next_phi: np.ndarray  # (F,)
@@ -37,31 +42,69 @@ class Lane(NamedTuple):
     rewards: np.ndarray  # (N,)
     legal: np.ndarray  # bool (N, A)
     episodes: np.ndarray  # int64 (1,)
+    padding: np.ndarray  # bool (N, A): the indices each sub-action has
+    table: np.ndarray  # int64 (J, N)
+    joint_legal: np.ndarray  # bool (1, J)
+    joint_actions: np.ndarray  # int64 (1,)
+    joint_next: np.ndarray  # int64 (1,)
+    joint_reward: np.ndarray  # (1,): the summed reward the joint learner learns from
 
 
-def make_lane(n_features: int, n_sub_actions: int, n_indices: int, state_dim: int) -> Lane:
-    """Zeroed arrays for one run."""
-    n = n_sub_actions
+def make_lane(n_features: int, padding: np.ndarray, state_dim: int,
+              table: np.ndarray | None = None) -> Lane:
+    """Zeroed arrays for one run with the sub-actions of `padding` (N, A) (their indices);
+    `table` (J, N): the composite action of each joint index (method joint)."""
+    n, a = padding.shape
+    table = np.zeros((0, n), np.int64) if table is None else np.ascontiguousarray(table,
+                                                                               np.int64)
     return Lane(np.zeros(n_features), np.zeros(n_features), np.zeros(n, np.int64),
                 np.zeros(n, np.int64), np.zeros(state_dim), np.zeros(n),
-                np.zeros((n, n_indices), np.bool_), np.zeros(1, np.int64))
+                np.zeros((n, a), np.bool_), np.zeros(1, np.int64),
+                np.ascontiguousarray(padding, np.bool_), table,
+                np.zeros((1, table.shape[0]), np.bool_), np.zeros(1, np.int64),
+                np.zeros(1, np.int64), np.zeros(1))
 
 
 @njit(cache=True, inline="always")  # see gtd._inlined
-def _observe(sim_p, sim_s, basis, td_p, lane, phi):
-    """phi(s) and the legal indices of the current state."""
+def _observe(sim_p, sim_s, basis, lane, phi):
+    """phi(s) and the legal indices of the current state (joint: of the joint actions too:
+    legal iff each of its sub-action indices is, as `JointActions.legal`)."""
     phi_into(basis, lane.obs, phi)
     lane.legal[:, :] = False
     sim_legal(sim_p, sim_s, lane.legal)
-    legal_indices(td_p, lane.legal)
+    legal_indices(lane.padding, lane.legal)
+    table = lane.table
+    for j in range(table.shape[0]):
+        legal = True
+        for i in range(table.shape[1]):
+            legal = legal and lane.legal[i, table[j, i]]
+        lane.joint_legal[0, j] = legal
+
+
+@njit(cache=True, inline="always")
+def _learner_legal(lane):
+    """The legal array the learner acts and learns with: (N, A), or (1, J) for joint."""
+    return lane.joint_legal if lane.table.shape[0] else lane.legal
+
+
+@njit(cache=True, inline="always")
+def _choose(td_p, theta, phi, epsilon, rng, work, lane, joint_out, actions):
+    """`Agent`'s epsilon-greedy action into `actions` (N,) (joint: the joint index into
+    `joint_out` (1,), and its composite action)."""
+    joint = lane.table.shape[0] > 0
+    act(td_p, theta, phi, _learner_legal(lane), epsilon, rng, work.q, work.u,
+        joint_out if joint else actions)
+    if joint:
+        actions[:] = lane.table[joint_out[0]]
 
 
 @njit(cache=True)
 def begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng):
     """`env.reset()` then `Agent.begin_episode`: the first action of an episode."""
     sim_reset(sim_p, sim_s, lane.obs)
-    _observe(sim_p, sim_s, basis, td_p, lane, lane.phi)
-    act(td_p, td_s.theta, lane.phi, lane.legal, td_p.epsilon, rng, work.q, work.u, lane.actions)
+    _observe(sim_p, sim_s, basis, lane, lane.phi)
+    _choose(td_p, td_s.theta, lane.phi, td_p.epsilon, rng, work, lane, lane.joint_actions,
+            lane.actions)
 
 
 @njit(cache=True)
@@ -71,6 +114,12 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
     multiples leave their observation, rewards, reward and flags in `records` (row
     step // record_every - 1)."""
     n_obs, n = lane.obs.shape[0], lane.rewards.shape[0]
+    joint = lane.table.shape[0] > 0
+    # what the learner learns from: the composite step, or its joint twin (`joint_transition`)
+    actions = lane.joint_actions if joint else lane.actions
+    next_actions = lane.joint_next if joint else lane.next_actions
+    rewards = lane.joint_reward if joint else lane.rewards
+    legal = _learner_legal(lane)
     for step in range(first, last + 1):
         terminal, truncated, reward = sim_step(sim_p, sim_s, env_rng, lane.actions, lane.obs,
                                                lane.rewards)
@@ -84,19 +133,22 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
             tail[RECORD_TRUNCATED] = 1.0 if truncated else 0.0
         if terminal:
             lane.next_phi[:] = 0.0
-            lane.legal[:, :] = td_p.padding
+            legal[:, :] = td_p.padding
         else:
-            _observe(sim_p, sim_s, basis, td_p, lane, lane.next_phi)
-            act(td_p, td_s.theta, lane.next_phi, lane.legal, td_p.epsilon, rng, work.q, work.u,
-                lane.next_actions)
-        update(td_p, td_s, work, lane.phi, lane.actions, lane.rewards, lane.next_phi,
-               lane.next_actions, lane.legal, terminal)
+            _observe(sim_p, sim_s, basis, lane, lane.next_phi)
+            _choose(td_p, td_s.theta, lane.next_phi, td_p.epsilon, rng, work, lane,
+                    lane.joint_next, lane.next_actions)
+        if joint:
+            lane.joint_reward[0] = numpy_sum(lane.rewards)
+        update(td_p, td_s, work, lane.phi, actions, rewards, lane.next_phi, next_actions,
+               legal, terminal)
         if terminal or truncated:
             lane.episodes[0] += 1
             begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng)
         else:
             lane.phi[:] = lane.next_phi
             lane.actions[:] = lane.next_actions
+            lane.joint_actions[:] = lane.joint_next
 
 
 @njit(cache=True)
@@ -109,8 +161,9 @@ def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, ca
         sim_reset(sim_p, sim_s, lane.obs)
         total, count = 0.0, 0
         while True:
-            _observe(sim_p, sim_s, basis, td_p, lane, lane.phi)
-            act(td_p, theta, lane.phi, lane.legal, 0.0, ties_rng, work.q, work.u, lane.actions)
+            _observe(sim_p, sim_s, basis, lane, lane.phi)
+            _choose(td_p, theta, lane.phi, 0.0, ties_rng, work, lane, lane.joint_actions,
+                    lane.actions)
             terminal, truncated, _ = sim_step(sim_p, sim_s, env_rng, lane.actions, lane.obs,
                                               lane.rewards)
             total += numpy_sum(lane.rewards)
