@@ -3,7 +3,7 @@ one run:
 
 - steps per second of one seed (domain step + features + epsilon-greedy act + update + Omega;
   gtd with the domain's shipped settings) per domain and method (mar, independent, plain and
-  joint; joint has no compiled loop), both paths' wall and per-CPU-second rates, the speed-up,
+  joint), both paths' wall and per-CPU-second rates, the speed-up,
   and whether the fast path gave the Python path's Theta bit for bit on the Python path's steps;
 - RSS of one fast gtd/mar run per domain, each in a fresh process (`bench/fast.py`'s `memory`):
   a tenth of the way in and after `--memory-steps` (1,000,000) steps.

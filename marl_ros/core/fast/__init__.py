@@ -1,7 +1,8 @@
 """The compiled fast path of the learning core: whole training runs (domain step, features,
 epsilon-greedy acting with masks, the gtd update with its regularizer step and SARSA or greedy
 target, the step size schedules, reward scaling and summing, hysteresis, Eq. 11 with the eps
-shift and the eigenvalue floor, the regularizer step's refresh, greedy evaluation) in
+shift and the eigenvalue floor, the regularizer step's refresh, greedy evaluation; method
+joint's inner learner in joint indices) in
 numba-compiled loops, Python being called only between segments (evaluation points,
 progress reports). `marl_ros.experiments.fast_runs` drives it; the Python code stays the spec of
 record. `steps` has the per-transition kernels for a learner that Python drives step by step
