@@ -18,7 +18,7 @@ import pytest
 
 from marl_ros.core.agent import Agent
 from marl_ros.core.fast.background import BackgroundSteps
-from marl_ros.core.fast.steps import CompiledSteps, steps_problem
+from marl_ros.core.fast.steps import CompiledSteps, JointSteps, compiled_steps, steps_problem
 from marl_ros.core.learners import make_learner
 from marl_ros.core.transitions import Transition
 from marl_ros.experiments.config import resolve_config
@@ -44,7 +44,7 @@ def _trace(domain: str, algo: str, method: str, path: str, seed: int = 3,
     outside between steps. Returns every action and the final state."""
     env, agent = _agent(domain, algo, method, seed, **hyper)
     learner = agent.learner
-    compiled = CompiledSteps(learner, perturb) if path != "python" else None
+    compiled = compiled_steps(learner, perturb) if path != "python" else None
     actions = agent.begin_episode(env.reset(seed=seed), env.valid_mask())
     taken, td_errors = [], []
     for step in range(STEPS[domain]):
@@ -61,10 +61,11 @@ def _trace(domain: str, algo: str, method: str, path: str, seed: int = 3,
         td_errors.append(learner.last_td_error.tolist())
         if actions is None:
             actions = agent.begin_episode(env.reset(), env.valid_mask())
+    inner = getattr(learner, "inner", learner)  # method joint: its inner learner counts
     return {"actions": taken, "td_errors": td_errors, "theta": learner.theta,
             "omega": learner.omega, "step": learner.step_mode,
             "counters": (learner.n_updates, learner.n_rejected, learner.n_omega_updates,
-                         learner.n_episodes),
+                         inner.n_episodes),
             "rng": learner.rng.bit_generator.state["state"], "episodes": agent.episodes}
 
 
@@ -85,6 +86,18 @@ def test_compiled_steps_give_the_python_path_bit_for_bit(domain, algo, method):
     assert want["theta"].any() and want["counters"][0] == STEPS[domain]
     _assert_same(_trace(domain, algo, method, "compiled"), want)
     _assert_same(_trace(domain, algo, method, "alternate"), want)
+
+
+@pytest.mark.parametrize("domain, algo", list(itertools.product(
+    ("gridworld", "pst", "helicopter"), ("gtd", "gq"))))
+def test_method_joint_steps_give_the_python_path_bit_for_bit(domain, algo):
+    """A JointLearner: its own joint mapping around its inner learner's compiled steps."""
+    want = _trace(domain, algo, "joint", "python")
+    assert want["theta"].any() and want["theta"].shape[1] == 1
+    _assert_same(_trace(domain, algo, "joint", "compiled"), want)
+    _assert_same(_trace(domain, algo, "joint", "alternate"), want)
+    with pytest.raises(AssertionError):
+        _assert_same(_trace(domain, algo, "joint", "compiled", perturb=(300, 1e-15)), want)
 
 
 @pytest.mark.parametrize("domain, hyper", [
@@ -156,7 +169,7 @@ def test_greedy_acting_and_other_generators_stay_on_the_learner():
 
 @pytest.mark.parametrize("config, reason", [
     ({"algo": "lspi"}, "not LSPI"),
-    ({"method": "joint"}, "not JointLearner"),
+    ({"method": "joint", "algo": "lspi"}, "not LSPI"),
     ({"trace_lambda": 0.5}, "trace_lambda=0.5"),
     ({"sub_action_sizes": [3]}, "one sub-action"),
 ])
@@ -181,6 +194,11 @@ def test_background_loading_switches_once_ready():
     assert isinstance(steps, CompiledSteps) and steps.learner is agent.learner
     assert background.steps_for(agent.learner) is steps  # one per learner
     assert background.steps_for(lspi) is lspi  # no compiled twin: the learner itself
+    _, joint = _agent("pst", "gtd", "joint", 0)
+    joint_steps = background.steps_for(joint.learner)
+    assert isinstance(joint_steps, JointSteps) and joint_steps.learner is joint.learner
+    with pytest.raises(ValueError, match="JointSteps"):
+        CompiledSteps(joint.learner)
     off = BackgroundSteps(False)
     assert off.steps_for(agent.learner) is agent.learner and off.problem == "off"
 

@@ -99,15 +99,16 @@ def test_one_learner_serves_two_sims_in_two_namespaces(ros_env, tmp_path):
     assert Agent.load(out / "checkpoint.npz").total_steps == STEPS
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_the_learner_node_on_either_path_gives_the_in_process_numbers(compiled, nodes,
+@pytest.mark.parametrize("compiled, method", [(True, "mar"), (False, "mar"), (True, "joint")])
+def test_the_learner_node_on_either_path_gives_the_in_process_numbers(compiled, method, nodes,
                                                                       tmp_path):
     """The learner node acting and learning in compiled code (its kernels loaded before the sim
-    starts, so every step runs them) or on the Python path (`compiled:=false`): the in-process
-    Python run's Theta, Omega and episodes, bit for bit."""
+    starts, so every step runs them; method joint through its inner learner's) or on the
+    Python path (`compiled:=false`): the in-process Python run's Theta, Omega and episodes,
+    bit for bit."""
     steps, seed = 2000, 6
     checkpoint = tmp_path / "learner.npz"
-    learner = start_learner(nodes, f"seed:={seed}", f"max_steps:={steps}",
+    learner = start_learner(nodes, f"seed:={seed}", f"max_steps:={steps}", f"method:={method}",
                             f"checkpoint:={checkpoint}", f"compiled:={str(compiled).lower()}")
     if compiled:
         wait_until(lambda: "compiled learner steps ready" in nodes.log(learner), 300,
@@ -117,6 +118,6 @@ def test_the_learner_node_on_either_path_gives_the_in_process_numbers(compiled, 
     log = nodes.log(learner)
     assert ("compiled learner steps ready" in log) == compiled, log
     ros = Agent.load(checkpoint)
-    agent, returns = in_process_run("gridworld", seed, steps)
+    agent, returns = in_process_run("gridworld", seed, steps, method=method)
     assert ros.total_steps == steps and ros.episodes == len(returns) > 0
     assert same_arrays(ros.theta, agent.theta) and same_arrays(ros.omega, agent.omega)

@@ -225,11 +225,14 @@ class JointLearner:
         legal: np.ndarray | None = None,
         greedy: bool = False,
         rng: np.random.Generator | None = None,
+        inner: Any = None,
     ) -> np.ndarray:
         """The composite action (N,) int of an epsilon-greedy joint action among the legal
-        joint indices of `legal` (N, A) (`greedy=True`: epsilon 0; `rng` as `Learner.act`)."""
+        joint indices of `legal` (N, A) (`greedy=True`: epsilon 0; `rng` as `Learner.act`).
+        `inner`: what acts for the inner learner (its compiled steps), else the inner learner."""
         joint_legal = None if legal is None else self.actions.legal(legal)
-        j = self.inner.act(phi, joint_legal, greedy=greedy, rng=rng)
+        j = (self.inner if inner is None else inner).act(phi, joint_legal, greedy=greedy,
+                                                         rng=rng)
         return self.actions.composite(j[0])
 
     # ----- learning -----------------------------------------------------------------------------
@@ -253,9 +256,9 @@ class JointLearner:
             batch.next_phi, batch.terminal, code.legal_batch(batch.next_legal),
             None if batch.next_actions is None else code.indices(batch.next_actions)[:, None])
 
-    def update(self, transition: Transition) -> None:
-        """Learn from one composite transition (as the joint one)."""
-        self.inner.update(self.joint_transition(transition))
+    def update(self, transition: Transition, inner: Any = None) -> None:
+        """Learn from one composite transition (as the joint one); `inner` as in `act`."""
+        (self.inner if inner is None else inner).update(self.joint_transition(transition))
 
     def fit(self, batch: Transitions, **options: Any) -> JointLearner:
         """The inner learner's `fit` on the joint batch (options such as gtd's `epochs`

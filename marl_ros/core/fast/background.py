@@ -51,8 +51,8 @@ class BackgroundSteps:
             return learner
         held = self._for
         if held is None or held[0] is not learner:
-            from marl_ros.core.fast.steps import CompiledSteps, steps_problem
+            from marl_ros.core.fast.steps import compiled_steps, steps_problem
 
-            held = self._for = (learner, CompiledSteps(learner)
+            held = self._for = (learner, compiled_steps(learner)
                                 if steps_problem(learner) is None else None)
         return learner if held[1] is None else held[1]

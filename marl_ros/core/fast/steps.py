@@ -45,6 +45,7 @@ from marl_ros.core.fast.gtd import (
     update,
 )
 from marl_ros.core.fast.native import vec_mat
+from marl_ros.core.joint import JointLearner
 from marl_ros.core.transitions import Transition
 
 
@@ -91,12 +92,24 @@ def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, termina
 
 
 def steps_problem(learner: Any) -> str | None:
-    """None when `CompiledSteps(learner)` can run, else why not."""
+    """None when `compiled_steps(learner)` can run, else why not."""
+    if isinstance(learner, JointLearner):
+        return steps_problem(learner.inner)
     if type(learner) not in (ref.GTD, ref.GreedyGQ):
         return f"the compiled steps run gtd and gq learners, not {type(learner).__name__}"
-    if learner.n_sub_actions < 2:
+    # one sub-action: numpy's products with a 1 x 1 Omega take other BLAS routines; `plain`
+    # (joint's inner learner) has none of them, only the gemv of Q and element-wise arithmetic
+    if learner.n_sub_actions < 2 and learner.method != "plain":
         return "one sub-action: numpy's products take other BLAS routines"
     return options_problem(learner.hyper)
+
+
+def compiled_steps(learner: Any, perturb: tuple[int, float] | None = None) -> Any:
+    """The compiled steps of a gtd or gq learner, method joint's included (see `steps_problem`
+    for what qualifies)."""
+    if isinstance(learner, JointLearner):
+        return JointSteps(learner, perturb)
+    return CompiledSteps(learner, perturb)
 
 
 class CompiledSteps:
@@ -107,6 +120,8 @@ class CompiledSteps:
         """`perturb=(k, rel)` (tests only): after update k, Theta's largest entry is scaled by
         1 + rel (`gtd.pack`), which the equality tests must see."""
         problem = steps_problem(learner)
+        if problem is None and isinstance(learner, JointLearner):
+            problem = "a joint learner's compiled steps are JointSteps (compiled_steps)"
         if problem is not None:
             raise ValueError(f"no compiled steps for this learner: {problem}")
         self.learner = learner
@@ -181,6 +196,25 @@ class CompiledSteps:
                 self._next_actions, self._legal, bool(tr.terminal), ts.n_updates,
                 ts.n_rejected, ts.n_omega_updates, ts.n_episodes)
         self._updated_to = seen + 1  # an update is counted as done or as rejected
+
+
+class JointSteps:
+    """`act` and `update` of a joint learner (`JointLearner`): its own mapping between joint
+    indices and composite actions, with its inner learner's `CompiledSteps`."""
+
+    def __init__(self, learner: JointLearner, perturb: tuple[int, float] | None = None
+                 ) -> None:
+        self.learner = learner
+        self.inner = CompiledSteps(learner.inner, perturb)
+
+    def act(self, phi: np.ndarray, legal: np.ndarray | None = None, greedy: bool = False,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        """`JointLearner.act`, the inner learner's part compiled."""
+        return self.learner.act(phi, legal, greedy, rng, inner=self.inner)
+
+    def update(self, transition: Transition) -> None:
+        """`JointLearner.update`, the inner learner's part compiled."""
+        self.learner.update(transition, inner=self.inner)
 
 
 def warm_up() -> float:
