@@ -179,6 +179,37 @@ def test_malformed_observation_values_are_named(index, value, kind):
     assert _bad(raw_msg(grid_layout(), data)).kind == kind
 
 
+def test_finite_values_whose_sum_overflows_are_not_refused_as_non_finite():
+    """The finiteness check adds the values up and looks closer only when the sum is not
+    finite: two huge finite entries overflow the sum but are valid; one NaN among huge
+    entries is still named."""
+    data = grid_data()
+    data[5:7] = [1.7e308, 1.7e308]  # the state
+    obs = messages.decode_observation(raw_msg(grid_layout(), data), GRID)
+    assert obs.state.tolist() == [1.7e308, 1.7e308]
+    data[7] = math.nan
+    err = _bad(raw_msg(grid_layout(), data))
+    assert err.kind == "non-finite" and "reward" in err.reason and "state" not in err.reason
+
+
+def test_the_encoder_remembers_read_only_masks_only():
+    """Masks are remembered by identity only when read-only (a domain's cached masks): a
+    writable mask changed in place between two steps gives its new values."""
+    enc = messages.ObservationEncoder(GRID)
+    frozen = [np.array([True, False, True]), np.array([False, True, True])]
+    for m in frozen:
+        m.flags.writeable = False
+    mine = [np.array([True, True, False]), np.array([True, False, False])]
+    for masks in (frozen, mine, frozen):
+        obs = messages.decode_observation(
+            enc.serialize(1, 0, 0, False, False, np.zeros(2), None, masks), GRID)
+        assert [m.tolist() for m in obs.masks] == [m.tolist() for m in masks]
+    mine[0][:] = [False, False, True]
+    obs = messages.decode_observation(
+        enc.serialize(1, 0, 1, False, False, np.zeros(2), None, mine), GRID)
+    assert obs.masks[0].tolist() == [False, False, True]
+
+
 def test_terminal_and_truncated_together_and_empty_masks_are_refused():
     data = grid_data()
     data[3] = data[4] = 1.0

@@ -4,6 +4,8 @@ deploy, the divergence watch, and the per-domain defaults chosen from a sim's do
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -115,6 +117,26 @@ def test_the_divergence_watch_keeps_the_last_good_theta_and_names_the_cause():
     assert "alpha * ||phi||^2 = " in cause
     lspi = make_learner("lspi", "mar", F, SIZES, 0.9, 0)
     assert "lambda1" in likely_cause(lspi, None)
+
+
+@pytest.mark.parametrize("theta_entry, td_error, words", [
+    (math.nan, 0.0, "Theta not finite"), (-1e30, 0.0, "a Theta entry of 1e+30"),
+    (1e30, 0.0, "a Theta entry of 1e+30"), (0.0, math.nan, "TD error nan"),
+    (0.0, -1e30, "TD error 1e+30"), (0.0, 1.0, None),
+])
+def test_the_watch_sees_each_kind_of_explosion(theta_entry, td_error, words):
+    """Huge entries of either sign and NaN, in Theta or in a TD error (the message gives the
+    largest magnitude)."""
+    learner = make_learner("gtd", "mar", F, SIZES, 0.9, 0)
+    learner.td_state.theta[0, 3, 1] = theta_entry  # as a diverging update leaves it
+    learner.td_state.last_td_error[0, 1] = td_error
+    watch = DivergenceWatch(learner.gamma, learner.n_features)
+    problem = watch.check(learner)
+    if words is None:
+        assert problem is None and watch.good_theta is not None
+    else:
+        assert problem is not None and problem.startswith(words), problem
+        assert watch.good_theta is None
 
 
 def test_a_sane_learner_never_trips_the_watch():

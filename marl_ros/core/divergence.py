@@ -48,7 +48,7 @@ class DivergenceWatch:
 
     def saw_rewards(self, rewards: np.ndarray) -> None:
         """Widen the reward scale R with the rewards of one step (finite: the Agent checks)."""
-        peak = float(np.abs(rewards).max()) if len(rewards) else 0.0
+        peak = max(map(abs, rewards.tolist()), default=0.0)  # N numbers: plain Python
         if peak > self.reward_scale:
             self.reward_scale = peak
 
@@ -59,13 +59,15 @@ class DivergenceWatch:
         if rejected > self.rejected:
             return "a TD error that is not finite (the update was refused)"
         theta = learner.theta
-        peak = float(np.abs(theta).max()) if theta.size else 0.0
-        if not peak <= self.theta_limit:  # also NaN
+        limit = self.theta_limit
+        # max and min without an |Theta| temporary; a NaN fails both comparisons
+        if theta.size and not (theta.max() <= limit and theta.min() >= -limit):
+            peak = float(np.abs(theta).max())
             return "Theta not finite" if not math.isfinite(peak) else (
-                f"a Theta entry of {peak:.3g} (beyond {self.theta_limit:.3g})")
-        td = np.abs(learner.last_td_error)
-        td_peak = float(td.max()) if td.size else 0.0
-        if not td_peak <= self.td_limit:
+                f"a Theta entry of {peak:.3g} (beyond {limit:.3g})")
+        td = learner.last_td_error.tolist()  # N numbers: plain Python
+        if not all(abs(e) <= self.td_limit for e in td):  # also NaN
+            td_peak = float(np.abs(td).max())
             return f"TD error {td_peak:.3g} (beyond {self.td_limit:.3g})"
         self.good_theta = theta
         return None

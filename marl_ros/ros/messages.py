@@ -63,14 +63,6 @@ def _header_run(header: Field, names: Sequence[str], what: str) -> bool:
     return with_run
 
 
-def _run_value(data: np.ndarray, at: int | None, what: str) -> int | None:
-    """The run id at `at` in `data` (None when the header has none); MalformedMessage unless
-    it is a non-negative integer."""
-    if at is None:
-        return None
-    return exact_ids(data[at:at + 1], (RUN,), what)[0]
-
-
 @dataclass(frozen=True)
 class ObservationSpec:
     """The shape of a stream of observations: fixed for the life of a simulator."""
@@ -134,6 +126,8 @@ class ObservationEncoder:
     """Builds observation messages for one simulator of run `run` (the layout is computed
     once; `run` None writes the header of before run ids, which live learners refuse)."""
 
+    MAX_MASK_PATTERNS = 4096
+
     def __init__(self, spec: ObservationSpec, run: int | None = None) -> None:
         self.spec = spec
         self.run = run
@@ -157,6 +151,7 @@ class ObservationEncoder:
         self._reward_at = self.record.offsets["reward"]
         self._subst_at = self.record.offsets["substituted"]
         self._mask_at = self.record.offsets[MASK_PREFIX + spec.sub_action_names[0]]
+        self._masks: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
 
     def encode(self, session: int, episode: int, step: int, terminal: bool, truncated: bool,
                state: np.ndarray, rewards: np.ndarray | None, masks: Sequence[np.ndarray],
@@ -187,8 +182,21 @@ class ObservationEncoder:
         buf[self._subst_at:self._subst_at + n] = 0.0
         for i in substituted or ():
             buf[self._subst_at + i] = 1.0
-        buf[self._mask_at:] = np.concatenate(masks) if n > 1 else masks[0]
+        buf[self._mask_at:] = self._mask_values(masks)
         return buf
+
+    def _mask_values(self, masks: Sequence[np.ndarray]) -> np.ndarray:
+        """The masks as one array; remembered for a domain's read-only (cached) mask arrays,
+        recognised by identity as `LegalMasks` does (kept alive here, so ids stay unique)."""
+        key = tuple(map(id, masks))
+        hit = self._masks.get(key)
+        if hit is not None:
+            return hit[1]
+        values = np.concatenate(masks) if len(masks) > 1 else np.asarray(masks[0])
+        if len(self._masks) < self.MAX_MASK_PATTERNS and all(
+                isinstance(m, np.ndarray) and not m.flags.writeable for m in masks):
+            self._masks[key] = (tuple(masks), values)
+        return values
 
 
 @dataclass(frozen=True, eq=False)  # hashed by identity (cache keys)
@@ -289,21 +297,25 @@ class ObservationDecoder:
         if expected is not None and expected is not spec and not expected.same_shape(spec):
             raise MalformedMessage("layout", f"observation shape changed: {spec.describe()}, "
                                              f"expected {expected.describe()}")
-        if not np.isfinite(data).all():
+        values = data.tolist()  # one conversion; the checks below are on Python floats
+        # a finite sum means finite values; an infinite one may be an overflow of finite ones
+        if not math.isfinite(sum(values)) and not np.isfinite(data).all():
             bad = [name for name, v in record.split(data).items() if not np.isfinite(v).all()]
             raise MalformedMessage("non-finite", f"observation has NaN or infinite values in "
                                                  f"{', '.join(bad)}")
-        session, episode, step, terminal, truncated = data[0:5].tolist()
-        for name, v in (("session", session), ("episode", episode), ("step", step)):
+        session, episode, step, terminal, truncated = values[0:5]
+        run = None if layout.run is None else values[layout.run]
+        for name, v in (("session", session), ("episode", episode), ("step", step),
+                        (RUN, 0.0 if run is None else run)):
             if not (0.0 <= v < MAX_EXACT_INT) or v != math.floor(v):
                 raise MalformedMessage("value", f"observation {name} must be a non-negative "
                                                 f"integer, got {v!r}")
-        for name, v in (("terminal", terminal), ("truncated", truncated)):
-            if v != 0.0 and v != 1.0:
-                raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
+        if (terminal != 0.0 and terminal != 1.0) or (truncated != 0.0 and truncated != 1.0):
+            name, v = ("terminal", terminal) if terminal not in (0.0, 1.0) else (
+                "truncated", truncated)
+            raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
         if terminal == 1.0 and truncated == 1.0:
             raise MalformedMessage("value", "observation is both terminal and truncated")
-        run = _run_value(data, layout.run, "observation")
         # The flags (substituted, masks) take few distinct values: validate each pattern once.
         flag_key = (layout, data[layout.reward.stop:layout.masks[-1].stop].tobytes())
         flags = self._flags.get(flag_key)
@@ -314,7 +326,7 @@ class ObservationDecoder:
         substituted, masks = flags
         return Observation(int(session), int(episode), int(step), terminal == 1.0,
                            truncated == 1.0, data[layout.state].copy(), data[layout.reward].copy(),
-                           substituted, list(masks), spec, run)
+                           substituted, list(masks), spec, None if run is None else int(run))
 
 
 def _check_flags(layout: ObservationLayout, data: np.ndarray) -> tuple[np.ndarray,
