@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 from recording_helpers import Processes
 
+from marl_ros.ros import procs
 from marl_ros.ros.procs import wait_for
 
 SIM = "marl_ros.ros.sim_node"
@@ -101,10 +103,34 @@ def probe_node(ros_env: dict[str, str]) -> Iterator[Probe]:
 
 def marl_ros_cli(*args: str, env: dict[str, str], timeout: float = 60.0) -> \
         subprocess.CompletedProcess[str]:
-    """`marl-ros ARGS` as a user runs it (the console script of this environment), bounded."""
+    """`marl-ros ARGS` as a user runs it (the console script of this environment), bounded.
+    Past `timeout` it gets Ctrl-C, as a user would give it (a launch then stops its nodes, so
+    none is left on the test's ROS domain), and the failure shows its output and, for a run
+    with `--out DIR`, the tails of its nodes' logs."""
     script = Path(sys.executable).parent / "marl-ros"
-    return subprocess.run([str(script), *args], env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    proc = procs.spawn([str(script), *args], env=env, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            procs.kill(proc)
+            out, err = proc.communicate()
+        raise AssertionError(f"marl-ros {' '.join(args)} did not end within {timeout:.0f} s; "
+                             f"its output:\n{out}{err}{_node_logs(args)}") from None
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def _node_logs(args: tuple[str, ...], lines: int = 40) -> str:
+    """The last `lines` lines of each node log of the run `--out DIR` in `args`."""
+    if "--out" not in args[:-1]:
+        return ""
+    logs = sorted((Path(args[args.index("--out") + 1]) / "logs").glob("*.log"))
+    return "".join(f"\n--- {log.name} (last {lines} lines):\n"
+                   + "\n".join(log.read_text(errors="replace").splitlines()[-lines:])
+                   for log in logs)
 
 
 def in_process_run(domain: str, seed: int, steps: int, hyper: dict[str, Any] | None = None,
