@@ -1,6 +1,6 @@
 """`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
 several times to tens of times faster. `fast_path_problem(cfg, ...)` says whether a run
-qualifies (the `gtd` or `gq` learner, any method `joint` included, on GridWorld, PST or the
+qualifies (the `gtd` or `gq` learner, every method, `joint` included, on GridWorld, PST or the
 helicopter, at least 2 sub-actions, numba importable and its bindings equal to numpy's) and
 `run_seed_fast` runs it. Method joint runs its inner learner (one sub-action of J joint
 indices) in the compiled loop, which maps joint indices to composite actions
@@ -57,11 +57,11 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
     env = make_env(cfg)
     if type(env) not in (gridworld.GridWorld, pst.PST, helicopter.Helicopter):
         return f"no compiled domain for {env!r}"
+    # (joint's inner learner has one sub-action of J indices, but it is `plain`: Omega = 1, a
+    # scalar regularizer step, so its products are the gemv of Q and element-wise arithmetic,
+    # which numpy computes the same way for any N)
     if len(env.sub_action_sizes) < 2:
         return "one sub-action: numpy's products take other BLAS routines"
-    # joint's inner learner has one sub-action of J indices, but it is `plain` (Omega = 1, a
-    # scalar regularizer step): its products are the gemv of Q and element-wise arithmetic,
-    # which numpy computes the same way for any N
     from marl_ros.core.fast import unavailable_reason
 
     problem = unavailable_reason()
