@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from marl_ros.core.acting import epsilon_greedy, epsilon_greedy_arrays
+from marl_ros.core.acting import LegalMasks, epsilon_greedy, epsilon_greedy_arrays
 from marl_ros.core.features import sub_action_features
 from marl_ros.core.learners import learner_params, make_learner
 from marl_ros.core.transitions import Transition, Transitions
@@ -295,3 +295,20 @@ def test_overflowing_updates_are_rejected_and_nan_never_enters(algo: str) -> Non
     assert learner.n_rejected > 0
     assert np.all(np.isfinite(learner.theta)) and np.all(np.isfinite(learner.omega))
     assert abs(np.trace(learner.omega) - 1.0) < 1e-12
+
+
+def test_legal_masks_are_remembered_for_read_only_masks_only():
+    """A domain's cached (read-only) masks give the very same read-only legal array again; a
+    writable mask changed in place gives its new values."""
+    legal_masks = LegalMasks([3, 2])
+    frozen = [np.array([True, False, True]), np.array([False, True])]
+    for m in frozen:
+        m.flags.writeable = False
+    first = legal_masks(frozen)
+    assert legal_masks(frozen) is first and not first.flags.writeable
+    assert first.tolist() == [[True, False, True], [False, True, False]]
+    mine = [np.array([True, True, False]), np.array([True, False])]
+    assert legal_masks(mine).tolist() == [[True, True, False], [True, False, False]]
+    mine[0][:] = [False, False, True]
+    again = legal_masks(mine)
+    assert again.tolist() == [[False, False, True], [True, False, False]] and again.flags.writeable

@@ -13,6 +13,7 @@ the indices that exist, `legal_array` turns a domain's `valid_mask()` into that 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -110,35 +111,48 @@ def legal_array(
     return legal
 
 
+class ByIdentity:
+    """Results remembered by the identity of the arrays they were made from, when those are
+    read-only numpy arrays: a domain's cached per-state masks, which are never changed, so the
+    same arrays always give the same result. The memory holds the arrays it saw, so they stay
+    alive and no other object can have their ids: a hit is the very same arrays. Bounded
+    (`limit` entries: then results are made, not remembered)."""
+
+    def __init__(self, limit: int = 4096) -> None:
+        self.limit = limit
+        self._memory: dict[tuple[int, ...], tuple[tuple[Any, ...], np.ndarray]] = {}
+
+    def get(self, arrays: list[Any] | tuple[Any, ...], make: Callable[[], np.ndarray]
+            ) -> np.ndarray:
+        """`make()` for `arrays`, remembered; the result is read-only when `arrays` are."""
+        key = tuple(map(id, arrays))
+        hit = self._memory.get(key)
+        if hit is not None:
+            return hit[1]
+        result = make()
+        if arrays and all(isinstance(a, np.ndarray) and not a.flags.writeable for a in arrays):
+            result.flags.writeable = False
+            if len(self._memory) < self.limit:
+                self._memory[key] = (tuple(arrays), result)
+        return result
+
+
 class LegalMasks:
     """`legal_array` for one set of sub-action sizes, remembering the results for a domain's
-    read-only mask arrays (its cached per-state masks, recognised by identity: they are never
-    changed, so the same arrays always give the same legal array)."""
-
-    MAX_CACHED = 4096
+    read-only mask arrays (`ByIdentity`)."""
 
     def __init__(
         self, sub_action_sizes: tuple[int, ...] | list[int], padding: np.ndarray | None = None
     ) -> None:
         self.sizes = tuple(int(s) for s in sub_action_sizes)
         self.padding = padding_mask(self.sizes) if padding is None else padding
-        self._cache: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
+        self._remembered = ByIdentity()
 
     def __call__(self, masks: Any) -> np.ndarray:
-        """The (N, A) legal array of `masks` (read-only when it comes from the cache)."""
+        """The (N, A) legal array of `masks` (read-only when the masks are)."""
         if isinstance(masks, list | tuple):
-            key = tuple(map(id, masks))
-            hit = self._cache.get(key)
-            # The cache holds the masks it saw, so they stay alive and no other object can have
-            # their ids: a hit is the very same (read-only) arrays.
-            if hit is not None:
-                return hit[1]
-            if masks and all(isinstance(m, np.ndarray) and not m.flags.writeable for m in masks):
-                legal = legal_array(masks, self.sizes, self.padding)
-                legal.flags.writeable = False
-                if len(self._cache) < self.MAX_CACHED:
-                    self._cache[key] = (tuple(masks), legal)
-                return legal
+            return self._remembered.get(
+                masks, lambda: legal_array(masks, self.sizes, self.padding))
         return legal_array(masks, self.sizes, self.padding)
 
 

@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from marl_ros.core.acting import LegalMasks, padding_mask
+from marl_ros.core.acting import ByIdentity, LegalMasks, padding_mask
 from marl_ros.core.learner_base import Learner, _as_seq, _check_count
 from marl_ros.core.transitions import Transition, Transitions
 
@@ -46,8 +46,6 @@ class JointActions:
     """Composite actions <-> joint indices for some sub-action sizes (C order, see the module
     docstring), and the joint legal mask of an (N, A) legal array."""
 
-    MAX_CACHED = 4096
-
     def __init__(self, sub_action_sizes: tuple[int, ...] | list[int]) -> None:
         self.sizes = tuple(int(s) for s in sub_action_sizes)
         self.n_sub_actions = len(self.sizes)
@@ -59,7 +57,7 @@ class JointActions:
         self.table = self.table.astype(np.intp)
         self.table.flags.writeable = False
         self._columns = np.arange(self.n_sub_actions)[None, :]
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._remembered = ByIdentity()
 
     def index(self, actions: np.ndarray) -> int:
         """The joint index of one composite action (N,)."""
@@ -77,17 +75,10 @@ class JointActions:
     def legal(self, legal: np.ndarray) -> np.ndarray:
         """(1, J) legal joint indices of an (N, A) legal array: j is legal iff every
         sub-action index of j is legal. Remembered for read-only arrays (a domain's cached
-        masks through `LegalMasks`: never changed, so the same array gives the same mask)."""
-        key = id(legal)
-        hit = self._cache.get(key)
-        if hit is not None and hit[0] is legal:
-            return hit[1]
-        joint = np.asarray(legal, bool)[self._columns, self.table].all(axis=1)[None, :]
-        if isinstance(legal, np.ndarray) and not legal.flags.writeable:
-            joint.flags.writeable = False
-            if len(self._cache) < self.MAX_CACHED:
-                self._cache[key] = (legal, joint)  # keeps `legal` alive: its id stays unique
-        return joint
+        masks through `LegalMasks`: never changed, so the same array gives the same mask;
+        `ByIdentity`)."""
+        return self._remembered.get((legal,), lambda: np.asarray(legal, bool)[
+            self._columns, self.table].all(axis=1)[None, :])
 
     @classmethod
     def of_theta(cls, shape: tuple[int, ...], n_features: int,

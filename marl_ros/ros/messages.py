@@ -29,6 +29,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
+from marl_ros.core.acting import ByIdentity
 from marl_ros.ros.records import (
     MAX_EXACT_INT,
     Field,
@@ -126,8 +127,6 @@ class ObservationEncoder:
     """Builds observation messages for one simulator of run `run` (the layout is computed
     once; `run` None writes the header of before run ids, which live learners refuse)."""
 
-    MAX_MASK_PATTERNS = 4096
-
     def __init__(self, spec: ObservationSpec, run: int | None = None) -> None:
         self.spec = spec
         self.run = run
@@ -151,7 +150,7 @@ class ObservationEncoder:
         self._reward_at = self.record.offsets["reward"]
         self._subst_at = self.record.offsets["substituted"]
         self._mask_at = self.record.offsets[MASK_PREFIX + spec.sub_action_names[0]]
-        self._masks: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
+        self._masks = ByIdentity()
 
     def encode(self, session: int, episode: int, step: int, terminal: bool, truncated: bool,
                state: np.ndarray, rewards: np.ndarray | None, masks: Sequence[np.ndarray],
@@ -186,17 +185,10 @@ class ObservationEncoder:
         return buf
 
     def _mask_values(self, masks: Sequence[np.ndarray]) -> np.ndarray:
-        """The masks as one array; remembered for a domain's read-only (cached) mask arrays,
-        recognised by identity as `LegalMasks` does (kept alive here, so ids stay unique)."""
-        key = tuple(map(id, masks))
-        hit = self._masks.get(key)
-        if hit is not None:
-            return hit[1]
-        values = np.concatenate(masks) if len(masks) > 1 else np.asarray(masks[0])
-        if len(self._masks) < self.MAX_MASK_PATTERNS and all(
-                isinstance(m, np.ndarray) and not m.flags.writeable for m in masks):
-            self._masks[key] = (tuple(masks), values)
-        return values
+        """The masks as one array, remembered for a domain's read-only (cached) mask arrays
+        (`ByIdentity`)."""
+        return self._masks.get(tuple(masks), lambda: np.concatenate(masks) if len(masks) > 1
+                               else np.array(masks[0]))
 
 
 @dataclass(frozen=True, eq=False)  # hashed by identity (cache keys)
@@ -310,10 +302,9 @@ class ObservationDecoder:
             if not (0.0 <= v < MAX_EXACT_INT) or v != math.floor(v):
                 raise MalformedMessage("value", f"observation {name} must be a non-negative "
                                                 f"integer, got {v!r}")
-        if (terminal != 0.0 and terminal != 1.0) or (truncated != 0.0 and truncated != 1.0):
-            name, v = ("terminal", terminal) if terminal not in (0.0, 1.0) else (
-                "truncated", truncated)
-            raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
+        for name, v in (("terminal", terminal), ("truncated", truncated)):
+            if v != 0.0 and v != 1.0:
+                raise MalformedMessage("value", f"observation {name} must be 0 or 1, got {v!r}")
         if terminal == 1.0 and truncated == 1.0:
             raise MalformedMessage("value", "observation is both terminal and truncated")
         # The flags (substituted, masks) take few distinct values: validate each pattern once.
