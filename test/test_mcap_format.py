@@ -327,3 +327,39 @@ def test_interrupted_bag_folder_is_repaired_with_its_metadata(tmp_path):
     assert meta["message_count"] == report.messages
     with Reader(bag) as reader:
         assert reader.message_count == report.messages
+
+
+def test_lost_counts_are_read_back_shown_by_inspect_and_kept_by_repair(tmp_path):
+    """The recorder's `marl_ros_lost` record (and the run id record) survive a repair, and
+    `marl-ros inspect` names the topics that lost messages; a file without it shows none."""
+    path = tmp_path / "lost.mcap"
+    writer = RecordingWriter(path, chunk_size=2048)
+    writer.add_metadata("marl_ros", {"run_id": "42"})
+    channel = writer.add_topic("/n", "std_msgs/msg/Int64")
+    for k in range(300):
+        writer.write(channel, 1_000 + k, serialize_message(pattern_message("std_msgs/msg/Int64",
+                                                                           k)))
+    writer.flush()
+    writer.add_metadata("marl_ros_lost", {"/command": "1191", "/omega": "x"})
+    writer.close()
+    assert open_recording(path).lost == {"/command": 1191, "/omega": -1}  # -1: unreadable
+    shown = subprocess.run([sys.executable, "-m", "marl_ros.cli", "inspect", str(path)],
+                           capture_output=True, text=True, timeout=60).stdout
+    assert "LOST on the way:   /command: 1191 (the recorder fell behind)" in shown
+    assert "/omega: unknown" in shown
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-40])  # the footer and part of the summary gone
+    (report,) = repair(cut)
+    assert not report.already_complete and report.messages == 300
+    assert open_recording(cut).lost == {"/command": 1191, "/omega": -1}
+    with open(cut, "rb") as f:
+        kept = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    assert kept["marl_ros"] == {"run_id": "42"}
+
+    clean = tmp_path / "clean.mcap"
+    _write(clean, 5).close()
+    assert open_recording(clean).lost == {}
+    assert "LOST" not in subprocess.run([sys.executable, "-m", "marl_ros.cli", "inspect",
+                                         str(clean)], capture_output=True, text=True,
+                                        timeout=60).stdout

@@ -88,3 +88,78 @@ def test_a_launch_run_is_recorded_as_published(ros_env, tmp_path):
     omega = np.asarray(decoded["/omega"][-1].data).reshape(2, 2)
     assert np.isclose(np.abs(omega).sum(), decoded["/omega_abs_sum"][-1].data)
     assert np.isclose(np.abs(omega).sum(), final["omega_abs_sum"])
+
+
+def _recorder_pid(record) -> int | None:
+    """The pid of the recorder writing `record` (from /proc), or None."""
+    import os
+
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except OSError:
+            continue
+        if b"marl_ros.recording.recorder" in argv and str(record).encode() in argv:
+            return int(entry)
+    return None
+
+
+def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
+    """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
+    publishers' history: it counts that per topic (DDS's message-lost event), logs it, writes it
+    into the file, exits 3, and the launch calls the recording incomplete (exit 1). The count
+    is exact: the commands in the file plus those lost are every step."""
+    import os
+    import signal
+
+    from marl_ros.recording.mcap_io import open_recording
+    from marl_ros.ros import messages
+    from marl_ros.ros.procs import wait_for
+
+    steps = 20000
+    latest = {"steps": 0.0}
+    probe.node.create_subscription(
+        ifc.Float64MultiArray, ifc.LEARNER_STATS,
+        lambda msg: latest.update(steps=ifc.decode_stats(msg)["steps"]), ifc.STREAM_QOS)
+    out, record = tmp_path / "run", tmp_path / "run.mcap"
+    proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
+                            str(steps), "--record", str(record), "--out", str(out), "--quiet"),
+                 env=ros_env)
+    recorder = None
+    try:
+        probe.wait_for(lambda: latest["steps"] >= 200, 120, "the run to learn")
+        recorder = wait_for(lambda: _recorder_pid(record), 10, "the recorder's pid")
+        os.kill(recorder, signal.SIGSTOP)
+        stopped_at = latest["steps"]
+        # past the publishers' history (1000 deep) by a margin
+        probe.wait_for(lambda: latest["steps"] >= stopped_at + 2500, 120,
+                       "2,500 steps while the recorder is stopped")
+        os.kill(recorder, signal.SIGCONT)
+        recorder = None
+        output, _ = proc.communicate(timeout=180)
+    finally:
+        if recorder is not None:
+            os.kill(recorder, signal.SIGCONT)
+        stop(proc)
+    assert proc.returncode == 1, output
+    assert f"recording INCOMPLETE: the recorder fell behind and lost messages in {record}" \
+        in output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit_codes"]["recorder"] == 3
+    assert summary["recording"]["lost_messages"] == [str(record)]
+    assert summary["recording"]["repaired"] == []  # the file itself is complete
+
+    recording = open_recording(record)
+    commands = {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
+                for m in recording.messages() if m.topic == "/command"}
+    assert recording.lost["/command"] >= 1000
+    assert len(commands) + recording.lost["/command"] == steps
+    log = (out / "logs" / "recorder.log").read_text()
+    assert "messages lost on '/command'" in log
+    assert f"'/command' {recording.lost['/command']}" in log
+    inspected = subprocess.run(python_cmd("marl_ros.cli", "inspect", str(record)),
+                               capture_output=True, text=True, timeout=60)
+    assert f"/command: {recording.lost['/command']}" in inspected.stdout

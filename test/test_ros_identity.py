@@ -40,7 +40,7 @@ from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
 from marl_ros.ros import messages, topics
 from marl_ros.ros.acceptance import Act, StreamAcceptance
-from marl_ros.ros.procs import DomainLease, python_cmd, spawn, stop, wait_for
+from marl_ros.ros.procs import EXIT_LOST, DomainLease, python_cmd, spawn, stop, wait_for
 from marl_ros.ros.records import MalformedMessage
 
 RUN = 271828182845  # the run id given to every node of the hand-started run
@@ -316,7 +316,12 @@ def test_launch_refuses_a_graph_where_another_service_runs(live):
 
 def test_forged_input_is_refused_counted_and_the_run_stays_exact(live):
     assert live["hand"]["alive"], "the run ended before the forged input was through"
-    assert live["hand"]["codes"] == {"learner": 0, "sim": 0, "recorder": 0}
+    codes = live["hand"]["codes"]
+    assert (codes["learner"], codes["sim"]) == (0, 0), codes
+    # Under the flood of huge payloads a recorder may fall behind the writers' history: then
+    # it says so (exit 3, the counts in its log), it never crashes or loses them silently.
+    assert codes["recorder"] in (0, EXIT_LOST), codes
+    assert (codes["recorder"] == EXIT_LOST) == ("LOST" in live["hand"]["recorder_log"])
     log = live["hand"]["learner_log"]
     counts = rejection_counts(log, "observations")
     # no run id, another run's, a made-up session of this run, wrong-typed and forged sim_info
@@ -342,8 +347,10 @@ def test_forged_input_is_refused_counted_and_the_run_stays_exact(live):
 
 
 def test_a_flood_of_a_stale_observation_never_rejoins(live):
-    # answered when it was current (maybe twice: a re-send), never after
-    assert 1 <= live["hand"]["stale_commands"] <= 2
+    # answered when it was current (maybe twice: a re-send), never after; at least once unless
+    # the recorder reports commands lost (a flood can make it fall behind, see above)
+    lost = open_recording(live["hand"]["recording"]).lost.get("/command", 0)
+    assert (0 if lost else 1) <= live["hand"]["stale_commands"] <= 2
     assert "re-joining" not in live["hand"]["learner_log"]
     assert "Traceback" not in live["hand"]["sim_log"] + live["hand"]["recorder_log"]
 

@@ -73,6 +73,11 @@ def describe(recording: Recording, bounds: dict[str, tuple[int, int]] | None = N
         rows.append(row)
     lines.append("Topic information: " + (rows[0] if rows else ""))
     lines += [_INDENT + row for row in rows[1:]]
+    if recording.lost:  # not in `ros2 bag info`: the recorder could not keep up
+        lost = [f"{topic}: {'unknown' if n < 0 else n}" for topic, n in
+                sorted(recording.lost.items())]
+        lines.append("LOST on the way:   " + lost[0] + " (the recorder fell behind)")
+        lines += [_INDENT + row for row in lost[1:]]
     return "\n".join(lines) + "\n"
 
 

@@ -50,6 +50,8 @@ PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 STORAGE_ID = "mcap"
 METADATA_FILE = "metadata.yaml"
+#: the recorder's metadata record of the messages it lost on the way, by topic
+LOST_METADATA = "marl_ros_lost"
 BAG_METADATA_VERSION = 9  # rosbag2 Jazzy
 DEFAULT_CHUNK_SIZE = 256 * 1024
 DEFAULT_MAX_CHUNK_AGE = 1.0
@@ -259,7 +261,7 @@ class RecordingWriter:
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record `name` (e.g. the run id), written and handed to the OS at once
-        (outside any chunk: call it before the first message)."""
+        (outside any chunk: call it before the first message, or after `flush`)."""
         self._writer.add_metadata(name, data)
         self._stream.flush()
 
@@ -480,6 +482,8 @@ class Recording:
         self.library = ""
         self.distro = ""
         self.file_stats: list[tuple[str, int, int, int]] = []
+        #: messages the recorder lost on the way, by topic (its `marl_ros_lost` record)
+        self.lost: dict[str, int] = {}
         self._summaries: list[Any] = []
         starts, ends = [], []
         for file in self.files:
@@ -487,7 +491,9 @@ class Recording:
             if problem:
                 raise RecordingError(problem)
             self.size_bytes += file.stat().st_size
-            summary, header, distro = self._read_summary(file)
+            summary, header, distro, lost = self._read_summary(file)
+            for topic, n in lost.items():
+                self.lost[topic] = self.lost.get(topic, 0) + n
             self._summaries.append(summary)
             self.profile = self.profile or header.profile
             self.library = self.library or header.library
@@ -518,7 +524,7 @@ class Recording:
         self.end_ns = max(ends) if ends else 0
 
     @staticmethod
-    def _read_summary(file: Path) -> tuple[Any, Any, str]:
+    def _read_summary(file: Path) -> tuple[Any, Any, str, dict[str, int]]:
         from mcap.reader import SeekingReader
 
         try:
@@ -531,11 +537,13 @@ class Recording:
                         f"{file} has no summary section (not written by a recorder that indexes "
                         f"its files); `marl-ros inspect --repair {file}` adds one"
                     )
-                distro = ""
+                distro, lost = "", {}
                 for record in reader.iter_metadata():
                     if record.name == "rosbag2":
                         distro = _distro_from_rosbag2_record(record.metadata) or distro
-                return summary, header, distro
+                    elif record.name == LOST_METADATA:
+                        lost = _lost_counts(record.metadata)
+                return summary, header, distro, lost
         except RecordingError:
             raise
         except Exception as err:  # noqa: BLE001 - any parse failure means a corrupt summary
@@ -587,6 +595,17 @@ class Recording:
             first, last = bounds.get(msg.topic, (msg.log_time, msg.log_time))
             bounds[msg.topic] = (min(first, msg.log_time), max(last, msg.log_time))
         return bounds
+
+
+def _lost_counts(data: dict[str, str]) -> dict[str, int]:
+    """The counts of a `marl_ros_lost` record (a malformed entry counts as unknown: -1)."""
+    counts = {}
+    for topic, text in data.items():
+        try:
+            counts[topic] = max(int(text), 0)
+        except ValueError:
+            counts[topic] = -1
+    return counts
 
 
 def _distro_from_rosbag2_record(data: dict[str, str]) -> str:
@@ -784,6 +803,9 @@ def _rewrite(file: Path, writer: RecordingWriter) -> RepairReport:
             writer.write(channels[record.channel_id], record.log_time, record.data,
                          record.publish_time, record.sequence)
             report.messages += 1
+        elif kind == "metadata" and record.name != "rosbag2":  # the run id, lost counts
+            writer.flush()
+            writer.add_metadata(record.name, dict(record.metadata))
         elif kind == "end":
             good, reason, size = record
             report.bytes_dropped = size - good

@@ -17,9 +17,16 @@ contract (`marl_ros.ros.interface`: observation, command, omega, ...) is subscri
 the contract's type and QoS, before any publisher exists, so a run started after the recorder is
 recorded from its first message.
 
-SIGINT/SIGTERM finish the file (exit 0). A write error (disk full, quota, file-size limit) stops
-the recorder at once with a message giving the number of messages that reached the disk in
-complete chunks, and exit status 1; the file is then repairable (`marl-ros inspect --repair`).
+Lost messages: a publisher's history holds its last `depth` messages (its QoS), and what leaves it
+before this recorder took it is gone, reliable or not. DDS tells the recorder (the subscription's
+message-lost event), so such losses are never silent: the first on a topic is logged at once, the
+counts per topic are logged at the end and written into the file (metadata record
+`marl_ros_lost`, which `marl-ros inspect` shows), and the exit status is 3 instead of 0.
+
+SIGINT/SIGTERM finish the file (exit 0, or 3 with losses). A write error (disk full, quota,
+file-size limit) stops the recorder at once with a message giving the number of messages that
+reached the disk in complete chunks, and exit status 1; the file is then repairable (`marl-ros
+inspect --repair`).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import sys
 import time
 from typing import Any
 
-from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE
+from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE, LOST_METADATA
 from marl_ros.recording.record_command import add_arguments, parameter_overrides
 from marl_ros.ros.node_common import (
     ManagedNode,
@@ -42,6 +49,7 @@ from marl_ros.ros.node_common import (
     parameter_list,
     run_node,
 )
+from marl_ros.ros.procs import EXIT_LOST
 from marl_ros.ros.records import MAX_RUN_ID
 
 NODE_NAME = "recorder"
@@ -103,6 +111,7 @@ class Recorder(ManagedNode):
             self.writer.add_metadata("marl_ros", {"run_id": str(p["run_id"])})
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        self.lost: dict[str, int] = {}  # messages lost on the way, by topic (DDS counts them)
         self.received = 0
         self.failure: OSError | None = None
         self.get_logger().info(f"Recording to '{self.output}'")
@@ -167,10 +176,12 @@ class Recorder(ManagedNode):
         except LookupError as err:
             self._skip(topic, str(err))
             return
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
         channel = self.writer.add_topic(topic, type_name, offers, type_hash)
         self._recorded[topic] = self.create_subscription(
             msg_class, topic, self._callback(channel), request_for_offers(offers, self._depth),
-            raw=True,
+            raw=True, event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost(topic)),
         )
         self.get_logger().info(f"Subscribed to topic '{topic}' ({type_name})")
 
@@ -202,6 +213,21 @@ class Recorder(ManagedNode):
 
         return on_message
 
+    def _on_lost(self, topic: str) -> Any:
+        def on_lost(status: Any) -> None:
+            first = topic not in self.lost
+            self.lost[topic] = max(self.lost.get(topic, 0), int(status.total_count))
+            if first:
+                self.get_logger().warning(
+                    f"messages lost on '{topic}': this recorder fell behind and they had left "
+                    "their publisher's history (its QoS depth); counted, and noted in the file "
+                    "at the end")
+
+        return on_lost
+
+    def _lost_summary(self) -> str:
+        return ", ".join(f"'{topic}' {n}" for topic, n in sorted(self.lost.items()))
+
     def _housekeeping(self) -> None:
         t = time.time_ns()
         self._next_housekeeping = t + self._housekeeping_ns
@@ -228,6 +254,10 @@ class Recorder(ManagedNode):
         """Close the file properly (after SIGINT/SIGTERM), or report a write failure."""
         if self.failure is None:
             try:
+                if self.lost:
+                    self.writer.flush()
+                    self.writer.add_metadata(LOST_METADATA, {topic: str(n) for topic, n in
+                                                             sorted(self.lost.items())})
                 self.writer.close()
             except OSError as err:
                 self._fail(err)
@@ -239,12 +269,20 @@ class Recorder(ManagedNode):
                 f"cannot write '{self.output}': {err.strerror or err}; stopped with at least "
                 f"{self.writer.written} messages in complete chunks on disk; the last "
                 f"{at_risk} received may be lost; `marl-ros inspect --repair "
-                f"{self.writer.path}` completes the file")
+                f"{self.writer.path}` completes the file"
+                f"{f'; lost on the way before that: {self._lost_summary()}' if self.lost else ''}")
             self.writer.abandon()
             return
-        self.get_logger().info(
-            f"Recorded {self.writer.written} messages on {len(self.writer.topics)} topics to "
-            f"'{self.output}'")
+        recorded = (f"Recorded {self.writer.written} messages on {len(self.writer.topics)} "
+                    f"topics to '{self.output}'")
+        if self.lost:
+            self.exit_code = EXIT_LOST
+            self.get_logger().warning(
+                f"{recorded}; LOST {sum(self.lost.values())} messages on the way (this recorder "
+                f"fell behind its publishers' history): {self._lost_summary()}; the file's "
+                f"metadata record '{LOST_METADATA}' says so too")
+        else:
+            self.get_logger().info(recorded)
 
 
 def _compile(name: str, pattern: str) -> re.Pattern[str] | None:

@@ -29,8 +29,10 @@ outputs are listed.
 Dying children: without `--respawn`, a sim or the learner that dies ends the run (the rest is
 stopped as above). The recorder is an observer: when it dies, learning goes on, its file is
 repaired at the end (`marl-ros inspect --repair`) and the summary says where the recording
-stopped. With `--respawn [N]` a dead child is restarted, up to N times each (default 3): a sim
-with its parameters (a new session: the learner joins it), the learner from its last
+stopped; a recorder that fell behind and lost messages on the way (it exits 3 and says which)
+makes the recording incomplete, and the summary says so. With `--respawn [N]` a dead child is
+restarted, up to N times each (default 3): a sim with its parameters (a new session: the
+learner joins it), the learner from its last
 checkpoint (`resume_from`; from scratch before the first one), the recorder into the next
 part of a split recording (`run.mcap`, then `run_1.mcap`, `run_2.mcap`, ... as rosbag2 splits;
 `inspect`, `plot`, `replay` and `learn-offline` take the parts in order, or their folder). The
@@ -66,6 +68,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from marl_ros.ros import procs
+from marl_ros.ros.procs import EXIT_LOST
 from marl_ros.ros.supervisor import StopSignals, Supervisor
 
 DOMAINS = ("gridworld", "pst", "helicopter")
@@ -636,7 +639,7 @@ class _Run:
         the recording room is not imported here); one line per part."""
         lines = []
         for part, code in self.part_codes.items():
-            if code == 0 or not part.exists():
+            if code in (0, EXIT_LOST) or not part.exists():  # complete files
                 continue
             try:
                 done = subprocess.run(procs.python_cmd("marl_ros.cli", "inspect", "--repair",
@@ -730,7 +733,9 @@ def _summary(args: argparse.Namespace, run: _Run, status: str, codes: dict[str, 
     if run.record is not None:
         summary["recording"] = {"parts": [str(p) for p in run.parts],
                                 "stopped": run.recording_stopped or None,
-                                "repaired": repaired}
+                                "repaired": repaired,
+                                "lost_messages": [str(part) for part, code in
+                                                  run.part_codes.items() if code == EXIT_LOST]}
     return summary
 
 
@@ -759,6 +764,10 @@ def _print_summary(run: _Run, summary: dict[str, Any]) -> None:
         print(f"recording STOPPED: {recording['stopped']}")
     for line in (recording or {}).get("repaired", []):
         print(f"recording: {line}")
+    if recording and recording["lost_messages"]:
+        print(f"recording INCOMPLETE: the recorder fell behind and lost messages in "
+              f"{', '.join(recording['lost_messages'])} ({run.out / 'logs' / 'recorder.log'} and "
+              "`marl-ros inspect` give the counts per topic)")
     print(f"outputs in {run.out}/:")
     for path in (run.out / "checkpoint.npz", run.out / "episodes.csv", run.out / "summary.json",
                  run.params_path, run.out / "logs"):

@@ -18,6 +18,10 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+#: a recorder's exit status when its file is complete but messages were lost on the way (it fell
+#: behind its publishers' history): `marl-ros launch` then reports the recording as incomplete
+EXIT_LOST = 3
+
 # Fast DDS computes its ports from the domain id; 0..232 is the portable range. 0 is left to users.
 _DOMAIN_RANGE = range(101, 233)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "marl_ros_domains"

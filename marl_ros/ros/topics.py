@@ -36,9 +36,11 @@ def reliable_qos(depth: int, latched: bool) -> QoSProfile:
     )
 
 
-#: observation and command: every message matters (lockstep waits for it); a deep history lets a
-#: recorder that is briefly slower than a fast lockstep loop catch up.
-STEP_QOS = reliable_qos(100, latched=False)
+#: observation and command: every message matters (lockstep waits for it). A writer drops what
+#: leaves its history even if a reliable reader has not acknowledged it, so the depth is how far a
+#: recorder may fall behind a fast lockstep loop (1000: about 0.3 s at 3,000 steps/s) before it
+#: loses messages (it counts and reports them: `marl_ros.recording.recorder`).
+STEP_QOS = reliable_qos(1000, latched=False)
 #: the latest value is what counts, and a late subscriber gets it at once (Omega, sim_info).
 LATCHED_QOS = reliable_qos(1, latched=True)
 #: how the learner reads sim_info: latched like the writer, but a few samples deep, so that
