@@ -199,8 +199,9 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
     line naming the problem). A signal while the node is being built stops it as soon as it
     is built (its `finish` runs). `-h`/`--help` before `--ros-args` prints the node's parameters
     (`help_text()`: a description and the parameter sections; default: this package's node
-    `prog`) and returns 0 without starting anything. A second signal during `finish`
-    interrupts it."""
+    `prog`) and returns 0 without starting anything. A second signal before `finish` is done
+    interrupts it (exit status 130: its outputs may be incomplete); one after it (a Ctrl-C
+    pressed twice) is ignored while the node and the process end."""
     import signal
 
     argv = list(sys.argv if args is None else args)
@@ -210,9 +211,12 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
         return 0
     node: ManagedNode | None = None
     early: list[str] = []  # a signal that came while the node was being built
+    finished = False  # `finish` is done: only the shutdown is left
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name
+        if finished:
+            return  # the process is ending anyway; a KeyboardInterrupt now would kill it (-2)
         if (node is None and early) or (node is not None and node.stop_reason is not None):
             raise KeyboardInterrupt
         if node is None:
@@ -235,15 +239,22 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
         executor.add_node(node)
         spin_until(executor, lambda: node.stop_reason is not None)
         node.finish()
+        finished = True
         return node.exit_code
-    except KeyboardInterrupt:
-        return 130 if node is None or node.stop_reason is None else 0
+    except KeyboardInterrupt:  # a second signal: the node's spin or its finish was cut short
+        finished = True
+        return 130
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        finished = True
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # Only now, and not Python's defaults: in an executable the interpreter's exit comes
+        # next (threads, Fast DDS, modules), and a late Ctrl-C there would kill it (-2) or
+        # abort it in a destructor (-6).
+        defaults = (signal.default_int_handler, signal.SIG_DFL)
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_IGN if handler in defaults else handler)
 
 
 def non_ros_args(argv: Sequence[str] | None = None) -> list[str]:
