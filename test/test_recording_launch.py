@@ -107,36 +107,41 @@ def _recorder_pid(record) -> int | None:
     return None
 
 
-def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
-    """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
-    publishers' history: it counts that per topic (DDS's message-lost event), logs it, writes it
-    into the file, exits 3, and the launch calls the recording incomplete (exit 1). The count
-    is exact: the commands in the file plus those lost are every step."""
+def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int):  # noqa: ANN001, ANN202
+    """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
+    statistics at 50 Hz) whose recorder is stopped (SIGSTOP) while the loop makes `behind`
+    steps; (launch's exit status, its output, the output folder, the recording)."""
     import os
     import signal
 
-    from marl_ros.recording.mcap_io import open_recording
-    from marl_ros.ros import messages
     from marl_ros.ros.procs import wait_for
 
-    steps = 20000
     latest = {"steps": 0.0}
     probe.node.create_subscription(
         ifc.Float64MultiArray, ifc.LEARNER_STATS,
         lambda msg: latest.update(steps=ifc.decode_stats(msg)["steps"]), ifc.STREAM_QOS)
     out, record = tmp_path / "run", tmp_path / "run.mcap"
+    params = tmp_path / "params.yaml"
+    params.write_text("learner:\n  ros__parameters:\n    publish_every: 10\n"
+                      "    stats_rate_hz: 50.0\n")
     proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
-                            str(steps), "--record", str(record), "--out", str(out), "--quiet"),
-                 env=ros_env)
+                            str(steps), "--record", str(record), "--out", str(out), "--quiet",
+                            "--params-file", str(params)), env=ros_env)
     recorder = None
     try:
-        probe.wait_for(lambda: latest["steps"] >= 200, 120, "the run to learn")
+        try:
+            probe.wait_for(lambda: latest["steps"] >= 200 or proc.poll() is not None, 120,
+                           "the run to learn")
+        except TimeoutError:
+            stop(proc)
+            raise AssertionError(f"no statistics heard; the launch said:\n"
+                                 f"{proc.communicate()[0]}") from None
+        assert proc.poll() is None, proc.communicate()[0]
         recorder = wait_for(lambda: _recorder_pid(record), 10, "the recorder's pid")
         os.kill(recorder, signal.SIGSTOP)
         stopped_at = latest["steps"]
-        # past the publishers' history (1000 deep) by a margin
-        probe.wait_for(lambda: latest["steps"] >= stopped_at + 2500, 120,
-                       "2,500 steps while the recorder is stopped")
+        probe.wait_for(lambda: latest["steps"] >= stopped_at + behind, 120,
+                       f"{behind} steps while the recorder is stopped")
         os.kill(recorder, signal.SIGCONT)
         recorder = None
         output, _ = proc.communicate(timeout=180)
@@ -144,7 +149,22 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
         if recorder is not None:
             os.kill(recorder, signal.SIGCONT)
         stop(proc)
-    assert proc.returncode == 1, output
+    return proc.returncode, output, out, record
+
+
+def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
+    """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
+    publishers' history (1000 deep for observations and commands): it counts that per topic
+    (DDS's message-lost event), logs it, writes it into the file, exits 3, and the launch calls
+    the recording incomplete (exit 1). The count is exact: the commands in the file plus those
+    lost are every step."""
+    from marl_ros.recording.mcap_io import open_recording
+    from marl_ros.ros import messages
+
+    steps = 20000
+    code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 2500,
+                                                             steps)
+    assert code == 1, output
     assert f"recording INCOMPLETE: the recorder fell behind and lost messages in {record}" \
         in output
     summary = json.loads((out / "summary.json").read_text())
@@ -155,7 +175,7 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     recording = open_recording(record)
     commands = {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
                 for m in recording.messages() if m.topic == "/command"}
-    assert recording.lost["/command"] >= 1000
+    assert recording.lost["/command"] >= 1000 and recording.lost["/omega"] > 0
     assert len(commands) + recording.lost["/command"] == steps
     log = (out / "logs" / "recorder.log").read_text()
     assert "messages lost on '/command'" in log
@@ -163,3 +183,25 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     inspected = subprocess.run(python_cmd("marl_ros.cli", "inspect", str(record)),
                                capture_output=True, text=True, timeout=60)
     assert f"/command: {recording.lost['/command']}" in inspected.stdout
+
+
+def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
+                                                                          probe):
+    """Stopped for ~300 steps (about 30 Omegas, far less than the 1000 commands the history
+    keeps): only the latched topics, whose publishers keep their latest value, miss values.
+    They are counted and noted, and the recording is complete (exit 0), every command in it."""
+    from marl_ros.recording.mcap_io import open_recording
+    from marl_ros.ros import messages
+
+    steps = 6000
+    code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 300,
+                                                             steps)
+    assert code == 0, output
+    assert "INCOMPLETE" not in output
+    recording = open_recording(record)
+    assert set(recording.lost) <= {"/omega", "/omega_abs_sum"} and recording.lost["/omega"] > 0
+    assert len({messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
+                for m in recording.messages() if m.topic == "/command"}) == steps
+    log = (out / "logs" / "recorder.log").read_text()
+    assert "values of '/omega' replaced by newer ones" in log and "LOST" not in log
+    assert json.loads((out / "summary.json").read_text())["exit_codes"]["recorder"] == 0

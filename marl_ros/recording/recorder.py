@@ -21,7 +21,10 @@ Lost messages: a publisher's history holds its last `depth` messages (its QoS), 
 before this recorder took it is gone, reliable or not. DDS tells the recorder (the subscription's
 message-lost event), so such losses are never silent: the first on a topic is logged at once, the
 counts per topic are logged at the end and written into the file (metadata record
-`marl_ros_lost`, which `marl-ros inspect` shows), and the exit status is 3 instead of 0.
+`marl_ros_lost`, which `marl-ros inspect` shows), and the exit status is 3 instead of 0. A topic
+whose publishers keep only their last message (history depth 1: the latest value is what counts,
+Omega for example) is the exception: a value that a newer one replaced before it arrived is
+counted and noted the same way, but does not make the recording incomplete (exit 0).
 
 SIGINT/SIGTERM finish the file (exit 0, or 3 with losses). A write error (disk full, quota,
 file-size limit) stops the recorder at once with a message giving the number of messages that
@@ -112,6 +115,7 @@ class Recorder(ManagedNode):
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self.lost: dict[str, int] = {}  # messages lost on the way, by topic (DDS counts them)
+        self._latest_only: set[str] = set()  # topics whose publishers keep 1 message
         self.received = 0
         self.failure: OSError | None = None
         self.get_logger().info(f"Recording to '{self.output}'")
@@ -178,6 +182,8 @@ class Recorder(ManagedNode):
             return
         from rclpy.event_handler import SubscriptionEventCallbacks
 
+        if all(o.get("history") == "keep_last" and o.get("depth") == 1 for o in offers):
+            self._latest_only.add(topic)
         channel = self.writer.add_topic(topic, type_name, offers, type_hash)
         self._recorded[topic] = self.create_subscription(
             msg_class, topic, self._callback(channel), request_for_offers(offers, self._depth),
@@ -217,7 +223,12 @@ class Recorder(ManagedNode):
         def on_lost(status: Any) -> None:
             first = topic not in self.lost
             self.lost[topic] = max(self.lost.get(topic, 0), int(status.total_count))
-            if first:
+            if first and topic in self._latest_only:
+                self.get_logger().info(
+                    f"values of '{topic}' replaced by newer ones before they arrived (its "
+                    "publishers keep their latest only); counted, and noted in the file at the "
+                    "end")
+            elif first:
                 self.get_logger().warning(
                     f"messages lost on '{topic}': this recorder fell behind and they had left "
                     "their publisher's history (its QoS depth); counted, and noted in the file "
@@ -275,12 +286,17 @@ class Recorder(ManagedNode):
             return
         recorded = (f"Recorded {self.writer.written} messages on {len(self.writer.topics)} "
                     f"topics to '{self.output}'")
-        if self.lost:
+        lost = sum(n for topic, n in self.lost.items() if topic not in self._latest_only)
+        if lost:
             self.exit_code = EXIT_LOST
             self.get_logger().warning(
-                f"{recorded}; LOST {sum(self.lost.values())} messages on the way (this recorder "
-                f"fell behind its publishers' history): {self._lost_summary()}; the file's "
-                f"metadata record '{LOST_METADATA}' says so too")
+                f"{recorded}; LOST {lost} messages on the way (this recorder fell behind its "
+                f"publishers' history): {self._lost_summary()}; the file's metadata record "
+                f"'{LOST_METADATA}' says so too")
+        elif self.lost:
+            self.get_logger().info(
+                f"{recorded}; replaced before they arrived (latest-value topics): "
+                f"{self._lost_summary()} (in the file's metadata record '{LOST_METADATA}')")
         else:
             self.get_logger().info(recorded)
 

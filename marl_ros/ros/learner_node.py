@@ -98,6 +98,7 @@ from marl_ros.ros.records import MAX_RUN_ID, MalformedMessage
 
 FALLBACK_GAMMA = 0.9
 FINAL_ACK_TIMEOUT = 3.0  # s to let late subscribers get the last messages at the end
+START_ACK_WAIT = Duration(seconds=0.02)  # per check of the start hold (wait_for_subscribers)
 RECENT_RETURNS = 10
 
 LEARNER_PARAMS = (
@@ -486,7 +487,10 @@ class LearnerNode(LearnerControl, ManagedNode):
             if not self._probe_sent:
                 self._probe_sent = True
                 self._publish_stats()
-            if not self.stats_pub.wait_for_all_acked(Duration(seconds=0)):
+            # Waiting a little (this thread: the statistics timer does not publish meanwhile)
+            # lets them all be acknowledged; at once, a statistics rate of 50 Hz left one just
+            # published unacknowledged at nearly every check, and the start held forever.
+            if not self.stats_pub.wait_for_all_acked(START_ACK_WAIT):
                 return
         self._holding = False
         self.get_logger().info("starting: every sim heard from and every subscriber there")
