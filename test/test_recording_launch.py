@@ -155,7 +155,8 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
 def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
     """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
     publishers' history (1000 deep for observations and commands): it counts that per topic
-    (DDS's message-lost event), logs it, writes it into the file, exits 3, and the launch calls
+    (DDS's message-lost event), logs it, writes it into the file, exits 3 (the launch's
+    `lost_exit_status`), and the launch calls
     the recording incomplete (exit 1). The count is exact: the commands in the file plus those
     lost are every step."""
     from marl_ros.recording.mcap_io import open_recording
@@ -205,3 +206,44 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     log = (out / "logs" / "recorder.log").read_text()
     assert "values of '/omega' replaced by newer ones" in log and "LOST" not in log
     assert json.loads((out / "summary.json").read_text())["exit_codes"]["recorder"] == 0
+
+
+def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe, tmp_path):
+    """Without `lost_exit_status` (a recorder started by hand) a stop by SIGINT is exit 0, as
+    for any node; what it lost is in its log and in the file all the same."""
+    import os
+    import signal
+
+    from ros_helpers import start_learner, start_sim, wait_until
+
+    from marl_ros.recording.mcap_io import open_recording
+
+    record = tmp_path / "alone.mcap"
+    recorder = nodes.start("marl_ros.recording.recorder", "-o", str(record), "--topics",
+                           "/observation", "/command", "/learner_stats", name="recorder")
+    wait_until(lambda: "Subscribed to topic '/command'" in nodes.log(recorder), 60,
+               "the recorder to subscribe")
+    latest = {"steps": 0.0}
+    probe.node.create_subscription(
+        ifc.Float64MultiArray, ifc.LEARNER_STATS,
+        lambda msg: latest.update(steps=ifc.decode_stats(msg)["steps"]), ifc.STREAM_QOS)
+    start_sim(nodes, "gridworld", "seed:=2")
+    learner = start_learner(nodes, "seed:=2", "stats_rate_hz:=50.0")
+    probe.wait_for(lambda: latest["steps"] >= 200, 120, "the run to learn")
+    # the learner does not wait for subscribers here: stop the recorder once it receives
+    wait_until(lambda: "First message on '/command'" in nodes.log(recorder), 60, "a command")
+    os.kill(recorder.pid, signal.SIGSTOP)
+    try:
+        stopped_at = latest["steps"]
+        probe.wait_for(lambda: latest["steps"] >= stopped_at + 2500, 120,
+                       "2,500 steps while the recorder is stopped")
+    finally:
+        os.kill(recorder.pid, signal.SIGCONT)
+    # DDS tells of the loss once the recorder hears the writers again: before they are gone
+    wait_until(lambda: "messages lost on '/command'" in nodes.log(recorder), 60,
+               "the recorder to hear of its lost commands")
+    assert stop(learner) == 0
+    assert stop(recorder) == 0
+    log = nodes.log(recorder)
+    assert "messages lost on '/command'" in log and "LOST" in log
+    assert open_recording(record).lost["/command"] >= 1000

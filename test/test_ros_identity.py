@@ -40,7 +40,7 @@ from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
 from marl_ros.ros import messages, topics
 from marl_ros.ros.acceptance import Act, StreamAcceptance
-from marl_ros.ros.procs import EXIT_LOST, DomainLease, python_cmd, spawn, stop, wait_for
+from marl_ros.ros.procs import DomainLease, python_cmd, spawn, stop, wait_for
 from marl_ros.ros.records import MalformedMessage
 
 RUN = 271828182845  # the run id given to every node of the hand-started run
@@ -316,12 +316,9 @@ def test_launch_refuses_a_graph_where_another_service_runs(live):
 
 def test_forged_input_is_refused_counted_and_the_run_stays_exact(live):
     assert live["hand"]["alive"], "the run ended before the forged input was through"
-    codes = live["hand"]["codes"]
-    assert (codes["learner"], codes["sim"]) == (0, 0), codes
-    # Under the flood of huge payloads a recorder may fall behind the writers' history: then
-    # it says so (exit 3, the counts in its log), it never crashes or loses them silently.
-    assert codes["recorder"] in (0, EXIT_LOST), codes
-    assert (codes["recorder"] == EXIT_LOST) == ("LOST" in live["hand"]["recorder_log"])
+    # (under the flood of huge payloads the recorder may fall behind the writers' history: it
+    # then logs and notes what it lost, and still exits 0 on SIGINT, as any node)
+    assert live["hand"]["codes"] == {"learner": 0, "sim": 0, "recorder": 0}
     log = live["hand"]["learner_log"]
     counts = rejection_counts(log, "observations")
     # no run id, another run's, a made-up session of this run, wrong-typed and forged sim_info

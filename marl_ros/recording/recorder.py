@@ -21,15 +21,17 @@ Lost messages: a publisher's history holds its last `depth` messages (its QoS), 
 before this recorder took it is gone, reliable or not. DDS tells the recorder (the subscription's
 message-lost event), so such losses are never silent: the first on a topic is logged at once, the
 counts per topic are logged at the end and written into the file (metadata record
-`marl_ros_lost`, which `marl-ros inspect` shows), and the exit status is 3 instead of 0. A topic
-whose publishers keep only their last message (history depth 1: the latest value is what counts,
-Omega for example) is the exception: a value that a newer one replaced before it arrived is
-counted and noted the same way, but does not make the recording incomplete (exit 0).
+`marl_ros_lost`, which `marl-ros inspect` shows). The exit status stays 0, as for any clean stop,
+unless `lost_exit_status` says otherwise (`marl-ros launch` gives 3, to know that the recording
+is incomplete). A topic whose publishers keep only their last message (history depth 1: the
+latest value is what counts, Omega for example) is the exception: a value that a newer one
+replaced before it arrived is counted and noted the same way, but does not make the recording
+incomplete.
 
-SIGINT/SIGTERM finish the file (exit 0, or 3 with losses). A write error (disk full, quota,
-file-size limit) stops the recorder at once with a message giving the number of messages that
-reached the disk in complete chunks, and exit status 1; the file is then repairable (`marl-ros
-inspect --repair`).
+SIGINT/SIGTERM finish the file (exit 0, or `lost_exit_status` with losses). A write error (disk
+full, quota, file-size limit) stops the recorder at once with a message giving the number of
+messages that reached the disk in complete chunks, and exit status 1; the file is then
+repairable (`marl-ros inspect --repair`).
 """
 
 from __future__ import annotations
@@ -78,6 +80,9 @@ RECORDER_PARAMS = (
               1, 1_000_000),
     NodeParam("run_id", int, 0, "the run recorded (marl-ros launch gives it): noted in the "
               "file's metadata record 'marl_ros'; 0: none", 0, MAX_RUN_ID),
+    NodeParam("lost_exit_status", int, 0, "exit status of a stop when messages were lost on "
+              "the way (they are logged and noted in the file either way; marl-ros launch "
+              f"gives {EXIT_LOST})", 0, 125),
 )
 
 
@@ -96,6 +101,7 @@ class Recorder(ManagedNode):
         self._exclude = _compile("exclude_regex", p["exclude_regex"])
         self._hidden = p["include_hidden_topics"]
         self._depth = p["queue_depth"]
+        self._lost_exit = p["lost_exit_status"]
         self._chunks = 0
         try:
             self.writer = RecordingWriter(
@@ -288,7 +294,7 @@ class Recorder(ManagedNode):
                     f"topics to '{self.output}'")
         lost = sum(n for topic, n in self.lost.items() if topic not in self._latest_only)
         if lost:
-            self.exit_code = EXIT_LOST
+            self.exit_code = self._lost_exit
             self.get_logger().warning(
                 f"{recorded}; LOST {lost} messages on the way (this recorder fell behind its "
                 f"publishers' history): {self._lost_summary()}; the file's metadata record "

@@ -29,14 +29,14 @@ outputs are listed.
 Dying children: without `--respawn`, a sim or the learner that dies ends the run (the rest is
 stopped as above). The recorder is an observer: when it dies, learning goes on, its file is
 repaired at the end (`marl-ros inspect --repair`) and the summary says where the recording
-stopped; a recorder that fell behind and lost messages on the way (it exits 3 and says which)
-makes the recording incomplete, and the summary says so. With `--respawn [N]` a dead child is
-restarted, up to N times each (default 3): a sim with its parameters (a new session: the
-learner joins it), the learner from its last
-checkpoint (`resume_from`; from scratch before the first one), the recorder into the next
-part of a split recording (`run.mcap`, then `run_1.mcap`, `run_2.mcap`, ... as rosbag2 splits;
-`inspect`, `plot`, `replay` and `learn-offline` take the parts in order, or their folder). The
-summary lists every restart.
+stopped; a recorder that fell behind and lost messages on the way (it says which, and is told
+to exit 3 then) makes the recording incomplete, and the summary says so. With `--respawn [N]`
+a dead child is restarted, up to N times each (default 3): a sim with its parameters (a new
+session: the learner joins it), the learner from its last checkpoint (`resume_from`; from
+scratch before the first one), the recorder into the next part of a split recording
+(`run.mcap`, then `run_1.mcap`, `run_2.mcap`, ... as rosbag2 splits; `inspect`, `plot`,
+`replay` and `learn-offline` take the parts in order, or their folder). The summary lists
+every restart.
 
 Restarting the recorder only with `--respawn` (not always) keeps one rule for every child: a
 run never starts processes or writes files that were not asked for, and a recorder that died of
@@ -514,7 +514,8 @@ class _Run:
         part = split_part(self.record, len(self.parts))
         self.parts.append(part)
         return procs.python_cmd("marl_ros.recording.recorder", "-o", str(part), "--topics",
-                                *self.topics(), "--ros-args", "-p", f"run_id:={self.args.run_id}")
+                                *self.topics(), "--ros-args", "-p", f"run_id:={self.args.run_id}",
+                                "-p", f"lost_exit_status:={EXIT_LOST}")
 
     def topics(self) -> list[str]:
         """Every topic of the run, resolved."""

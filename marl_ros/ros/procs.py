@@ -18,8 +18,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
-#: a recorder's exit status when its file is complete but messages were lost on the way (it fell
-#: behind its publishers' history): `marl-ros launch` then reports the recording as incomplete
+#: the exit status `marl-ros launch` asks of its recorder (`lost_exit_status`) when the file is
+#: complete but messages were lost on the way: the launch then reports the recording incomplete
 EXIT_LOST = 3
 
 # Fast DDS computes its ports from the domain id; 0..232 is the portable range. 0 is left to users.
