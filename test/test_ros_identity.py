@@ -212,18 +212,20 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> dict:
         main = _launch(launched.env, tmp / "main", "--steps", "1000000", "--seed", "4")
         aside = _launch(launched.env, tmp / "aside", "--steps", "1500", "--seed", "6",
                         "--namespace", "/run2")
-        nodes = Processes(by_hand.env, tmp)
-        probe = Probe(by_hand.env)
-        try:
-            hand = _hand_run(nodes, probe, tmp, by_hand)
+        try:  # the launches are stopped whatever fails (else they run on for later tests)
+            nodes = Processes(by_hand.env, tmp)
+            probe = Probe(by_hand.env)
+            try:
+                hand = _hand_run(nodes, probe, tmp, by_hand)
+            finally:
+                probe.close()
+                nodes.stop_all()
+            probe = Probe(launched.env)
+            try:
+                launch = _into_the_launch(probe, launched, tmp, main, aside, hand["recording"])
+            finally:
+                probe.close()
         finally:
-            probe.close()
-            nodes.stop_all()
-        probe = Probe(launched.env)
-        try:
-            launch = _into_the_launch(probe, launched, tmp, main, aside, hand["recording"])
-        finally:
-            probe.close()
             stop(main)
             stop(aside)
     yield {"hand": hand, "launch": launch}
