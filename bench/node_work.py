@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import statistics
 import sys
 import time
@@ -108,8 +109,6 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--gap-us", type=float, default=100.0)
     args = parser.parse_args()
-    import os
-
     with procs.DomainLease() as lease:  # the nodes join a graph: one of their own
         os.environ.update({k: lease.env[k] for k in ("ROS_DOMAIN_ID",
                                                      "ROS_AUTOMATIC_DISCOVERY_RANGE")})

@@ -195,3 +195,16 @@ def same_arrays(a: np.ndarray, b: np.ndarray) -> bool:
 
 def wait_until(condition: Callable[[], Any], timeout: float, what: str) -> Any:
     return wait_for(condition, timeout, what, poll=0.05)
+
+
+def process_ids() -> list[int]:
+    """Every process of the machine but this one (from /proc)."""
+    return [int(p) for p in os.listdir("/proc") if p.isdigit() and int(p) != os.getpid()]
+
+
+def cmdline(pid: int) -> str:
+    """The command line of `pid`, its arguments joined by spaces ('' when it is gone)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""

@@ -15,6 +15,8 @@ import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
+from ros_helpers import cmdline, process_ids
+
 from marl_ros.core.agent import Agent
 from marl_ros.recording.mcap_io import open_recording
 from marl_ros.recording.plot import plot_recording
@@ -49,8 +51,8 @@ class Launch:
 
     def child(self, module: str) -> int:
         """The pid of launch's running child that runs `module`."""
-        found = [pid for pid in _pids() if _parent(pid) == self.proc.pid
-                 and module in _cmdline(pid)]
+        found = [pid for pid in process_ids() if _parent(pid) == self.proc.pid
+                 and module in cmdline(pid)]
         assert len(found) == 1, found
         return found[0]
 
@@ -58,8 +60,8 @@ class Launch:
         """SIGKILL the child running `module`; wait until launch has started another."""
         old = self.child(module)
         os.kill(old, signal.SIGKILL)
-        return int(wait_for(lambda: next((p for p in _pids() if _parent(p) == self.proc.pid
-                                          and module in _cmdline(p) and p != old), None),
+        return int(wait_for(lambda: next((p for p in process_ids() if _parent(p) == self.proc.pid
+                                          and module in cmdline(p) and p != old), None),
                             START_TIMEOUT, f"a new {module}"))
 
     @contextlib.contextmanager
@@ -80,26 +82,15 @@ class Launch:
 
     def leftovers(self) -> list[str]:
         """Processes still running that belong to this run."""
-        return [_cmdline(p) for p in _pids() if str(self.folder) in _cmdline(p)]
+        return [cmdline(p) for p in process_ids() if str(self.folder) in cmdline(p)]
 
     def kill_all(self) -> None:
         """After a failure: nothing of this run may outlive the test."""
-        for pid in [p for p in _pids() if str(self.folder) in _cmdline(p)]:
+        for pid in [p for p in process_ids() if str(self.folder) in cmdline(p)]:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.proc.wait(timeout=10)
-
-
-def _pids() -> list[int]:
-    return [int(p) for p in os.listdir("/proc") if p.isdigit() and int(p) != os.getpid()]
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
 
 
 def _parent(pid: int) -> int:

@@ -12,6 +12,7 @@ import subprocess
 import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from ros_helpers import cmdline, process_ids, start_learner, start_sim, wait_until
 
 from marl_ros.ros import contract as ifc
 from marl_ros.ros.launch import run_topics
@@ -90,21 +91,10 @@ def test_a_launch_run_is_recorded_as_published(ros_env, tmp_path):
     assert np.isclose(np.abs(omega).sum(), final["omega_abs_sum"])
 
 
-def _recorder_pid(record) -> int | None:
-    """The pid of the recorder writing `record` (from /proc), or None."""
-    import os
-
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-        except OSError:
-            continue
-        if b"marl_ros.recording.recorder" in argv and str(record).encode() in argv:
-            return int(entry)
-    return None
+def _recorder_pid(record) -> int | None:  # noqa: ANN001
+    """The pid of the recorder writing `record`, or None."""
+    return next((pid for pid in process_ids() if "marl_ros.recording.recorder" in cmdline(pid)
+                 and str(record) in cmdline(pid)), None)
 
 
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int):  # noqa: ANN001, ANN202
@@ -213,8 +203,6 @@ def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe,
     for any node; what it lost is in its log and in the file all the same."""
     import os
     import signal
-
-    from ros_helpers import start_learner, start_sim, wait_until
 
     from marl_ros.recording.mcap_io import open_recording
 
