@@ -146,9 +146,8 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
     publishers' history (1000 deep for observations and commands): it counts that per topic
     (DDS's message-lost event), logs it, writes it into the file, exits 3 (the launch's
-    `lost_exit_status`), and the launch calls
-    the recording incomplete (exit 1). The count is exact: the commands in the file plus those
-    lost are every step."""
+    `lost_exit_status`), and the launch calls the recording incomplete (exit 1). The commands
+    in the file plus those counted lost are every step, or nearly (see below)."""
     from marl_ros.recording.mcap_io import open_recording
     from marl_ros.ros import messages
 
@@ -167,7 +166,10 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     commands = {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
                 for m in recording.messages() if m.topic == "/command"}
     assert recording.lost["/command"] >= 1000 and recording.lost["/omega"] > 0
-    assert len(commands) + recording.lost["/command"] == steps
+    # A lost command is counted once the recorder hears of it from the learner's writer: what
+    # that writer still held unacknowledged when it left (at most its history, 1000) may
+    # never be heard of; nothing is counted twice.
+    assert steps - 1000 <= len(commands) + recording.lost["/command"] <= steps
     log = (out / "logs" / "recorder.log").read_text()
     assert "messages lost on '/command'" in log
     assert f"'/command' {recording.lost['/command']}" in log
