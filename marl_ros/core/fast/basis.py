@@ -148,29 +148,34 @@ def rbf_phi(basis, state, phi):
     phi[phi.shape[0] - 1] = 1.0
 
 
-@njit(cache=True)
-def _tile(basis, state, c, p, t):
+@njit(cache=True, inline="always")
+def _tile(columns, inv_width, shift, last, state, c, p, t):
     """The tile of pair p's entry c in tiling t: `HelicopterTiles._active`'s x * inv_width +
     shift, np.maximum(., 0), np.minimum(., last), truncated."""
-    u = state[basis.columns[c, p]] * basis.inv_width[c, p] + basis.shift[c, t]
+    u = state[columns[c, p]] * inv_width[c, p] + shift[c, t]
     if math.isnan(u):  # numpy's cast of NaN gives no tile either (an IndexError there)
         raise ValueError("helicopter tile features: a state entry is NaN")
     if u < 0.0:
         u = 0.0
-    if u > basis.last:
-        u = basis.last
+    if u > last:
+        u = last
     return int(u)
 
 
 @njit(cache=True)
 def tiles_phi(basis, state, phi):
     """`HelicopterTiles.__call__`: one tile per pair and tiling, plus the bias."""
+    # the arrays taken out of the tuple once: each `basis.<array>` in the loop took and
+    # dropped a reference (an atomic increment and decrement that numba did not prune), which
+    # made the 24 tiles 2.2 us instead of 0.1
+    columns, inv_width, shift, base = basis.columns, basis.inv_width, basis.shift, basis.base
+    last, tiles = basis.last, basis.tiles
     phi[:] = 0.0
-    n_pairs, n_tilings = basis.base.shape
+    n_pairs, n_tilings = base.shape
     for p in range(n_pairs):
         for t in range(n_tilings):
-            phi[_tile(basis, state, 0, p, t) * basis.tiles + _tile(basis, state, 1, p, t)
-                + basis.base[p, t]] = 1.0
+            phi[_tile(columns, inv_width, shift, last, state, 0, p, t) * tiles
+                + _tile(columns, inv_width, shift, last, state, 1, p, t) + base[p, t]] = 1.0
     phi[phi.shape[0] - 1] = 1.0
 
 

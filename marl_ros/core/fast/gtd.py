@@ -30,6 +30,7 @@ from marl_ros.core.fast.native import (
     loop_plan,
     mat_mat,
     mat_mat_loop,
+    mat_mat_rows,
     numpy_sum,
     syev,
     syevd,
@@ -281,7 +282,7 @@ def regularize(p, st, w):
                 st.signed_zero[0] = True
         return
     if p.loop_q:
-        mat_mat_loop(st.theta, st.step_matrix, w.mixed)
+        mat_mat_rows(st.theta, st.step_matrix, w.mixed)
     else:
         mat_mat(st.theta, False, st.step_matrix, False, w.mixed, st.theta.shape[0], p.n, p.n)
     mixed = w.mixed.reshape(-1)
@@ -300,9 +301,10 @@ def step_size(p, st, w, phi):
     positive replaced by 1 (numpy's sum of |phi| or phi * phi)."""
     if p.step_size == CONSTANT:
         return p.alpha
+    magnitudes, l1 = w.magnitudes, p.l1_norm  # out of the tuples once (see `basis.tiles_phi`)
     for k in range(p.f):
-        w.magnitudes[k] = abs(phi[k]) if p.l1_norm else phi[k] * phi[k]
-    norm = numpy_sum(w.magnitudes)
+        magnitudes[k] = abs(phi[k]) if l1 else phi[k] * phi[k]
+    norm = numpy_sum(magnitudes)
     if not norm > 0.0:  # np.where(norms > 0.0, norms, 1.0)
         norm = 1.0
     if p.step_size == NORMALIZED:

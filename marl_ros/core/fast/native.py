@@ -288,13 +288,12 @@ def _block_end(start, k, q):
     return k
 
 
-@njit(cache=True)
-def _gram3_block(theta, start, end):
-    """The six upper-triangle chains of a 3-column Theta over rows start..end-1 (scalars,
-    so the six chains run side by side)."""
-    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+@njit(cache=True, inline="always")
+def _gram3_rows(x, start, end, a00, a01, a02, a11, a12, a22):
+    """The six upper-triangle chains of a 3-column Theta (flat, row-major `x`) continued over
+    rows start..end-1."""
     for k in range(start, end):
-        x0, x1, x2 = theta[k, 0], theta[k, 1], theta[k, 2]
+        x0, x1, x2 = x[3 * k], x[3 * k + 1], x[3 * k + 2]
         a00 = fma(x0, x0, a00)
         a01 = fma(x0, x1, a01)
         a02 = fma(x0, x2, a02)
@@ -305,32 +304,103 @@ def _gram3_block(theta, start, end):
 
 
 @njit(cache=True)
+def _gram3_pair(x, s1, s2, length):
+    """The chains of two blocks (rows s1.. and s2..) over their first `length` rows, side by
+    side: 12 independent chains instead of 6 keep the FMA units busy (one chain alone waits
+    for its previous FMA), each chain's operations and order as in `_gram3_rows`."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    b00 = b01 = b02 = b11 = b12 = b22 = 0.0
+    for k in range(length):
+        i, j = 3 * (s1 + k), 3 * (s2 + k)
+        x0, x1, x2 = x[i], x[i + 1], x[i + 2]
+        y0, y1, y2 = x[j], x[j + 1], x[j + 2]
+        a00 = fma(x0, x0, a00)
+        a01 = fma(x0, x1, a01)
+        a02 = fma(x0, x2, a02)
+        a11 = fma(x1, x1, a11)
+        a12 = fma(x1, x2, a12)
+        a22 = fma(x2, x2, a22)
+        b00 = fma(y0, y0, b00)
+        b01 = fma(y0, y1, b01)
+        b02 = fma(y0, y2, b02)
+        b11 = fma(y1, y1, b11)
+        b12 = fma(y1, y2, b12)
+        b22 = fma(y2, y2, b22)
+    return (a00, a01, a02, a11, a12, a22), (b00, b01, b02, b11, b12, b22)
+
+
+@njit(cache=True, inline="always")
+def _add_upper3(out, c):
+    out[0, 0] += c[0]
+    out[0, 1] += c[1]
+    out[0, 2] += c[2]
+    out[1, 1] += c[3]
+    out[1, 2] += c[4]
+    out[2, 2] += c[5]
+
+
+@njit(cache=True)
+def _gram3(theta, out, q):
+    """`gram_loop` of a C-contiguous 3-column Theta: the blocks two at a time (`_gram3_pair`,
+    the longer one's last rows after), their sums added to `out` in block order."""
+    d = theta.shape[0]
+    x = theta.reshape(-1)
+    start = 0
+    while start < d:
+        middle = _block_end(start, d, q)
+        if middle == d:  # a last block alone
+            _add_upper3(out, _gram3_rows(x, start, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            break
+        end = _block_end(middle, d, q)
+        common = min(middle - start, end - middle)
+        (a00, a01, a02, a11, a12, a22), (b00, b01, b02, b11, b12, b22) = _gram3_pair(
+            x, start, middle, common)
+        _add_upper3(out, _gram3_rows(x, start + common, middle, a00, a01, a02, a11, a12, a22))
+        _add_upper3(out, _gram3_rows(x, middle + common, end, b00, b01, b02, b11, b12, b22))
+        start = end
+
+
+@njit(cache=True)
 def gram_loop(theta, out, q):
     """`gram` as loops (see above)."""
     d, n = theta.shape
     out[:, :] = 0.0
-    start = 0
-    while start < d:
-        end = _block_end(start, d, q)
-        if n == 3:
-            a00, a01, a02, a11, a12, a22 = _gram3_block(theta, start, end)
-            out[0, 0] += a00
-            out[0, 1] += a01
-            out[0, 2] += a02
-            out[1, 1] += a11
-            out[1, 2] += a12
-            out[2, 2] += a22
-        else:
+    if n == 3:
+        _gram3(theta, out, q)
+    else:
+        start = 0
+        while start < d:
+            end = _block_end(start, d, q)
             for i in range(n):
                 for j in range(i, n):
                     acc = 0.0
                     for k in range(start, end):
                         acc = fma(theta[k, i], theta[k, j], acc)
                     out[i, j] += acc
-        start = end
+            start = end
     for i in range(n):
         for j in range(i + 1, n):
             out[j, i] = out[i, j]
+
+
+@njit(cache=True)
+def mat_mat_rows(a, b, out):
+    """`mat_mat_loop` for C-contiguous a (d, K) and out (d, N): with K = N = 3 over the flat
+    buffers, which LLVM vectorizes across rows (the 2-D indexing it did not: 5.0 -> 2.7 us for
+    3460 rows), the same operations per entry."""
+    d, k = a.shape
+    if not (k == 3 and b.shape[1] == 3):
+        mat_mat_loop(a, b, out)
+        return
+    x, y = a.reshape(-1), out.reshape(-1)
+    b00, b01, b02 = b[0, 0], b[0, 1], b[0, 2]
+    b10, b11, b12 = b[1, 0], b[1, 1], b[1, 2]
+    b20, b21, b22 = b[2, 0], b[2, 1], b[2, 2]
+    for r in range(d):
+        x0, x1, x2 = x[3 * r], x[3 * r + 1], x[3 * r + 2]
+        y[3 * r] = 0.0 + fma(x2, b20, fma(x1, b10, fma(x0, b00, 0.0)))
+        y[3 * r + 1] = 0.0 + fma(x2, b21, fma(x1, b11, fma(x0, b01, 0.0)))
+        y[3 * r + 2] = 0.0 + fma(x2, b22, fma(x1, b12, fma(x0, b02, 0.0)))
 
 
 @njit(cache=True)
@@ -364,7 +434,7 @@ def _loops_match(theta, step, q):
     gram_loop(theta, g_loop, q)
     m_blas, m_loop = np.empty((d, n)), np.empty((d, n))
     mat_mat(theta, False, step, False, m_blas, d, n, n)
-    mat_mat_loop(theta, step, m_loop)
+    mat_mat_rows(theta, step, m_loop)
     s_blas, s_loop = np.empty((n, n)), np.empty((n, n))
     mat_mat(step.T.copy(), True, step, False, s_blas, n, n, n)  # column-major left operand
     mat_mat_loop(step, step, s_loop)
