@@ -18,7 +18,7 @@ from numba import njit
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
 from marl_ros.core.fast.basis import phi_into
 from marl_ros.core.fast.gtd import act, legal_indices, update
-from marl_ros.core.fast.native import numpy_sum
+from marl_ros.core.fast.native import borrowed, numpy_sum
 from marl_ros.core.fast.sims import sim_legal, sim_reset, sim_step
 
 # row of a record: the observation, the rewards, then these three
@@ -101,6 +101,8 @@ def _choose(td_p, theta, phi, epsilon, rng, work, lane, joint_out, actions):
 @njit(cache=True)
 def begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng):
     """`env.reset()` then `Agent.begin_episode`: the first action of an episode."""
+    sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
+    td_s, work, lane = borrowed(td_s), borrowed(work), borrowed(lane)
     sim_reset(sim_p, sim_s, lane.obs)
     _observe(sim_p, sim_s, basis, lane, lane.phi)
     _choose(td_p, td_s.theta, lane.phi, td_p.epsilon, rng, work, lane, lane.joint_actions,
@@ -113,6 +115,9 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
     """Training steps first..last (inclusive); with record_every > 0, the steps that are its
     multiples leave their observation, rewards, reward and flags in `records` (row
     step // record_every - 1)."""
+    # the tuples' arrays borrowed (`native.borrowed`): the caller holds them for the call
+    sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
+    td_s, work, lane = borrowed(td_s), borrowed(work), borrowed(lane)
     n_obs, n = lane.obs.shape[0], lane.rewards.shape[0]
     joint = lane.table.shape[0] > 0
     # what the learner learns from: the composite step, or its joint twin (`joint_transition`)
@@ -157,6 +162,8 @@ def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, ca
     """`greedy_evaluation`: len(returns) greedy episodes of at most `cap` steps; per episode the
     return (numpy's sum of each step's rewards, added up), the length, and 1 in `reached` when
     it ended by the cap (no terminal state), else 0."""
+    sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
+    work, lane = borrowed(work), borrowed(lane)
     for episode in range(returns.shape[0]):
         sim_reset(sim_p, sim_s, lane.obs)
         total, count = 0.0, 0

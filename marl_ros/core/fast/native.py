@@ -266,6 +266,35 @@ def fma(typingctx, x, y, z):
     return sig, codegen
 
 
+# ----- borrowed arrays -------------------------------------------------------------------------
+
+
+@intrinsic
+def borrowed(typingctx, tup):
+    """The tuple `tup` with every array in it as a borrowed view: the same data, shape and
+    strides, no reference count (a null meminfo). Numba takes and drops a reference to every
+    array of a tuple each time the tuple is bound to a new name, which inlining does for each
+    argument of each inlined call: about 250 atomic increments and decrements per PST step (a
+    third of it). On a null meminfo they do nothing. Only for tuples whose arrays the caller
+    keeps alive for the whole call and that nothing stores beyond it (the kernels' parameter,
+    state and work tuples)."""
+    if not isinstance(tup, types.BaseTuple):
+        return None
+
+    def codegen(context, builder, signature, args):
+        value = args[0]
+        for k, member in enumerate(tup.types):
+            if isinstance(member, types.Array):
+                view = context.make_array(member)(context, builder,
+                                                  value=builder.extract_value(value, k))
+                view.meminfo = context.get_constant_null(types.MemInfoPointer(member.dtype))
+                view.parent = context.get_constant_null(types.pyobject)
+                value = builder.insert_value(value, view._getvalue(), k)
+        return value
+
+    return tup(tup), codegen
+
+
 # ----- the same products as loops ------------------------------------------------------------
 # OpenBLAS's level-3 kernels pay a fixed cost per call (packing, blocking) that dominates at
 # N = 3: the syrk of a 436 x 3 Theta takes 10 us, its loop 0.5 us. Their arithmetic is one

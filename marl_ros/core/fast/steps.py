@@ -44,7 +44,7 @@ from marl_ros.core.fast.gtd import (
     pack,
     update,
 )
-from marl_ros.core.fast.native import vec_mat
+from marl_ros.core.fast.native import borrowed, vec_mat
 from marl_ros.core.joint import JointLearner
 from marl_ros.core.transitions import Transition
 
@@ -69,9 +69,8 @@ structref.define_proxy(Bound, BoundType, ["params", "tdstate", "work", "rng"])
 @njit(cache=True)
 def _act(bound, phi, legal, actions):
     """`Learner.act` with the learner's epsilon and generator."""
-    p = bound.params
-    act(p, bound.tdstate.theta, phi, legal, p.epsilon, bound.rng, bound.work.q, bound.work.u,
-        actions)
+    p, st, w = borrowed(bound.params), borrowed(bound.tdstate), borrowed(bound.work)
+    act(p, st.theta, phi, legal, p.epsilon, bound.rng, w.q, w.u, actions)
 
 
 @njit(cache=True)
@@ -80,7 +79,8 @@ def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, termina
     """`GTD.update`. Q(s', .) is recomputed (the same product `act` made with the same Theta,
     so the same bits): the update never depends on which call acted last. The counters are
     the learner's own (1,) arrays, read before and written after."""
-    p, st, w = bound.params, bound.tdstate, bound.work
+    # the tuples' arrays borrowed (`native.borrowed`): `bound` holds them for the call
+    p, st, w = borrowed(bound.params), borrowed(bound.tdstate), borrowed(bound.work)
     c = st.counters
     c[UPDATES], c[REJECTED] = updates[0], rejected[0]
     c[OMEGA_UPDATES], c[EPISODES] = omega_updates[0], episodes[0]
