@@ -195,28 +195,35 @@ def test_one_chunk_gives_the_whole_batch_products_bit_for_bit() -> None:
     assert rows.squared_residuals(theta) == resid
 
 
-@pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])
-def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
-        keep_bytes: int, monkeypatch: pytest.MonkeyPatch) -> None:
-    """One-hot features (Psi written only where phi or phi' is not +0.0), with -0.0 and
-    negative entries among them and terminal rows (gamma * a negative entry is -0.0 there):
-    every chunk of Psi has the bytes of the whole-batch formulas, and so have the products."""
-    rng = np.random.default_rng(30)
-    t = 1500
+def sparse_batch(rng: np.random.Generator, t: int = 1500) -> Transitions:
+    """`random_batch` with one-hot phi and phi' whose entries include -0.0 and negatives."""
     batch = random_batch(rng, t)
     one_hot = np.zeros((t, F))
     one_hot[np.arange(t), rng.integers(0, F, t)] = rng.choice([1.0, -2.5, -0.0], t)
     next_hot = np.zeros((t, F))
     next_hot[np.arange(t), rng.integers(0, F, t)] = rng.choice([1.0, -0.5, -0.0], t)
-    batch = dataclasses.replace(batch, phi=one_hot, next_phi=next_hot)
+    return dataclasses.replace(batch, phi=one_hot, next_phi=next_hot)
+
+
+@pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])
+def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
+        keep_bytes: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One-hot features (Psi written only where phi or phi' is not +0.0), with -0.0 and
+    negative entries among them and terminal rows (gamma * a negative entry is -0.0 there):
+    every chunk of Psi has the bytes of the whole-batch formulas, its sparse form the same
+    numbers, and the sparse products agree with the dense ones to 1e-14 (relative to the
+    largest entry: another summation)."""
+    rng = np.random.default_rng(30)
+    batch = sparse_batch(rng)
     learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
     theta = rng.normal(size=(F * 3, 3))
     learner.set_parameters(theta)
     ref = whole_batch_psi(batch, theta, 0.9)
     whole = PsiRows(learner, batch)
     for i, (gram, rhs) in enumerate(whole.normal_sums()):
-        assert gram.tobytes() == (ref[i].T @ ref[i]).tobytes()
-        assert rhs.tobytes() == (ref[i].T @ batch.rewards[:, i]).tobytes()
+        dense_gram, dense_rhs = ref[i].T @ ref[i], ref[i].T @ batch.rewards[:, i]
+        assert np.abs(gram - dense_gram).max() <= 1e-14 * np.abs(dense_gram).max()
+        assert np.abs(rhs - dense_rhs).max() <= 1e-14 * np.abs(dense_rhs).max()
     monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
     monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", keep_bytes)
     rows = PsiRows(learner, batch)
@@ -225,6 +232,31 @@ def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
         for _ in range(2):  # a second pass: kept chunks, or remade ones
             for start, stop, psi in rows.chunks(i):
                 assert psi.tobytes() == ref[i][start:stop].tobytes()
+                assert np.array_equal(rows.sparse_psi(i, start, stop).toarray(), psi)
+
+
+@pytest.mark.parametrize("method", ["mar", "independent"])
+@pytest.mark.parametrize("algo", ["lspi", "lstdq"])
+def test_sparse_products_fit_what_the_dense_ones_fit(algo: str, method: str,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fit on one-hot features with the sparse products against the same fit with the dense
+    ones (every chunk taken as dense): Theta to 1e-12 relative, the same greedy policy and the
+    same number of steps; and the sparse ones really ran (other bits)."""
+    batch = sparse_batch(np.random.default_rng(31))
+    hyper = dict(lambda1=1e-3, lambda2=1e-3, policy_iterations=3, alternations=20)
+
+    def fitted() -> tuple:
+        learner = make_learner(algo, method, F, SIZES, 0.9, **hyper)
+        learner.fit(batch)
+        return learner.theta, learner.last_report, PsiRows(learner, batch).pi
+
+    theta, report, policy = fitted()
+    monkeypatch.setattr(lspi, "SPARSE_FRACTION", -1.0)
+    dense, dense_report, dense_policy = fitted()
+    assert np.abs(theta - dense).max() <= 1e-12 * np.abs(dense).max()
+    assert theta.tobytes() != dense.tobytes()
+    assert np.array_equal(policy, dense_policy)
+    assert [len(o) for o in report.objectives] == [len(o) for o in dense_report.objectives]
 
 
 @pytest.mark.parametrize("keep_bytes", [0, 2**40], ids=["remade", "kept"])

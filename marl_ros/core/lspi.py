@@ -14,6 +14,13 @@ most `PSI_CHUNK` rows is one chunk: the very products of the whole-batch formula
 A longer batch adds the chunks' products in order; the sums then differ from whole-batch
 products in the last bits only (a few 1e-16 relative on A and b; test_lspi bounds Theta's
 relative change by 1e-9 and asks for the same greedy policy).
+
+Sparse features (one-hot, tiles: a chunk of phi and of phi' with at most a quarter of its
+entries written) take sparse products: a chunk of Psi_i is a CSR matrix of its nonzero entries
+(at most those of phi and phi' per row) and the sums are scipy.sparse products, O(nonzeros)
+instead of O(T d^2) for Psi^T Psi. They are other summations than the dense products of the
+same rows (the same numbers up to the last bits: test_lspi asks for 1e-14 relative on the sums,
+1e-12 on Theta and the same greedy policy), and they are the definition here.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 from threadpoolctl import threadpool_limits
 
 from marl_ros.core import omega as om
@@ -284,6 +292,7 @@ def _solve(k: np.ndarray, b: np.ndarray, symmetric: bool) -> np.ndarray:
 
 
 PSI_CHUNK = 16384  # rows of Psi_i made at a time (a multiple of 64: see `PsiRows`)
+SPARSE_FRACTION = 0.25  # a chunk of phi with at most this fraction of its entries written is sparse
 PSI_KEEP_BYTES = 256 * 2**20  # Psi kept between the passes of one evaluation up to this size
 
 
@@ -322,6 +331,7 @@ class PsiRows:
         self._at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
         keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
         self._kept: dict[tuple[int, int], np.ndarray] | None = {} if keep else None
+        self._sparse_kept: dict[tuple[str, int, int], scipy.sparse.csr_matrix] = {}
         self._entries_kept: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _entries(self, name: str, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
@@ -334,7 +344,7 @@ class PsiRows:
             return self._entries_kept[key]
         block = getattr(self.batch, name)[start:stop]
         written = (block != 0.0) | np.signbit(block)
-        if 4 * np.count_nonzero(written) <= block.size:
+        if np.count_nonzero(written) <= SPARSE_FRACTION * block.size:
             rows, features = np.nonzero(written)
             entries = (start + rows, features)
         else:
@@ -363,23 +373,76 @@ class PsiRows:
                                                                                      features])
         return out
 
+    def sparse_psi(self, i: int, start: int, stop: int) -> scipy.sparse.csr_matrix | None:
+        """Psi_i rows start..stop-1 as a CSR matrix when phi and phi' are sparse there (see the
+        module docstring), else None. Its entries are `psi`'s written ones, the same numbers:
+        phi at (feature, a^i_t) and -(discount phi') at (feature, pi_i(s'_t)), the two added
+        where they meet (phi - discount phi' in `psi`)."""
+        key = ("sparse", i, start)
+        if self._kept is not None and key in self._sparse_kept:
+            return self._sparse_kept[key]
+        if not self._is_sparse(start, stop):
+            return None
+        rows, features = self._entries("phi", start, stop)
+        next_rows, next_features = self._entries("next_phi", start, stop)
+        batch, a = self.batch, self.a
+        psi = scipy.sparse.csr_matrix(
+            (np.concatenate([batch.phi[rows, features],
+                             -(self.discount[next_rows] * batch.next_phi[next_rows,
+                                                                         next_features])]),
+             (np.concatenate([rows, next_rows]) - start,
+              np.concatenate([features * a + batch.actions[rows, i],
+                              next_features * a + self.pi[next_rows, i]]))),
+            shape=(stop - start, self.f * a))
+        if self._kept is not None:
+            self._sparse_kept[key] = psi
+        return psi
+
+    def _sparse_phi(self, i: int, start: int, stop: int) -> scipy.sparse.csr_matrix:
+        """phi_i(s_t, a_t^i) rows start..stop-1 as a CSR matrix (phi sparse there)."""
+        rows, features = self._entries("phi", start, stop)
+        return scipy.sparse.csr_matrix(
+            (self.batch.phi[rows, features],
+             (rows - start, features * self.a + self.batch.actions[rows, i])),
+            shape=(stop - start, self.f * self.a))
+
     def chunks(self, i: int) -> Iterator[tuple[int, int, np.ndarray]]:
-        """(start, stop, Psi_i rows start..stop-1) for the chunks in order."""
+        """(start, stop, Psi_i rows start..stop-1) for the chunks in order (dense rows)."""
         for start, stop in self.bounds:
-            kept = None if self._kept is None else self._kept.get((i, start))
-            if kept is None:
-                kept = self.psi(i, start, stop)
-                if self._kept is not None:
-                    self._kept[(i, start)] = kept
-            yield start, stop, kept
+            yield start, stop, self._dense_chunk(i, start, stop)
+
+    def _dense_chunk(self, i: int, start: int, stop: int) -> np.ndarray:
+        """Psi_i rows start..stop-1 (`psi`), kept when the batch's Psi is kept."""
+        kept = None if self._kept is None else self._kept.get((i, start))
+        if kept is None:
+            kept = self.psi(i, start, stop)
+            if self._kept is not None:
+                self._kept[(i, start)] = kept
+        return kept
+
+    def _is_sparse(self, start: int, stop: int) -> bool:
+        """Whether phi and phi' are sparse in rows start..stop-1 (`_entries`)."""
+        return (self._entries("phi", start, stop)[0].ndim == 1
+                and self._entries("next_phi", start, stop)[0].ndim == 1)
+
+    def _chunk_psi(self, i: int) -> Iterator[tuple[int, int, Any, bool]]:
+        """(start, stop, Psi_i rows start..stop-1, sparse?) for the chunks in order: CSR where
+        the features are sparse (`sparse_psi`), else the dense rows (`chunks`)."""
+        for start, stop in self.bounds:
+            sparse = self.sparse_psi(i, start, stop)
+            if sparse is not None:
+                yield start, stop, sparse, True
+            else:
+                yield start, stop, self._dense_chunk(i, start, stop), False
 
     def normal_sums(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per sub-action (Psi_i^T Psi_i, Psi_i^T r^i), summed chunk by chunk."""
         out = []
         for i in range(self.n):
             gram = rhs = None
-            for start, stop, p in self.chunks(i):
-                part_gram, part_rhs = p.T @ p, p.T @ self.batch.rewards[start:stop, i]
+            for start, stop, p, sparse in self._chunk_psi(i):
+                part_gram = (p.T @ p).toarray() if sparse else p.T @ p
+                part_rhs = p.T @ self.batch.rewards[start:stop, i]
                 gram = part_gram if gram is None else gram + part_gram
                 rhs = part_rhs if rhs is None else rhs + part_rhs
             out.append((gram, rhs))
@@ -390,9 +453,14 @@ class PsiRows:
         out = []
         for i in range(self.n):
             a_i = b_i = None
-            for start, stop, p in self.chunks(i):
-                phi_i = self.phi(i, start, stop)
-                part_a, part_b = phi_i.T @ p, phi_i.T @ self.batch.rewards[start:stop, i]
+            for start, stop, p, sparse in self._chunk_psi(i):
+                if sparse:
+                    phi_i = self._sparse_phi(i, start, stop)
+                    part_a = (phi_i.T @ p).toarray()
+                else:
+                    phi_i = self.phi(i, start, stop)
+                    part_a = phi_i.T @ p
+                part_b = phi_i.T @ self.batch.rewards[start:stop, i]
                 a_i = part_a if a_i is None else a_i + part_a
                 b_i = part_b if b_i is None else b_i + part_b
             out.append((a_i, b_i))
@@ -413,14 +481,17 @@ class PsiRows:
         """sum_i sum_t (r^i_t - psi_i^t theta_i)^2 (Eq. 8's data term times T^2): a
         sub-action's residuals made chunk by chunk into one vector, then squared and summed."""
         residuals = np.empty((self.n, len(self.batch)))
-        if self._kept is None:
-            for start, stop in self.bounds:
+        for start, stop in self.bounds:
+            if self._kept is None and not self._is_sparse(start, stop):
                 residuals[:, start:stop] = self._residuals(theta, start, stop).T
+                continue
+            for i in range(self.n):
+                p = self.sparse_psi(i, start, stop)
+                if p is None:
+                    p = self._dense_chunk(i, start, stop)
+                residuals[i, start:stop] = self.batch.rewards[start:stop, i] - p @ theta[:, i]
         total = 0.0
-        for i, residual in enumerate(residuals):
-            if self._kept is not None:
-                for start, stop, p in self.chunks(i):
-                    residual[start:stop] = self.batch.rewards[start:stop, i] - p @ theta[:, i]
+        for residual in residuals:
             total += float(np.sum(residual ** 2))
         return total
 

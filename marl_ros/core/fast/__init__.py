@@ -26,11 +26,16 @@ Design (why numba, why this shape):
   `standard_normal()` and `integers()` give numpy's bits and advance the Python object's
   state). `native.check()` verifies the bindings against numpy and
   scipy at start-up and the fast path is not used unless they agree.
-- Few calls that pass the tuples: at each call of a compiled function numba takes a reference
-  to every array of every NamedTuple argument (an atomic increment, and a decrement at the
-  return) and prunes those pairs only in functions that call nothing else. Half of a PST step
-  went there, so `act`, `update` and the helpers of `update` are inlined (`gtd._inlined`): one
-  PST gtd/mar seed went from 145k to 180k steps/s.
+- No reference counting in the loops: at each call of a compiled function, and each time an
+  inlined one binds its arguments, numba takes a reference to every array of every NamedTuple
+  argument (an atomic increment, and a decrement after) and prunes those pairs only in simple
+  cases. Half of a PST step went there: `act`, `update` and the helpers of `update` are
+  inlined (`gtd._inlined`: 145k to 180k steps/s for one PST gtd/mar seed), and the kernels
+  then replace their tuples by copies whose arrays are borrowed (`native.borrowed`: the same
+  data, a null meminfo, on which the reference counts do nothing; the caller holds the arrays):
+  perf still found 35 % of a PST step in them, about 250 per step, before (pairwise PST
+  features: plain 7.4 to 5.0 us per step, mar 12.7 to 9.7). An array taken out of a tuple
+  inside a loop costs the same (`basis.tiles_phi`).
 - The domains (`sims`) and features (`basis`) are transcriptions; their constants come from the
   Python modules through the parameter tuples, so there is one source of truth.
 - Start-up: `njit(cache=True)` everywhere, cached next to the sources or, for a read-only
