@@ -70,7 +70,7 @@ figures:
   # 1,000,000 steps. alpha and epsilon per method: `marl-ros tune --only helicopter`. joint is
   # not run here: it was left out while it had no compiled path (20 runs of 1,000,000 steps on
   # the Python path: about a CPU-day) and has no tuned alpha and epsilon for this domain yet;
-  # compiled, it runs about 31,000 steps per CPU-second here (mar: 37,000).
+  # compiled, it runs about 33,000 steps per CPU-second here (mar: 63,000).
   fig1c:
     title: "Fig. 1(c): helicopter hover, 3 sub-actions, GTD, 1,000,000 steps"
     domain: helicopter
