@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from typing import NamedTuple
 
 import numpy as np
 import pytest
+from numba import njit
 
 from marl_ros.core import omega as om
 from marl_ros.core import td
@@ -38,6 +40,33 @@ def test_loop_products_are_planned_for_the_domains_shapes() -> None:
     # pairs [locations, uav] (1290 x 3: syrk's halved remainder 261 is odd) and all (4395 x 3)
     for d, n in ((174, 3), (162, 2), (436, 3), (436, 4), (900, 3), (1290, 3), (4395, 3)):
         assert native.loop_plan(d, n) > 0
+
+
+class _Arrays(NamedTuple):
+    n: int
+    theta: np.ndarray
+    counters: np.ndarray
+
+
+@njit
+def _through_borrowed(arrays):  # noqa: ANN001, ANN202
+    view = native.borrowed(native.borrowed(arrays))  # borrowing a borrowed tuple is the same
+    view.theta[1, 0] = 7.0
+    view.counters[0] += 1
+    return view.n + view.theta.shape[0] + view.theta.reshape(-1).shape[0]
+
+
+def test_borrowed_tuples_are_the_callers_arrays_without_a_reference() -> None:
+    """`native.borrowed`: the tuple's arrays are views of the caller's memory (writes land
+    there), the scalars and shapes are kept, and the caller's arrays keep their reference
+    counts (the views hold none)."""
+    theta, counters = np.zeros((4, 3)), np.zeros(1, np.int64)
+    arrays = _Arrays(5, theta, counters)
+    _through_borrowed(arrays)  # compile
+    before = sys.getrefcount(theta), sys.getrefcount(counters)
+    assert _through_borrowed(arrays) == 5 + 4 + 12
+    assert theta[1, 0] == 7.0 and counters[0] == 2
+    assert (sys.getrefcount(theta), sys.getrefcount(counters)) == before
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 9, 16, 17, 40, 128, 129, 300, 1465, 4395])
