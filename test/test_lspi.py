@@ -169,6 +169,16 @@ def whole_batch_psi(batch: Transitions, theta: np.ndarray, gamma: float) -> list
     return out
 
 
+FIT_HYPER = dict(lambda1=1e-3, lambda2=1e-3, policy_iterations=3, alternations=20)
+
+
+def _fitted(algo: str, method: str, batch: Transitions) -> tuple:
+    """(Theta, report, greedy policy) of a fit on `batch` with FIT_HYPER."""
+    learner = make_learner(algo, method, F, SIZES, 0.9, **FIT_HYPER)
+    learner.fit(batch)
+    return learner.theta, learner.last_report, PsiRows(learner, batch).pi
+
+
 def test_one_chunk_gives_the_whole_batch_products_bit_for_bit() -> None:
     """A batch of at most PSI_CHUNK rows: Psi, Psi^T Psi, Psi^T r, LSTD-Q's A and b and the
     squared residuals are exactly the whole-batch products."""
@@ -243,16 +253,9 @@ def test_sparse_products_fit_what_the_dense_ones_fit(algo: str, method: str,
     ones (every chunk taken as dense): Theta to 1e-12 relative, the same greedy policy and the
     same number of steps; and the sparse ones really ran (other bits)."""
     batch = sparse_batch(np.random.default_rng(31))
-    hyper = dict(lambda1=1e-3, lambda2=1e-3, policy_iterations=3, alternations=20)
-
-    def fitted() -> tuple:
-        learner = make_learner(algo, method, F, SIZES, 0.9, **hyper)
-        learner.fit(batch)
-        return learner.theta, learner.last_report, PsiRows(learner, batch).pi
-
-    theta, report, policy = fitted()
+    theta, report, policy = _fitted(algo, method, batch)
     monkeypatch.setattr(lspi, "SPARSE_FRACTION", -1.0)
-    dense, dense_report, dense_policy = fitted()
+    dense, dense_report, dense_policy = _fitted(algo, method, batch)
     assert np.abs(theta - dense).max() <= 1e-12 * np.abs(dense).max()
     assert theta.tobytes() != dense.tobytes()
     assert np.array_equal(policy, dense_policy)
@@ -270,17 +273,10 @@ def test_fits_chunk_by_chunk_agree_with_one_chunk(algo: str, method: str, keep_b
     objectives to 1e-12 relative, LSTD-Q's relative Theta changes to 1e-12 absolute."""
     rng = np.random.default_rng(27)
     batch = random_batch(rng, 1500)
-    hyper = dict(lambda1=1e-3, lambda2=1e-3, policy_iterations=3, alternations=20)
-
-    def fitted() -> tuple:
-        learner = make_learner(algo, method, F, SIZES, 0.9, **hyper)
-        learner.fit(batch)
-        return learner.theta, learner.last_report, PsiRows(learner, batch).pi
-
-    theta, report, policy = fitted()
+    theta, report, policy = _fitted(algo, method, batch)
     monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
     monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", keep_bytes)
-    chunked, chunked_report, chunked_policy = fitted()
+    chunked, chunked_report, chunked_policy = _fitted(algo, method, batch)
     assert np.abs(chunked - theta).max() <= 1e-12 * np.abs(theta).max()
     assert chunked.tobytes() != theta.tobytes()  # really another summation
     assert np.array_equal(chunked_policy, policy)

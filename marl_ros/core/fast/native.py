@@ -318,17 +318,18 @@ def _block_end(start, k, q):
 
 
 @njit(cache=True, inline="always")
+def _gram3_row(x, k, a00, a01, a02, a11, a12, a22):
+    """The six upper-triangle chains of a 3-column Theta (flat, row-major `x`) one row on."""
+    x0, x1, x2 = x[3 * k], x[3 * k + 1], x[3 * k + 2]
+    return (fma(x0, x0, a00), fma(x0, x1, a01), fma(x0, x2, a02), fma(x1, x1, a11),
+            fma(x1, x2, a12), fma(x2, x2, a22))
+
+
+@njit(cache=True, inline="always")
 def _gram3_rows(x, start, end, a00, a01, a02, a11, a12, a22):
-    """The six upper-triangle chains of a 3-column Theta (flat, row-major `x`) continued over
-    rows start..end-1."""
+    """The six chains continued over rows start..end-1."""
     for k in range(start, end):
-        x0, x1, x2 = x[3 * k], x[3 * k + 1], x[3 * k + 2]
-        a00 = fma(x0, x0, a00)
-        a01 = fma(x0, x1, a01)
-        a02 = fma(x0, x2, a02)
-        a11 = fma(x1, x1, a11)
-        a12 = fma(x1, x2, a12)
-        a22 = fma(x2, x2, a22)
+        a00, a01, a02, a11, a12, a22 = _gram3_row(x, k, a00, a01, a02, a11, a12, a22)
     return a00, a01, a02, a11, a12, a22
 
 
@@ -340,21 +341,8 @@ def _gram3_pair(x, s1, s2, length):
     a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     b00 = b01 = b02 = b11 = b12 = b22 = 0.0
     for k in range(length):
-        i, j = 3 * (s1 + k), 3 * (s2 + k)
-        x0, x1, x2 = x[i], x[i + 1], x[i + 2]
-        y0, y1, y2 = x[j], x[j + 1], x[j + 2]
-        a00 = fma(x0, x0, a00)
-        a01 = fma(x0, x1, a01)
-        a02 = fma(x0, x2, a02)
-        a11 = fma(x1, x1, a11)
-        a12 = fma(x1, x2, a12)
-        a22 = fma(x2, x2, a22)
-        b00 = fma(y0, y0, b00)
-        b01 = fma(y0, y1, b01)
-        b02 = fma(y0, y2, b02)
-        b11 = fma(y1, y1, b11)
-        b12 = fma(y1, y2, b12)
-        b22 = fma(y2, y2, b22)
+        a00, a01, a02, a11, a12, a22 = _gram3_row(x, s1 + k, a00, a01, a02, a11, a12, a22)
+        b00, b01, b02, b11, b12, b22 = _gram3_row(x, s2 + k, b00, b01, b02, b11, b12, b22)
     return (a00, a01, a02, a11, a12, a22), (b00, b01, b02, b11, b12, b22)
 
 
