@@ -15,6 +15,7 @@ import yaml
 from reproduce_helpers import reproduce, rows_of
 
 from marl_ros.core.learners import METHODS
+from marl_ros.experiments.fast_runs import run_seed_fast
 from marl_ros.experiments.plots import CURVE_COLUMNS
 from marl_ros.experiments.reproduce.command import reproduce as run_reproduction
 from marl_ros.experiments.reproduce.execution import FIG4_COLUMNS
@@ -27,14 +28,15 @@ from marl_ros.experiments.reproduce.plan import (
     plan,
     selected_parts,
 )
-from marl_ros.experiments.runs import features_for, greedy_evaluation, make_env, run_seed
+from marl_ros.experiments.runs import features_for, greedy_evaluation, make_env
 from marl_ros.experiments.tables import csv_text
 
 
 def test_seed_start_runs_the_fresh_seeds_of_direct_runs(tmp_path: Path) -> None:
     """`--seed-start 1000 --seeds 2 --only fig1b`: seeds 1000 and 1001, and the CSV is, byte for
-    byte, the records of run_seed on those seeds (the Python path; reproduce takes the compiled
-    one); run.json, parameters.json and results.md say which seeds ran."""
+    byte, the records of the compiled runner on those seeds (paper.yaml's sparse numerics; the
+    Python path is within their tolerance, test_fast_sparse.py); run.json, parameters.json and
+    results.md say which seeds ran."""
     result = reproduce("--out", str(tmp_path), "--quick", "--only", "fig1b", "--seed-start",
                        "1000", "--seeds", "2")
     assert result.returncode == 0, result.stdout + result.stderr
@@ -42,7 +44,7 @@ def test_seed_start_runs_the_fresh_seeds_of_direct_runs(tmp_path: Path) -> None:
     assert {int(r["seed"]) for r in rows_of(tmp_path / "fig1b_pst_gtd.csv")} == {1000, 1001}
     paper = load_paper(quick=True)
     records = [r for m in figure_methods(paper, "fig1b") for s in (1000, 1001)
-               for r in run_seed(figure_config(paper, "fig1b", method=m), m, s).records]
+               for r in run_seed_fast(figure_config(paper, "fig1b", method=m), m, s).records]
     assert text == csv_text(CURVE_COLUMNS, records)
     run_info = json.loads((tmp_path / "run.json").read_text())
     assert (run_info["seed_start"], run_info["seeds"]) == (1000, 2)
@@ -81,7 +83,7 @@ def test_only_fig4_runs_pst_with_each_number_of_uavs(tmp_path: Path) -> None:
     cfg = figure_config(load_paper(config), "fig1b", seeds=2, method="mar",
                         run={"steps": 300, "eval_every": 150, "eval_episodes": 2,
                              "eval_max_steps": 60}, domain_params={"n_uavs": 6})
-    expected = [{"n_uavs": 6, **r} for r in run_seed(cfg, "mar", 8).records]
+    expected = [{"n_uavs": 6, **r} for r in run_seed_fast(cfg, "mar", 8).records]
     mine = [r for r in rows if (r["n_uavs"], r["method"], r["seed"]) == ("6", "mar", "8")]
     assert csv_text(FIG4_COLUMNS, expected).splitlines()[1:] == [
         ",".join(r[c] for c in FIG4_COLUMNS) for r in mine]

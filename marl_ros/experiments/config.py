@@ -18,7 +18,10 @@ from marl_ros.core.params import ParamSpec
 from marl_ros.errors import UserError
 from marl_ros.names import ALGOS, DOMAIN_NAMES  # not the learners' and domains' modules: light
 
-RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds")
+RUN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_max_steps", "seeds", "numerics")
+#: a run's numerics on the compiled path (`marl_ros.core.fast.sparse`); the Python path of
+#: record is always exact. None: exact
+NUMERICS = ("exact", "sparse")
 #: the keys of a run configuration file (those of the shipped marl_ros/configs/<domain>.yaml)
 CONFIG_KEYS = ("default_algo", "domain_params", "features", "run", "learners")
 #: the defaults of a Gymnasium env's runs when no domain's are asked for (configs/gym.yaml)
@@ -158,6 +161,10 @@ def check_run_config(cfg: Mapping[str, Any]) -> None:
     cap = cfg.get("eval_max_steps")
     if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
         raise ValueError(f"'eval_max_steps' must be a positive integer or null, got {cap!r}")
+    numerics = cfg.get("numerics")
+    if numerics is not None and numerics not in NUMERICS:
+        raise ValueError(f"'numerics' must be one of {', '.join(NUMERICS)} or null, got "
+                         f"{numerics!r}")
 
 
 def set_params(algo: str) -> tuple[ParamSpec, ...]:

@@ -122,7 +122,7 @@ class _Run:
 
     def __init__(self, cfg: Mapping[str, Any], method: str, seed: int,
                  perturb: tuple[int, float] | None) -> None:
-        from marl_ros.core.fast import basis, gtd, loop
+        from marl_ros.core.fast import basis, gtd, loop, sparse
 
         self.loop, self.gtd = loop, gtd
         self.cfg, self.method, self.seed = cfg, method, int(seed)
@@ -137,7 +137,9 @@ class _Run:
         self.basis = basis.pack_features(self.agent.features)
         self.eval_basis = basis.pack_features(self.agent.features)
         at, rel = perturb if perturb is not None else (-1, 0.0)
-        self.params, self.state, self.work = gtd.pack(self.inner, at, rel)
+        self.params, self.state, self.work = gtd.pack(
+            self.inner, at, rel, sparse=cfg.get("numerics") == "sparse")
+        self.sparse = sparse.make_sparse(self.params, self.state)
         sizes = (learner.n_features, learner.padding_legal, env.state_dim, table)
         self.lane, self.eval_lane = loop.make_lane(*sizes), loop.make_lane(*sizes)
         episodes = int(cfg["eval_episodes"])
@@ -151,7 +153,7 @@ class _Run:
     def evaluate(self, step: int) -> None:
         """`greedy_evaluation` at a point, with freshly made evaluation generators."""
         self.loop.evaluate(
-            self.sim, self.eval_state, self.eval_basis, self.params, self.state.theta,
+            self.sim, self.eval_state, self.eval_basis, self.params, self.state, self.sparse,
             self.work, self.eval_lane, np.random.default_rng(evaluation_seed(self.seed)),
             evaluation_rng(self.seed), self.eval_cap, self.returns, self.lengths, self.reached)
         omega = (self.agent.learner.omega if self.inner is not self.agent.learner
@@ -164,17 +166,19 @@ class _Run:
               rows: np.ndarray) -> None:
         """Training steps first..last in compiled code."""
         self.loop.train(first, last, self.sim, self.train_state, self.basis, self.params,
-                        self.state, self.work, self.lane, env_rng, self.agent.learner.rng,
+                        self.state, self.sparse, self.work, self.lane, env_rng, self.agent.learner.rng,
                         record_every, rows)
 
     def begin(self) -> None:
         """The first episode's first action (a reset draws nothing from the domain's
         generator)."""
         self.loop.begin_episode(self.sim, self.train_state, self.basis, self.params,
-                                self.state, self.work, self.lane, self.agent.learner.rng)
+                                self.state, self.sparse, self.work, self.lane,
+                                self.agent.learner.rng)
 
     def finish(self, total: int, wall: float) -> SeedRun:
         """The learner gets the compiled state back; the run's `SeedRun`."""
+        self.loop.fold(self.params, self.state, self.sparse)  # Theta itself (sparse numerics)
         self.gtd.unpack(self.state, self.inner)
         learner = self.agent.learner
         self.agent.episodes = int(self.lane.episodes[0])

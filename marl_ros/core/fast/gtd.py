@@ -78,6 +78,8 @@ class GTDParams(NamedTuple):
     counts_episodes: bool  # the boyan schedule counts the terminal transitions
     perturb_at: int  # debug: after this update, scale Theta's largest entry (-1: never)
     perturb_rel: float
+    sparse: bool  # the sparse numerics (`sparse`): Theta = B M, products over phi's nonzeros
+    fold_every: int  # sparse: B <- B M, M <- I after this many updates (`sparse.fold`)
 
 
 class GTDState(NamedTuple):
@@ -120,10 +122,13 @@ class GTDWork(NamedTuple):
     next_active: np.ndarray  # int64 (F,): the features phi(s') != 0
 
 
-def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
+def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0,
+         sparse: bool = False, fold_every: int = 10_000
          ) -> tuple[GTDParams, GTDState, GTDWork]:
     """The compiled learner equal to a `GTD` learner: its parameters, a copy of its state and
-    work arrays. `perturb_*`: a debug hook for the tests (see `_plant`)."""
+    work arrays. `perturb_*`: a debug hook for the tests (see `_plant`). `sparse`: the sparse
+    numerics (`marl_ros.core.fast.sparse`; ignored where `sparse_problem` says they cannot
+    run), folded every `fold_every` updates."""
     if type(learner) not in (ref.GTD, ref.GreedyGQ):
         raise TypeError(f"the compiled learners are gtd and gq, not {learner!r}")
     tp, ts = learner.td_params, learner.td_state
@@ -137,7 +142,8 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
         np.zeros((0, 0)) if tp.keep is None else tp.keep.copy(), learner.padding_legal.copy(),
         0.0 if tp.beta is None else tp.beta, tp.reward_scale, tp.rewards == "summed",
         ref.STEP_SIZES.index(tp.step_size), tp.boyan_n0, ref.BOYAN_POWER, tp.step_norm == "l1",
-        tp.hysteresis, tp.counts_episodes, int(perturb_at), float(perturb_rel))
+        tp.hysteresis, tp.counts_episodes, int(perturb_at), float(perturb_rel),
+        sparse and sparse_problem(learner) is None, int(fold_every))
     state = GTDState(
         ts.theta[0].copy(), ts.vectors_t[0].reshape(-1).copy(), ts.weights[0].copy(),
         ts.step_matrices[0].copy(), np.array([tp.step_scalar if scalar else 1.0]),
@@ -155,6 +161,15 @@ def pack(learner: ref.GTD, perturb_at: int = -1, perturb_rel: float = 0.0
                    np.empty(n), np.empty(k), np.zeros(n, np.int64), np.empty(n), np.empty(f),
                    np.zeros(f, np.int64), np.zeros(f, np.int64))
     return params, state, work
+
+
+def sparse_problem(learner: ref.GTD) -> str | None:
+    """None when the sparse numerics can run this learner, else why not: with padding indices
+    (sub-actions of different sizes) Theta R must not fill the padding entries, which B M
+    cannot keep at 0."""
+    if learner.td_params.keep is not None:
+        return "padding indices (sub-actions of different sizes)"
+    return None
 
 
 def holds_negative_zero(ts: ref.TDState) -> bool:
@@ -444,20 +459,29 @@ def _plant(theta, relative):
 @_inlined
 def update_omega(p, st, w):
     """`Learner._update_omega` = `omega.relationship_unchecked(Theta, eps, floor)`."""
-    n = p.n
     _gram(p, st.theta, w)
+    if not omega_from_gram(p, st, w):
+        _update_omega_scaled(p, st, w)
+    st.counters[OMEGA_UPDATES] += 1
+
+
+@_inlined
+def omega_from_gram(p, st, w):
+    """Omega from Theta^T Theta in `w.gram`: the eps shift and the floor; False (Omega left as
+    it is) when the eigenvalues failed or the largest is outside the safe range, where
+    `_update_omega_scaled` must run."""
+    n = p.n
     info = syev(w.gram, w.eig_values, w.eig_vectors, w.lapack_work, w.lapack_ints,
                 w.lapack_chars)
     top = w.eig_values[n - 1]
     if info != 0 or not p.safe_low < top < p.safe_high:
-        _update_omega_scaled(p, st, w)
-    else:
-        for k in range(n):
-            shifted = w.eig_values[k] + p.omega_eps
-            w.root[k] = math.sqrt(0.0 if 0.0 > shifted else shifted)  # Python's max(x, 0.0)
-        st.vectors[:] = w.eig_vectors
-        _floored_weights_list(w.root, p.omega_floor, st.weights)
-    st.counters[OMEGA_UPDATES] += 1
+        return False
+    for k in range(n):
+        shifted = w.eig_values[k] + p.omega_eps
+        w.root[k] = math.sqrt(0.0 if 0.0 > shifted else shifted)  # Python's max(x, 0.0)
+    st.vectors[:] = w.eig_vectors
+    _floored_weights_list(w.root, p.omega_floor, st.weights)
+    return True
 
 
 @njit(cache=True)

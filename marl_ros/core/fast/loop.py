@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit
 
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
+from marl_ros.core.fast import sparse
 from marl_ros.core.fast.basis import phi_into
 from marl_ros.core.fast.gtd import act, legal_indices, update
 from marl_ros.core.fast.native import borrowed, numpy_sum
@@ -88,36 +89,40 @@ def _learner_legal(lane):
 
 
 @njit(cache=True, inline="always")
-def _choose(td_p, theta, phi, epsilon, rng, work, lane, joint_out, actions):
+def _choose(td_p, td_s, sp, phi, epsilon, rng, work, lane, joint_out, actions):
     """`Agent`'s epsilon-greedy action into `actions` (N,) (joint: the joint index into
-    `joint_out` (1,), and its composite action)."""
+    `joint_out` (1,), and its composite action), in the learner's numerics."""
     joint = lane.table.shape[0] > 0
-    act(td_p, theta, phi, _learner_legal(lane), epsilon, rng, work.q, work.u,
-        joint_out if joint else actions)
+    out = joint_out if joint else actions
+    if td_p.sparse:
+        sparse.act(td_p, td_s, sp, work, phi, _learner_legal(lane), epsilon, rng, out)
+    else:
+        act(td_p, td_s.theta, phi, _learner_legal(lane), epsilon, rng, work.q, work.u, out)
     if joint:
         actions[:] = lane.table[joint_out[0]]
 
 
 @njit(cache=True)
-def begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng):
+def begin_episode(sim_p, sim_s, basis, td_p, td_s, sp, work, lane, rng):
     """`env.reset()` then `Agent.begin_episode`: the first action of an episode."""
     sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
-    td_s, work, lane = borrowed(td_s), borrowed(work), borrowed(lane)
+    td_s, sp, work, lane = borrowed(td_s), borrowed(sp), borrowed(work), borrowed(lane)
     sim_reset(sim_p, sim_s, lane.obs)
     _observe(sim_p, sim_s, basis, lane, lane.phi)
-    _choose(td_p, td_s.theta, lane.phi, td_p.epsilon, rng, work, lane, lane.joint_actions,
+    _choose(td_p, td_s, sp, lane.phi, td_p.epsilon, rng, work, lane, lane.joint_actions,
             lane.actions)
 
 
 @njit(cache=True)
-def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng,
+def train(first, last, sim_p, sim_s, basis, td_p, td_s, sp, work, lane, env_rng, rng,
           record_every, records):
     """Training steps first..last (inclusive); with record_every > 0, the steps that are its
     multiples leave their observation, rewards, reward and flags in `records` (row
-    step // record_every - 1)."""
+    step // record_every - 1). `sp`: the sparse numerics' state (`sparse.SparseState`), used
+    when `td_p.sparse`."""
     # the tuples' arrays borrowed (`native.borrowed`): the caller holds them for the call
     sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
-    td_s, work, lane = borrowed(td_s), borrowed(work), borrowed(lane)
+    td_s, sp, work, lane = borrowed(td_s), borrowed(sp), borrowed(work), borrowed(lane)
     n_obs, n = lane.obs.shape[0], lane.rewards.shape[0]
     joint = lane.table.shape[0] > 0
     # what the learner learns from: the composite step, or its joint twin (`joint_transition`)
@@ -141,15 +146,19 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
             legal[:, :] = td_p.padding
         else:
             _observe(sim_p, sim_s, basis, lane, lane.next_phi)
-            _choose(td_p, td_s.theta, lane.next_phi, td_p.epsilon, rng, work, lane,
+            _choose(td_p, td_s, sp, lane.next_phi, td_p.epsilon, rng, work, lane,
                     lane.joint_next, lane.next_actions)
         if joint:
             lane.joint_reward[0] = numpy_sum(lane.rewards)
-        update(td_p, td_s, work, lane.phi, actions, rewards, lane.next_phi, next_actions,
-               legal, terminal)
+        if td_p.sparse:
+            sparse.update(td_p, td_s, sp, work, lane.phi, actions, rewards, lane.next_phi,
+                          next_actions, legal, terminal)
+        else:
+            update(td_p, td_s, work, lane.phi, actions, rewards, lane.next_phi, next_actions,
+                   legal, terminal)
         if terminal or truncated:
             lane.episodes[0] += 1
-            begin_episode(sim_p, sim_s, basis, td_p, td_s, work, lane, rng)
+            begin_episode(sim_p, sim_s, basis, td_p, td_s, sp, work, lane, rng)
         else:
             lane.phi[:] = lane.next_phi
             lane.actions[:] = lane.next_actions
@@ -157,19 +166,19 @@ def train(first, last, sim_p, sim_s, basis, td_p, td_s, work, lane, env_rng, rng
 
 
 @njit(cache=True)
-def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, cap, returns,
+def evaluate(sim_p, sim_s, basis, td_p, td_s, sp, work, lane, env_rng, ties_rng, cap, returns,
              lengths, reached):
     """`greedy_evaluation`: len(returns) greedy episodes of at most `cap` steps; per episode the
     return (numpy's sum of each step's rewards, added up), the length, and 1 in `reached` when
     it ended by the cap (no terminal state), else 0."""
     sim_p, sim_s, basis, td_p = borrowed(sim_p), borrowed(sim_s), borrowed(basis), borrowed(td_p)
-    work, lane = borrowed(work), borrowed(lane)
+    td_s, sp, work, lane = borrowed(td_s), borrowed(sp), borrowed(work), borrowed(lane)
     for episode in range(returns.shape[0]):
         sim_reset(sim_p, sim_s, lane.obs)
         total, count = 0.0, 0
         while True:
             _observe(sim_p, sim_s, basis, lane, lane.phi)
-            _choose(td_p, theta, lane.phi, 0.0, ties_rng, work, lane, lane.joint_actions,
+            _choose(td_p, td_s, sp, lane.phi, 0.0, ties_rng, work, lane, lane.joint_actions,
                     lane.actions)
             terminal, truncated, _ = sim_step(sim_p, sim_s, env_rng, lane.actions, lane.obs,
                                               lane.rewards)
@@ -183,6 +192,13 @@ def evaluate(sim_p, sim_s, basis, td_p, theta, work, lane, env_rng, ties_rng, ca
 
 
 # ----- single calls (the tests, and whoever steps a compiled domain from Python) -------------
+
+
+@njit(cache=True)
+def fold(td_p, td_s, sp):
+    """The sparse numerics' Theta into `td_s.theta` (`sparse.fold`); nothing when exact."""
+    if td_p.sparse:
+        sparse.fold(td_s.theta, sp, td_p.learns_omega)
 
 
 @njit(cache=True)

@@ -121,6 +121,7 @@ def figure_config(paper: Mapping[str, Any], fig: str, seeds: int | None = None,
         "eval_episodes": run.get("eval_episodes"),
         "eval_max_steps": run.get("eval_max_steps"),
         "seeds": int(seeds if seeds is not None else paper.get("seeds", 1)),
+        "numerics": run.get("numerics", paper.get("numerics")),
     }
     try:
         check_run_config(cfg)

@@ -1,0 +1,155 @@
+"""The compiled path's sparse numerics (`numerics: sparse`, marl_ros/core/fast/sparse.py) against
+the Python path of record: the same training steps (every step's state, rewards and flags, so
+the same actions), the same evaluation returns, and Theta and Omega within the documented
+tolerance: 1e-12 relative (largest difference over the largest entry), or, on a run that itself
+amplifies a last-bit change past that, 10x what a 1e-15 relative perturbation of the exact run
+becomes by the end (the largest of it planted at update 10, 100 or 400; measured in the test).
+A planted 1e-9 perturbation in the sparse path fails them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_fast import compare, config
+
+from marl_ros.core.fast import sparse
+from marl_ros.experiments.config import check_run_config
+from marl_ros.experiments.fast_runs import run_seed_fast
+from marl_ros.experiments.runs import run_seed
+
+pytestmark = pytest.mark.timeout(1200)
+
+TOLERANCE = 1e-12
+
+
+def relative(x: np.ndarray, reference: np.ndarray) -> float:
+    """Largest difference over the reference's largest entry."""
+    scale = float(np.abs(reference).max())
+    return float(np.abs(x - reference).max()) / (scale if scale > 0.0 else 1.0)
+
+
+def sensitivity(cfg: dict, method: str, seed: int = 3) -> float:
+    """What the exact run makes of a 1e-15 relative change of Theta at update 10, 100 or 400
+    (the largest)."""
+    exact = run_seed_fast(cfg, method, seed)
+    return max(relative(run_seed_fast(cfg, method, seed, perturb=(at, 1e-15)).theta,
+                        exact.theta) for at in (10, 100, 400))
+
+
+def assert_close_run(cfg: dict, method: str, seed: int = 3, perturb: tuple | None = None
+                     ) -> float:
+    """The sparse run takes the reference's steps and gets its returns, Theta and Omega within
+    the tolerance; returns Theta's relative difference."""
+    sparse_cfg = dict(cfg, numerics="sparse")
+    fast, ref = compare(sparse_cfg, method, seed) if perturb is None else (
+        run_seed_fast(sparse_cfg, method, seed, perturb=perturb), run_seed(cfg, method, seed))
+    assert [r["eval_return"] for r in fast.records] == [r["eval_return"] for r in ref.records]
+    assert fast.stats["train_episodes"] == ref.stats["train_episodes"]
+    assert fast.stats["omega_updates"] == ref.stats["omega_updates"]
+    allowed = TOLERANCE
+    rel = relative(fast.theta, ref.theta)
+    if rel > allowed:
+        allowed = max(allowed, 10.0 * sensitivity(cfg, method, seed))
+    assert rel <= allowed, f"Theta differs by {rel:.3g} relative (allowed {allowed:.3g})"
+    assert relative(fast.omegas, ref.omegas) <= allowed, "Omega"
+    return rel
+
+
+MATRIX = [(d, m) for d in ("gridworld", "pst", "helicopter")
+          for m in ("mar", "independent", "plain", "joint")]
+
+
+@pytest.mark.parametrize(("domain", "method"), MATRIX)
+def test_sparse_run_is_close_to_python(domain: str, method: str) -> None:
+    rel = assert_close_run(config(domain), method)
+    if method != "mar":  # no Omega to learn: no amplification either
+        assert rel <= TOLERANCE
+
+
+@pytest.mark.parametrize(("domain", "target", "step"), [
+    ("gridworld", "greedy", "implicit"), ("pst", "sarsa", "implicit"),
+    ("pst", "greedy", "explicit"), ("helicopter", "greedy", "explicit")])
+def test_sparse_targets_and_regularizer_steps(domain: str, target: str, step: str) -> None:
+    assert_close_run(config(domain, target=target, regularizer_step=step), "mar")
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "pst"])
+def test_sparse_greedy_gq_is_close_to_python(domain: str) -> None:
+    assert_close_run(config(domain, "gq"), "mar")
+
+
+def test_sparse_fig1b_features_and_schedule() -> None:
+    """PST's pairwise features with the boyan schedule and the team reward (Fig. 1(b))."""
+    cfg = config("pst", features={"name": "pst_pairs", "pairs": ["locations", "uav"]},
+                 step_size="boyan", rewards="summed", target="greedy", alpha=0.8)
+    assert_close_run(cfg, "mar")
+
+
+def test_sparse_planted_perturbation_is_caught() -> None:
+    cfg = config("pst")
+    assert_close_run(cfg, "independent", perturb=(700, 0.0))
+    with pytest.raises(AssertionError, match="Theta differs"):
+        assert_close_run(cfg, "independent", perturb=(700, 1e-9))
+
+
+def test_sparse_folds_often_or_rarely_alike(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Folding B M into B every update or every 10,000 gives the same run within the tolerance;
+    a fold that dropped M would not."""
+    from marl_ros.core.fast import gtd
+
+    cfg = dict(config("pst"), numerics="sparse")
+    rare = run_seed_fast(cfg, "mar", 3)
+    pack = gtd.pack
+    monkeypatch.setattr(gtd, "pack", lambda *a, **k: pack(*a, **dict(k, fold_every=1)))
+    often = run_seed_fast(cfg, "mar", 3)
+    assert relative(often.theta, rare.theta) <= TOLERANCE
+    assert [r["eval_return"] for r in often.records] == [r["eval_return"] for r in rare.records]
+
+
+def test_fold_and_absorb_keep_theta() -> None:
+    """Theta = B M + E through regularizer steps, TD parts and folds, on random matrices."""
+    from marl_ros.core.fast import gtd
+    from marl_ros.core.learners import make_learner
+
+    learner = make_learner("gtd", "mar", n_features=5, sub_action_sizes=[3, 3, 3], gamma=0.9,
+                           seed=0)
+    p, st, _ = gtd.pack(learner, sparse=True)
+    rng = np.random.default_rng(0)
+    st.theta[:] = rng.standard_normal(st.theta.shape)
+    sp = sparse.make_sparse(p, st)
+    expected = st.theta.copy()
+    x = np.array([0.0, 1.0, 0.0, 0.5, 0.0])
+    active = np.zeros(5, np.int64)
+    count = gtd.nonzeros(x, active)
+    for _ in range(6):
+        step = np.eye(3) + 0.05 * rng.standard_normal((3, 3))
+        st.step_matrix[:] = (step + step.T) / 2
+        sparse.regularize(p, st, sp)
+        expected = expected @ st.step_matrix
+        sparse.add_to_column(p, st, sp, 2, 1, 0.7, x, active, count)
+        expected.reshape(5, 3, 3)[:, 2, 1] += 0.7 * x
+        held = st.theta @ sp.mix + sp.fresh
+        assert relative(held, expected) < 1e-14
+    sparse.fold(st.theta, sp, True)
+    assert relative(st.theta, expected) < 1e-14
+    assert np.array_equal(sp.mix, np.eye(3)) and not sp.fresh.any()
+    assert relative(sp.base_gram, st.theta.T @ st.theta) < 1e-14
+
+
+def test_numerics_setting_is_checked() -> None:
+    cfg = config("pst")
+    check_run_config(dict(cfg, numerics="sparse"))
+    with pytest.raises(ValueError, match="'numerics' must be one of exact, sparse"):
+        check_run_config(dict(cfg, numerics="fast"))
+
+
+def test_padding_runs_exact() -> None:
+    """Sub-actions of different sizes (padding entries) keep the exact numerics: the sparse
+    request is ignored and the run is the Python path's bit for bit."""
+    from marl_ros.core.fast import gtd
+    from marl_ros.core.learners import make_learner
+
+    learner = make_learner("gtd", "mar", n_features=3, sub_action_sizes=[2, 3], gamma=0.9,
+                           seed=0)
+    assert gtd.sparse_problem(learner) is not None
+    assert not gtd.pack(learner, sparse=True)[0].sparse
