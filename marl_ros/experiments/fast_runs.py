@@ -1,6 +1,7 @@
 """`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
-several times to tens of times faster. `fast_path_problem(cfg, ...)` says whether a run
-qualifies (the `gtd` or `gq` learner, every method, `joint` included, on GridWorld, PST or the
+several times to tens of times faster (a run's `numerics: sparse`: within a tolerance
+instead, about twice as fast again; `marl_ros.core.fast.sparse`).
+`fast_path_problem(cfg, ...)` says whether a run qualifies (the `gtd` or `gq` learner, every method, `joint` included, on GridWorld, PST or the
 helicopter, at least 2 sub-actions, numba importable and its bindings equal to numpy's) and
 `run_seed_fast` runs it. Method joint runs its inner learner (one sub-action of J joint
 indices) in the compiled loop, which maps joint indices to composite actions
@@ -166,8 +167,8 @@ class _Run:
               rows: np.ndarray) -> None:
         """Training steps first..last in compiled code."""
         self.loop.train(first, last, self.sim, self.train_state, self.basis, self.params,
-                        self.state, self.sparse, self.work, self.lane, env_rng, self.agent.learner.rng,
-                        record_every, rows)
+                        self.state, self.sparse, self.work, self.lane, env_rng,
+                        self.agent.learner.rng, record_every, rows)
 
     def begin(self) -> None:
         """The first episode's first action (a reset draws nothing from the domain's

@@ -26,6 +26,11 @@ Design (why numba, why this shape):
   `standard_normal()` and `integers()` give numpy's bits and advance the Python object's
   state). `native.check()` verifies the bindings against numpy and
   scipy at start-up and the fast path is not used unless they agree.
+- A run's `numerics: sparse` (paper.yaml's) gives the bits up where they cost most (`sparse`):
+  Q and the TD part over the active features, the regularizer step applied lazily (Theta =
+  B M + E), within 1e-12 of the exact path (or of what the run itself makes of a last-bit
+  change) with the same actions on the tested runs; the ties are kept by keeping this
+  update's TD part exact. The default and the learner node's steps stay exact.
 - No reference counting in the loops: at each call of a compiled function, and each time an
   inlined one binds its arguments, numba takes a reference to every array of every NamedTuple
   argument (an atomic increment, and a decrement after) and prunes those pairs only in simple

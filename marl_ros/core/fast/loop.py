@@ -15,8 +15,10 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
-from marl_ros.core.fast import sparse
+from marl_ros.core.fast import (
+    cache,  # noqa: F401  (before the first cached function)
+    sparse,
+)
 from marl_ros.core.fast.basis import phi_into
 from marl_ros.core.fast.gtd import act, legal_indices, update
 from marl_ros.core.fast.native import borrowed, numpy_sum
