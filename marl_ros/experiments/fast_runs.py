@@ -1,8 +1,9 @@
 """`run_seed` on the compiled fast path (`marl_ros.core.fast`): the same `SeedRun`, bit for bit,
 several times to tens of times faster (a run's `numerics: sparse`: within a tolerance
-instead, about twice as fast again; `marl_ros.core.fast.sparse`).
-`fast_path_problem(cfg, ...)` says whether a run qualifies (the `gtd` or `gq` learner, every
-method, `joint` included, on GridWorld, PST or the helicopter, at least 2 sub-actions, numba importable and its bindings equal to numpy's) and
+instead, about twice as fast again; `marl_ros.core.fast.sparse`). `fast_path_problem(cfg, ...)`
+says whether a run qualifies (the `gtd` or `gq` learner, every method, `joint` included, on
+GridWorld, PST or the helicopter, at least 2 sub-actions, numba importable and its bindings
+equal to numpy's) and
 `run_seed_fast` runs it. Method joint runs its inner learner (one sub-action of J joint
 indices) in the compiled loop, which maps joint indices to composite actions
 (`loop.Lane`).
