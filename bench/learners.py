@@ -5,6 +5,8 @@ one run:
   gtd with the domain's shipped settings) per domain and method (mar, independent, plain and
   joint), both paths' wall and per-CPU-second rates, the speed-up,
   and whether the fast path gave the Python path's Theta bit for bit on the Python path's steps;
+  then the fast path with the sparse numerics (`numerics: sparse`, paper.yaml's): its rate and
+  its Theta's largest difference from the Python path's, relative to the largest entry;
 - RSS of one fast gtd/mar run per domain, each in a fresh process (`bench/fast.py`'s `memory`):
   a tenth of the way in and after `--memory-steps` (1,000,000) steps.
 
@@ -26,29 +28,35 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fast import DOMAINS, bench_config, memory, table_header, timed  # noqa: E402
+import numpy as np  # noqa: E402
+from fast import DOMAINS, bench_config, memory, timed  # noqa: E402
 
 METHODS = ("mar", "independent", "plain", "joint")
 
 
-def fast_rate(domain: str, method: str, steps: int) -> tuple[float, float] | str:
+def config(domain: str, steps: int, numerics: str = "exact") -> dict:
+    """`bench_config` with the given numerics of the compiled path."""
+    return dict(bench_config(domain, steps), numerics=numerics)
+
+
+def fast_rate(domain: str, method: str, steps: int, numerics: str = "exact"
+              ) -> tuple[float, float] | str:
     """(steps/s wall, steps/s per CPU second) of a fast run, or why there is none."""
     from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
 
-    problem = fast_path_problem(bench_config(domain, steps), method=method)
+    problem = fast_path_problem(config(domain, steps), method=method)
     if problem is not None:
         return problem
-    run_seed_fast(bench_config(domain, 10), method, 0)  # compile, or load the cache
-    _, wall, cpu = timed(run_seed_fast, bench_config(domain, steps), method, 1)
+    run_seed_fast(config(domain, 10, numerics), method, 0)  # compile, or load the cache
+    _, wall, cpu = timed(run_seed_fast, config(domain, steps, numerics), method, 1)
     return steps / wall, steps / cpu
 
 
-def same_theta(domain: str, method: str, python_theta: bytes, steps: int) -> str:
-    """'yes' or 'NO': the fast path's Theta after `steps` steps is the Python path's."""
+def fast_theta(domain: str, method: str, steps: int, numerics: str) -> np.ndarray:
+    """The fast path's Theta after `steps` steps (seed 1)."""
     from marl_ros.experiments.fast_runs import run_seed_fast
 
-    fast = run_seed_fast(bench_config(domain, steps), method, 1).theta.tobytes()
-    return "yes" if fast == python_theta else "NO"
+    return run_seed_fast(config(domain, steps, numerics), method, 1).theta
 
 
 def speeds(steps: int, python_steps: int) -> None:
@@ -56,7 +64,11 @@ def speeds(steps: int, python_steps: int) -> None:
     from marl_ros.core.learner_base import METHODS as AVAILABLE
     from marl_ros.experiments.runs import run_seed
 
-    table_header(steps, python_steps)
+    print(f"one seed in process, gtd: steps/s (wall | per CPU s); fast {steps} steps, "
+          f"Python {python_steps}")
+    print(f"{'domain':11s} {'method':12s} {'fast, exact':>19s} {'Python':>17s} "
+          f"{'speed-up':>9s} {'same Theta':>10s} {'fast, sparse':>19s} {'speed-up':>9s} "
+          "Theta vs Python (rel)")
     for domain in DOMAINS:
         for method in METHODS:
             if method not in AVAILABLE:
@@ -68,9 +80,15 @@ def speeds(steps: int, python_steps: int) -> None:
             if isinstance(fast, str):
                 print(f"{domain:11s} {method:12s} {'-':>19s} {python} {'-':>9s} -  ({fast})")
                 continue
-            same = same_theta(domain, method, ref.theta.tobytes(), python_steps)
+            exact = fast_theta(domain, method, python_steps, "exact")
+            same = "yes" if exact.tobytes() == ref.theta.tobytes() else "NO"
+            sparse = fast_rate(domain, method, steps, "sparse")
+            theta = fast_theta(domain, method, python_steps, "sparse")
+            rel = np.abs(theta - ref.theta).max() / max(np.abs(ref.theta).max(), 1e-300)
+            python_rate = python_steps / p_wall
             print(f"{domain:11s} {method:12s} {fast[0]:9.0f} | {fast[1]:7.0f} {python} "
-                  f"{fast[0] / (python_steps / p_wall):8.1f}x {same}", flush=True)
+                  f"{fast[0] / python_rate:8.1f}x {same:>10s} {sparse[0]:9.0f} | "
+                  f"{sparse[1]:7.0f} {sparse[0] / python_rate:8.1f}x {rel:.1e}", flush=True)
 
 
 def memories(steps: int) -> None:

@@ -85,6 +85,26 @@ def test_sparse_fig1b_features_and_schedule() -> None:
     assert_close_run(cfg, "mar")
 
 
+@pytest.mark.parametrize("method", ["mar", "independent"])
+def test_sparse_step_factor_of_zero_folds(method: str) -> None:
+    """An explicit step whose factor is 0 (alpha lambda1 = 1: Theta R = 0 for independent) has
+    no M^-1: the run folds instead and stays close to the Python path."""
+    cfg = config("pst", alpha=0.5, lambda1=2.0, lambda2=1e-4 if method == "mar" else 0.0,
+                 regularizer_step="explicit")
+    assert_close_run(cfg, method)
+
+
+def test_sparse_run_when_diverging() -> None:
+    """A step size that makes Q overflow (test_fast's diverging run): the sparse run ends, with
+    the Python path's rejected updates and episodes."""
+    cfg = dict(config("helicopter", alpha=50.0, regularizer_step="explicit", lambda1=0.0,
+                      lambda2=0.0), numerics="sparse")
+    fast, ref = run_seed_fast(cfg, "mar", 1), run_seed(cfg, "mar", 1)
+    assert ref.stats["rejected_updates"] > 0
+    assert fast.stats["rejected_updates"] == ref.stats["rejected_updates"]
+    assert fast.stats["train_episodes"] == ref.stats["train_episodes"]
+
+
 def test_sparse_planted_perturbation_is_caught() -> None:
     cfg = config("pst")
     assert_close_run(cfg, "independent", perturb=(700, 0.0))

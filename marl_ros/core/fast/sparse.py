@@ -151,7 +151,8 @@ def step_size(p, st, phi, active, count):
 
 @njit(cache=True)
 def invert(matrix, out, augmented):
-    """out = matrix^-1 (N x N) by Gauss-Jordan elimination with partial pivoting."""
+    """out = matrix^-1 (N x N) by Gauss-Jordan elimination with partial pivoting; False (out
+    undefined) when a pivot is 0 or not finite: a singular or non-finite matrix."""
     n = matrix.shape[0]
     for i in range(n):
         for j in range(n):
@@ -165,6 +166,8 @@ def invert(matrix, out, augmented):
         if pivot != col:
             for j in range(2 * n):
                 augmented[col, j], augmented[pivot, j] = augmented[pivot, j], augmented[col, j]
+        if augmented[col, col] == 0.0 or not math.isfinite(augmented[col, col]):
+            return False
         scale = 1.0 / augmented[col, col]
         for j in range(2 * n):
             augmented[col, j] *= scale
@@ -177,6 +180,7 @@ def invert(matrix, out, augmented):
     for i in range(n):
         for j in range(n):
             out[i, j] = augmented[i, n + j]
+    return True
 
 
 @njit(cache=True)
@@ -276,7 +280,11 @@ def regularize(p, st, sp):
         if scalar != 1.0:
             for i in range(n):
                 mix[i, i] *= scalar
-                mix_inv[i, i] /= scalar
+            if scalar != 0.0 and math.isfinite(scalar):
+                for i in range(n):
+                    mix_inv[i, i] /= scalar
+            else:  # no inverse (a step factor of 0, or a diverged one): Theta into B now
+                fold(st.theta, sp, p.learns_omega)
         return
     absorb(st.theta, sp, p.learns_omega)  # (B M + E) R = (B + E M^-1) (M R)
     step, product = st.step_matrix, sp.product
@@ -287,8 +295,9 @@ def regularize(p, st, sp):
                 total += mix[i, k] * step[k, j]
             product[i, j] = total
     mix[:, :] = product
-    invert(mix, mix_inv, sp.augmented)
-    if _norm1(mix) * _norm1(mix_inv) > FOLD_CONDITION:
+    # singular or non-finite M (a step factor of 0, a diverged run) has no inverse: fold
+    if not invert(mix, mix_inv, sp.augmented) or \
+            not _norm1(mix) * _norm1(mix_inv) <= FOLD_CONDITION:
         fold(st.theta, sp, p.learns_omega)
 
 
