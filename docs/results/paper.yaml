@@ -11,6 +11,11 @@ methods: [mar, independent, plain, joint]  # mar: learned Omega (Eq. 11); indepe
                                      # plain: lambda2 = 0; joint: one Q over the product of the
                                      # sub-actions (the standard baseline; no relationship)
                                      # (every figure's, unless it lists its own `methods:`)
+# the compiled path's numerics (`numerics` of a run; marl_ros/core/fast/sparse.py): sparse =
+# products over the active features and the regularizer step applied lazily, Theta within
+# 1e-12 relative of the exact path on the tested runs (or within what the run itself makes of
+# a last-bit change) and the same actions; exact = the Python path's bits, about 2x slower
+numerics: sparse
 seeds: 20                            # seeds 0..19, the same seeds for every method (paired)
 seed_start: 0                        # the first seed (`--seed-start`): seeds seed_start .. seed_start + seeds - 1
 

@@ -11,6 +11,11 @@ methods: [mar, independent, plain, joint]  # mar: learned Omega (Eq. 11); indepe
                                      # plain: lambda2 = 0; joint: one Q over the product of the
                                      # sub-actions (the standard baseline; no relationship)
                                      # (every figure's, unless it lists its own `methods:`)
+# the compiled path's numerics (`numerics` of a run; marl_ros/core/fast/sparse.py): sparse =
+# products over the active features and the regularizer step applied lazily, Theta within
+# 1e-12 relative of the exact path on the tested runs (or within what the run itself makes of
+# a last-bit change) and the same actions; exact = the Python path's bits, about 2x slower
+numerics: sparse
 seeds: 20                            # seeds 0..19, the same seeds for every method (paired)
 seed_start: 0                        # the first seed (`--seed-start`): seeds seed_start .. seed_start + seeds - 1
 
@@ -68,8 +73,9 @@ figures:
   # error with velocity, angle with angular rate; the RBFs per state entry could not express
   # which control a state needs), the step normalized by sum|phi| and a greedy target, for
   # 1,000,000 steps. alpha and epsilon per method: `marl-ros tune --only helicopter`. joint is
-  # not run here: it has no compiled path, and 20 runs of 1,000,000 steps on the Python path
-  # would take about a CPU-day.
+  # not run here: it was left out while it had no compiled path (20 runs of 1,000,000 steps on
+  # the Python path: about a CPU-day) and has no tuned alpha and epsilon for this domain yet;
+  # compiled, it runs about 33,000 steps per CPU-second here (mar: 63,000).
   fig1c:
     title: "Fig. 1(c): helicopter hover, 3 sub-actions, GTD, 1,000,000 steps"
     domain: helicopter
@@ -109,8 +115,9 @@ fig2:
 fig4:
   title: "Fig. 4: PST with 2, 3 and 4 UAVs, GTD, one budget of training steps"
   figure: fig1b
-  # 6 UAVs left out: joint's 729 joint actions (Theta of 731,000 entries) run on the Python
-  # path at several ms a step, about an hour of CPU per 100,000-step run.
+  # 6 UAVs left out: joint's 729 joint actions (Theta of 731,000 entries) run at about 600
+  # steps per CPU-second even compiled (the gemv of Q over all of them every step), about 3
+  # CPU-minutes per 100,000-step run.
   n_uavs: [2, 3, 4]
   methods: [mar, independent, joint]
   seeds: 5
