@@ -359,3 +359,27 @@ def _gridworld_features():  # noqa: ANN202
     from marl_ros.core.features import make_features
 
     return make_features("gridworld")
+
+
+@pytest.mark.parametrize(("domain", "algo", "method"), [
+    ("gridworld", "lspi", "mar"), ("gridworld", "lspi", "joint"), ("pst", "lstdq", "independent"),
+    ("helicopter", "lspi", "plain")])
+def test_compiled_evaluation_gives_the_python_records(domain: str, algo: str, method: str,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """run_seed evaluates LSPI and LSTDQ learners in compiled code (`CompiledEvaluation`): the
+    records are the Python evaluation's, bit for bit (MARL_ROS_FAST=0 turns it off)."""
+    from marl_ros.experiments.fast_runs import compiled_evaluation
+
+    cfg = resolve_config(domain, algo, None, {"batch_size": 200},
+                         {"steps": 600, "eval_every": 200, "eval_episodes": 3, "seeds": 1})
+    cfg["eval_max_steps"] = 150
+    assert compiled_evaluation(cfg, method, 2) is not None
+    fast = run_seed(cfg, method, 2)
+    monkeypatch.setenv("MARL_ROS_FAST", "0")
+    assert compiled_evaluation(cfg, method, 2) is None
+    ref = run_seed(cfg, method, 2)
+    bits = [{k: np.asarray(v).tobytes() if isinstance(v, float) else v for k, v in r.items()}
+            for r in ref.records]
+    assert [{k: np.asarray(v).tobytes() if isinstance(v, float) else v for k, v in r.items()}
+            for r in fast.records] == bits
+    assert fast.theta.tobytes() == ref.theta.tobytes()

@@ -197,6 +197,40 @@ class _Run:
                        np.stack(self.omegas), learner.theta, stats)
 
 
+class CompiledEvaluation:
+    """`greedy_evaluation` of a learner that trains in Python (lspi, lstdq) in compiled code:
+    the compiled parts of a gtd run of the same domain, features and sub-actions (its joint
+    mapping too) evaluate the learner's Theta, with the bits of `greedy_evaluation` (the
+    evaluation of the fast path's runs, `loop.evaluate`, is tested equal to it; here
+    `test_lspi.py`). A run's 21 evaluations of 10 GridWorld episodes were about half of an
+    LSPI run's time."""
+
+    def __init__(self, cfg: Mapping[str, Any], method: str, seed: int) -> None:
+        self.run = _Run(dict(cfg, algo="gtd", hyper={}, numerics="exact"), method, seed, None)
+
+    def __call__(self, learner: Any) -> Any:
+        """The `GreedyEvaluation` of `learner` (an LSPI or LSTDQ learner, or a joint one)."""
+        run = self.run
+        inner = learner.inner if isinstance(learner, JointLearner) else learner
+        np.copyto(run.state.theta, inner.theta)
+        run.loop.evaluate(
+            run.sim, run.eval_state, run.eval_basis, run.params, run.state, run.sparse,
+            run.work, run.eval_lane, np.random.default_rng(evaluation_seed(run.seed)),
+            evaluation_rng(run.seed), run.eval_cap, run.returns, run.lengths, run.reached)
+        return summarize_episodes(run.returns, run.lengths, run.reached)
+
+
+def compiled_evaluation(cfg: Mapping[str, Any], method: str, seed: int
+                        ) -> CompiledEvaluation | None:
+    """`run_seed`'s compiled evaluation of an lspi or lstdq run, or None (another learner,
+    or no compiled path for the domain and features here: the Python evaluation runs)."""
+    if cfg.get("algo") not in ("lspi", "lstdq"):
+        return None
+    if fast_path_problem(dict(cfg, algo="gtd", hyper={}), method=method) is not None:
+        return None
+    return CompiledEvaluation(cfg, method, seed)
+
+
 def run_seed_fast(
     cfg: Mapping[str, Any],
     method: str,

@@ -230,8 +230,12 @@ def run_seed(
     omegas: list[np.ndarray] = []
     report_every = max(1, total // 200)
 
+    from marl_ros.experiments.fast_runs import compiled_evaluation
+
+    compiled = compiled_evaluation(cfg, method, seed)  # lspi, lstdq: the same bits, faster
+
     def evaluate(step: int) -> None:
-        ev = greedy_evaluation(
+        ev = compiled(agent.learner) if compiled is not None else greedy_evaluation(
             agent, cfg["domain"], seed=seed, episodes=int(cfg["eval_episodes"]),
             max_steps=cfg.get("eval_max_steps"), env=eval_env,
         )
