@@ -6,7 +6,9 @@ one run:
   joint), both paths' wall and per-CPU-second rates, the speed-up,
   and whether the fast path gave the Python path's Theta bit for bit on the Python path's steps;
   then the fast path with the sparse numerics (`numerics: sparse`, paper.yaml's): its rate and
-  its Theta's largest difference from the Python path's, relative to the largest entry;
+  its Theta's largest difference from the Python path's, relative to the largest entry (the
+  domains' shipped features: only GridWorld's one-hot is sparse enough, the others run exact);
+- exact against sparse numerics on Fig. 1(b)'s and Fig. 1(c)'s own configurations;
 - RSS of one fast gtd/mar run per domain, each in a fresh process (`bench/fast.py`'s `memory`):
   a tenth of the way in and after `--memory-steps` (1,000,000) steps.
 
@@ -91,6 +93,28 @@ def speeds(steps: int, python_steps: int) -> None:
                   f"{sparse[1]:7.0f} {sparse[0] / python_rate:8.1f}x {rel:.1e}", flush=True)
 
 
+def figures(steps: int) -> None:
+    """Exact against sparse numerics on the figures' own configurations (paper.yaml's features
+    and hyper-parameters; one 1-step evaluation), per method."""
+    from marl_ros.experiments.fast_runs import run_seed_fast
+    from marl_ros.experiments.reproduce.plan import figure_config, figure_methods, load_paper
+
+    paper = load_paper()
+    print(f"\nthe figures' configurations, fast path, {steps} steps: steps per CPU second")
+    print(f"{'figure':7s} {'method':12s} {'exact':>9s} {'sparse':>9s} {'sparse/exact':>12s}")
+    for fig in ("fig1b", "fig1c"):
+        for method in figure_methods(paper, fig):
+            run = {"steps": steps, "eval_every": steps, "eval_episodes": 1,
+                   "eval_max_steps": 1}
+            rates = []
+            for numerics in ("exact", "sparse"):
+                cfg = dict(figure_config(paper, fig, method=method, run=run), numerics=numerics)
+                run_seed_fast(dict(cfg, steps=10, eval_every=10), method, 0)  # the cache
+                rates.append(steps / timed(run_seed_fast, cfg, method, 1)[2])
+            print(f"{fig:7s} {method:12s} {rates[0]:9.0f} {rates[1]:9.0f} "
+                  f"{rates[1] / rates[0]:11.2f}x", flush=True)
+
+
 def memories(steps: int) -> None:
     """`memory(steps, domain)` per domain, each in a fresh process (a clean RSS)."""
     for domain in DOMAINS:
@@ -116,6 +140,7 @@ def main() -> int:
         if args.quick:
             args.steps, args.python_steps, args.memory_steps = 5_000, 300, 20_000
         speeds(args.steps, args.python_steps)
+        figures(args.steps)
     memories(args.memory_steps)
     return 0
 

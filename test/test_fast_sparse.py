@@ -22,6 +22,14 @@ pytestmark = pytest.mark.timeout(1200)
 TOLERANCE = 1e-12
 
 
+@pytest.fixture(autouse=True)
+def _sparse_everywhere(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The sparse numerics on every tested run, dense features too (they would run exact:
+    `sparse.ACTIVE_FRACTION`), but in the test of that choice."""
+    if request.node.get_closest_marker("keep_fraction") is None:
+        monkeypatch.setattr(sparse, "ACTIVE_FRACTION", 1.0)
+
+
 def relative(x: np.ndarray, reference: np.ndarray) -> float:
     """Largest difference over the reference's largest entry."""
     scale = float(np.abs(reference).max())
@@ -173,3 +181,19 @@ def test_padding_runs_exact() -> None:
                            seed=0)
     assert gtd.sparse_problem(learner) is not None
     assert not gtd.pack(learner, sparse=True)[0].sparse
+
+
+@pytest.mark.keep_fraction
+def test_sparse_numerics_only_where_few_features_are_active() -> None:
+    """`numerics: sparse` runs sparse on the figures' tiles and pairs, exact on the
+    helicopter's dense RBFs and PST's default features (13 of 58 active)."""
+    from marl_ros.experiments.fast_runs import _Run
+    from marl_ros.experiments.reproduce.plan import figure_config, load_paper
+
+    paper = load_paper()
+    for fig in ("fig1b", "fig1c"):
+        cfg = figure_config(paper, fig, method="mar")
+        assert cfg["numerics"] == "sparse" and _Run(cfg, "mar", 0, None).params.sparse
+    for domain in ("helicopter", "pst"):
+        assert not _Run(dict(config(domain), numerics="sparse"), "mar", 0, None).params.sparse
+    assert _Run(dict(config("gridworld"), numerics="sparse"), "mar", 0, None).params.sparse

@@ -139,8 +139,9 @@ class _Run:
         self.basis = basis.pack_features(self.agent.features)
         self.eval_basis = basis.pack_features(self.agent.features)
         at, rel = perturb if perturb is not None else (-1, 0.0)
-        self.params, self.state, self.work = gtd.pack(
-            self.inner, at, rel, sparse=cfg.get("numerics") == "sparse")
+        wants = cfg.get("numerics") == "sparse" and sparse.worthwhile(
+            self.agent.features(make_env(cfg).reset(seed=int(seed))))  # a copy of the domain
+        self.params, self.state, self.work = gtd.pack(self.inner, at, rel, sparse=wants)
         self.sparse = sparse.make_sparse(self.params, self.state)
         sizes = (learner.n_features, learner.padding_legal, env.state_dim, table)
         self.lane, self.eval_lane = loop.make_lane(*sizes), loop.make_lane(*sizes)

@@ -21,7 +21,8 @@ them costs what the active features cost:
   scaled fallback of Eq. 11, the tests' planted perturbation).
 
 A learner with padding indices (`gtd.sparse_problem`) runs exact: Theta R must keep its padding
-entries at 0, which B M does not.
+entries at 0, which B M does not; so do features with more than `ACTIVE_FRACTION` of their
+entries active in the run's first state (`worthwhile`), where BLAS's dense products are faster.
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ from marl_ros.core.fast.gtd import (
     refresh_step,
 )
 
+#: the largest fraction of active features the sparse numerics run with (else exact): with
+#: the helicopter's dense RBFs (all 109 active) a mar step was 4x slower than the exact one's
+#: BLAS products, with PST's default features (13 of 58) 1.2x; tiles (25 of 865) and pairs
+#: (34 of 430) 1.2-2.3x faster
+ACTIVE_FRACTION = 0.1
+
 #: fold when ||M||_1 ||M^-1||_1 exceeds this: the TD part's error in Theta is at most about this
 #: many roundings of the step
 FOLD_CONDITION = 2.0
@@ -74,6 +81,11 @@ class SparseState(NamedTuple):
     augmented: np.ndarray  # (N, 2 N): Gauss-Jordan's [M | I]
     old_row: np.ndarray  # (N,)
     new_row: np.ndarray  # (N,)
+
+
+def worthwhile(phi: np.ndarray) -> bool:
+    """Whether features like `phi` (a state's) are sparse enough for the sparse numerics."""
+    return np.count_nonzero(phi) <= ACTIVE_FRACTION * phi.shape[0]
 
 
 def make_sparse(params: GTDParams, state: GTDState) -> SparseState:
