@@ -2,6 +2,7 @@
 
     marl-ros compile            # the learner node's per-step kernels (core.fast.steps)
     marl-ros compile --runs     # and the whole-run kernels of in-process runs, per domain
+                                # and for the features of Fig. 1(b) and 1(c)
 
 Without it everything still works: the learner node runs the Python path while it loads or
 compiles its kernels in the background, and an in-process run compiles on its first use (about a
@@ -45,6 +46,17 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
         started = time.perf_counter()
         run_seed_fast(cfg, "mar", 0)
         report(f"whole-run kernels, {domain}: {time.perf_counter() - started:.1f} s")
+    # the figures' own features (PST's pairs, the helicopter's tiles) are other kernel types
+    from marl_ros.experiments.reproduce.plan import figure_config, load_paper
+
+    paper = load_paper()
+    for fig in ("fig1b", "fig1c"):
+        cfg = figure_config(paper, fig, method="mar", run={
+            "steps": 2, "eval_every": 2, "eval_episodes": 1, "eval_max_steps": 2})
+        if fast_path_problem(cfg) is None:
+            started = time.perf_counter()
+            run_seed_fast(cfg, "mar", 0)
+            report(f"whole-run kernels, {fig}'s features: {time.perf_counter() - started:.1f} s")
 
 
 def add_parser(subparsers: Any) -> None:
