@@ -319,8 +319,14 @@ def step_size(p, st, w, phi):
     magnitudes, l1 = w.magnitudes, p.l1_norm  # out of the tuples once (see `basis.tiles_phi`)
     for k in range(p.f):
         magnitudes[k] = abs(phi[k]) if l1 else phi[k] * phi[k]
-    norm = numpy_sum(magnitudes)
-    if not norm > 0.0:  # np.where(norms > 0.0, norms, 1.0)
+    return scheduled_alpha(p, st, numpy_sum(magnitudes))
+
+
+@_inlined
+def scheduled_alpha(p, st, norm):
+    """alpha_t of the normalized or boyan schedule from the features' norm (a norm that is not
+    positive replaced by 1, as np.where(norms > 0.0, norms, 1.0))."""
+    if not norm > 0.0:
         norm = 1.0
     if p.step_size == NORMALIZED:
         return p.alpha / norm
@@ -362,19 +368,8 @@ def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, termi
     vec_mat(phi, st.theta.reshape((p.f, p.a * n)), w.q_sa)
     _td_errors(p, w, actions, rewards, next_actions, legal, terminal)
     alpha = step_size(p, st, w, phi)
-    if p.counts_episodes and terminal:  # after alpha_t, and also for a rejected update
-        st.counters[EPISODES] += 1
-    finite = True
-    for i in range(n):
-        delta = w.delta[i]
-        if p.hysteresis != 1.0 and delta < 0.0:
-            delta = p.hysteresis * delta
-        w.steps[i] = alpha * delta
-        finite = finite and math.isfinite(w.steps[i])
-    if not finite:
-        st.counters[REJECTED] += 1
+    if not td_steps(p, st, w, alpha, terminal):
         return
-    st.last_td[:] = w.delta
     scheduled = p.step_size != CONSTANT
     if scheduled:  # this update's regularizer step, at alpha_t from the current Omega
         refresh_step(p, st, w, alpha)
@@ -396,6 +391,27 @@ def update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, termi
         update_omega(p, st, w)
         if not scheduled:
             refresh_step(p, st, w, p.alpha)
+
+
+@_inlined
+def td_steps(p, st, w, alpha, terminal):
+    """The TD part's alpha_t delta_i into `w.steps` (a negative delta_i times `hysteresis`) and
+    the episode count of the boyan schedule; False (the update rejected and counted) when a
+    step is not finite, else True with the TD errors kept in `st.last_td`."""
+    if p.counts_episodes and terminal:  # after alpha_t, and also for a rejected update
+        st.counters[EPISODES] += 1
+    finite = True
+    for i in range(p.n):
+        delta = w.delta[i]
+        if p.hysteresis != 1.0 and delta < 0.0:
+            delta = p.hysteresis * delta
+        w.steps[i] = alpha * delta
+        finite = finite and math.isfinite(w.steps[i])
+    if not finite:
+        st.counters[REJECTED] += 1
+        return False
+    st.last_td[:] = w.delta
+    return True
 
 
 @_inlined

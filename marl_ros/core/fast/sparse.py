@@ -36,10 +36,7 @@ from numba import njit
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
 from marl_ros.core.fast.gtd import (
     CONSTANT,
-    EPISODES,
-    NORMALIZED,
     OMEGA_UPDATES,
-    REJECTED,
     UPDATES,
     GTDParams,
     GTDState,
@@ -51,6 +48,8 @@ from marl_ros.core.fast.gtd import (
     nonzeros,
     omega_from_gram,
     refresh_step,
+    scheduled_alpha,
+    td_steps,
 )
 
 #: the largest fraction of active features the sparse numerics run with (else exact): with
@@ -152,13 +151,7 @@ def step_size(p, st, phi, active, count):
     for j in range(count):
         x = phi[active[j]]
         norm += abs(x) if p.l1_norm else x * x
-    if not norm > 0.0:
-        norm = 1.0
-    if p.step_size == NORMALIZED:
-        return p.alpha / norm
-    n0 = p.boyan_n0
-    decay = p.alpha * (n0 + 1.0) / (n0 + float(st.counters[EPISODES] + 1) ** p.boyan_power)
-    return decay / norm
+    return scheduled_alpha(p, st, norm)
 
 
 @njit(cache=True)
@@ -407,19 +400,8 @@ def update(p, st, sp, w, phi, actions, rewards, next_phi, next_actions, legal, t
                      w.active, sp.qb, w.q_sa)
     _td_errors(p, w, actions, rewards, next_actions, legal, terminal)
     alpha = step_size(p, st, phi, w.active, count)
-    if p.counts_episodes and terminal:
-        st.counters[EPISODES] += 1
-    finite = True
-    for i in range(n):
-        delta = w.delta[i]
-        if p.hysteresis != 1.0 and delta < 0.0:
-            delta = p.hysteresis * delta
-        w.steps[i] = alpha * delta
-        finite = finite and math.isfinite(w.steps[i])
-    if not finite:
-        st.counters[REJECTED] += 1
+    if not td_steps(p, st, w, alpha, terminal):
         return
-    st.last_td[:] = w.delta
     scheduled = p.step_size != CONSTANT
     if scheduled:
         refresh_step(p, st, w, alpha)
