@@ -29,8 +29,8 @@ RUN_DIR = runs/make-run-$(shell date +%Y%m%d-%H%M%S)
 run: venv
 	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out $(RUN_DIR) --record $(RUN_DIR)/run.mcap
 
-# The whole-run kernels compiled first, one domain after another (cached: about 1 s after the
-# first time), so that no worker compiles them beside the timing-sensitive ROS tests of the
+# The whole-run kernels compiled first (one compile serves every domain; cached: about 1 s after
+# the first time), so that no worker compiles them beside the timing-sensitive ROS tests of the
 # other. Two workers (a test file stays on one), then the tests marked `alone` in one process:
 # the DDS flood tests and the lockstep recording time out or drop messages when another worker
 # shares the 2 cores. Both parts run; the exit status fails if either failed.

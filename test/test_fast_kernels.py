@@ -212,3 +212,31 @@ def test_nothing_imports_numba_before_a_fast_run() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_every_domain_basis_and_method_is_one_kernel_type() -> None:
+    """The whole-run kernels compile once (about a minute) for every domain, features,
+    method and numerics, not once per combination: `sims.AnySim`, `basis.AnyBasis`, and
+    arrays copied writable and C-contiguous (a read-only or Fortran-ordered one is a type of
+    its own to numba)."""
+    import numba
+
+    from marl_ros.experiments.fast_runs import run_seed_fast
+
+    envs = [make_domain(name) for name in ("gridworld", "pst", "helicopter")]
+    envs += [make_domain("pst", n_uavs=4), make_domain("helicopter", heading=True)]
+    assert len({numba.typeof(pack_domain(env)) for env in envs}) == 1
+    kinds = [("gridworld", {}), ("pst", {}), ("pst", {"name": "pst_pairs"}),
+             ("helicopter", {}), ("helicopter", {"name": "helicopter_tiles"}),
+             ("helicopter", {"name": "helicopter_pair_rbf", "centers": 3})]
+    run = {"steps": 30, "eval_every": 30, "eval_episodes": 1, "eval_max_steps": 5}
+    packed = set()
+    for (domain, features), method in zip(kinds, ("mar", "joint", "mar", "independent",
+                                                  "mar", "plain"), strict=True):
+        file_config = {"features": features} if features else {}
+        cfg = resolve_config(domain, "gtd", file_config, {}, run)
+        packed.add(numba.typeof(basis.pack_features(build_agent(cfg, method, 0).features)))
+        run_seed_fast({**cfg, "numerics": "sparse" if domain == "pst" else "exact"}, method, 0)
+    assert len(packed) == 1
+    for kernel in (loop.train, loop.begin_episode, loop.evaluate):
+        assert len(kernel.signatures) == 1, kernel.signatures

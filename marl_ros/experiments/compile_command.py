@@ -1,12 +1,12 @@
 """`marl-ros compile`: fill numba's on-disk cache with the compiled kernels ahead of time.
 
     marl-ros compile            # the learner node's per-step kernels (core.fast.steps)
-    marl-ros compile --runs     # and the whole-run kernels of in-process runs, per domain
-                                # and for the features of Fig. 1(b) and 1(c)
+    marl-ros compile --runs     # and the whole-run kernels of in-process runs (one type
+                                # for every domain, basis and method: one compile)
 
 Without it everything still works: the learner node runs the Python path while it loads or
 compiles its kernels in the background, and an in-process run compiles on its first use (about a
-minute per domain with an empty cache, about a second once cached). `make venv` runs
+minute with an empty cache, for every domain at once; about a second once cached). `make venv` runs
 `marl-ros compile`. The cache is the package's own `__pycache__` when writable, else the user's
 cache directory (`NUMBA_CACHE_DIR` overrides both).
 """
@@ -35,28 +35,23 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
         return
     from marl_ros.experiments.config import resolve_config
     from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
-
-    for domain in DOMAIN_NAMES:
-        cfg = resolve_config(domain, "gtd", run={"steps": 2, "eval_every": 2,
-                                                 "eval_episodes": 1, "eval_max_steps": 2})
-        problem = fast_path_problem(cfg)
-        if problem is not None:
-            report(f"{domain}: runs on the Python path ({problem})")
-            continue
-        started = time.perf_counter()
-        run_seed_fast(cfg, "mar", 0)
-        report(f"whole-run kernels, {domain}: {time.perf_counter() - started:.1f} s")
-    # the figures' own features (PST's pairs, the helicopter's tiles) are other kernel types
     from marl_ros.experiments.reproduce.plan import figure_config, load_paper
 
+    # every domain, basis and method is one kernel type (`sims.AnySim`, `basis.AnyBasis`):
+    # the first run compiles, the others load; each domain and figure runs to show it does
+    tiny = {"steps": 2, "eval_every": 2, "eval_episodes": 1, "eval_max_steps": 2}
     paper = load_paper()
-    for fig in ("fig1b", "fig1c"):
-        cfg = figure_config(paper, fig, method="mar", run={
-            "steps": 2, "eval_every": 2, "eval_episodes": 1, "eval_max_steps": 2})
-        if fast_path_problem(cfg) is None:
-            started = time.perf_counter()
-            run_seed_fast(cfg, "mar", 0)
-            report(f"whole-run kernels, {fig}'s features: {time.perf_counter() - started:.1f} s")
+    configs = [(domain, resolve_config(domain, "gtd", run=tiny)) for domain in DOMAIN_NAMES]
+    configs += [(f"{fig}'s features", figure_config(paper, fig, method="mar", run=tiny))
+                for fig in ("fig1b", "fig1c")]
+    started = time.perf_counter()
+    for name, cfg in configs:
+        problem = fast_path_problem(cfg)
+        if problem is not None:
+            report(f"{name}: runs on the Python path ({problem})")
+            continue
+        run_seed_fast(cfg, "mar", 0)
+    report(f"whole-run kernels (every domain and figure): {time.perf_counter() - started:.1f} s")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -65,5 +60,5 @@ def add_parser(subparsers: Any) -> None:
         "compile", help="compile the fast path's kernels into numba's cache, ahead of time",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", action="store_true",
-                        help="also the whole-run kernels of in-process runs, per domain")
+                        help="also the whole-run kernels of in-process runs")
     parser.set_defaults(func=lambda args: compile_kernels(args.runs) or 0)

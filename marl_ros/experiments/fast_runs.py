@@ -80,15 +80,24 @@ def fast_path_problem(cfg: Mapping[str, Any], on_step: Any = None, record_every:
 
 
 def pack_domain(env: Any) -> tuple[Any, Any]:
-    """(parameters, fresh state) of the compiled twin of a domain instance."""
+    """(parameters, fresh state) of the compiled twin of a domain instance, as the one type of
+    every domain (`sims.AnySim`, `sims.AnySimState`)."""
+    from marl_ros.core.fast import sims
+
+    return sims.any_sim(*_pack_own(env))
+
+
+def _pack_own(env: Any) -> tuple[Any, Any]:
+    """The domain's own (parameters, state) tuples."""
     from marl_ros.core.fast import sims
 
     zeros = np.zeros
     if isinstance(env, gridworld.GridWorld):
         params = sims.GridWorldParams(
-            env.grid.astype(np.int64), env.start[0], env.start[1], float(env.params["noise"]),
-            gridworld.WALL, gridworld.GOAL, gridworld.PIT, gridworld.STEP_REWARD,
-            gridworld.GOAL_REWARD, gridworld.PIT_REWARD, env.episode_cap)
+            env.grid.astype(np.int64), int(env.start[0]), int(env.start[1]),
+            float(env.params["noise"]), int(gridworld.WALL), int(gridworld.GOAL),
+            int(gridworld.PIT), float(gridworld.STEP_REWARD), float(gridworld.GOAL_REWARD),
+            float(gridworld.PIT_REWARD), int(env.episode_cap))
         return params, sims.GridWorldState(zeros(2, np.int64), zeros(1, np.int64))
     if isinstance(env, pst.PST):
         # the transcription moves by `loc + a - 1`: the codes must be RLPy's
@@ -96,20 +105,23 @@ def pack_domain(env: Any) -> tuple[Any, Any]:
         assert (pst.RETREAT, pst.LOITER, pst.ADVANCE) == (0, 1, 2)
         n = env.n_uavs
         params = sims.PSTParams(
-            n, float(env.params["p_actuator_fail"]), float(env.params["p_sensor_fail"]),
-            pst.FULL_FUEL, pst.SURVEIL_REWARD, pst.CRASH_REWARD, pst.FUEL_BURN_REWARD,
-            np.array(pst._LEGAL, dtype=np.bool_), env.episode_cap)
+            int(n), float(env.params["p_actuator_fail"]), float(env.params["p_sensor_fail"]),
+            int(pst.FULL_FUEL), float(pst.SURVEIL_REWARD), float(pst.CRASH_REWARD),
+            float(pst.FUEL_BURN_REWARD), np.array(pst._LEGAL, dtype=np.bool_),
+            int(env.episode_cap))
         state = sims.PSTState(zeros(n, np.int64), zeros(n, np.int64), zeros(n, np.int64),
                               zeros(n, np.int64), zeros(1, np.int64), zeros(2 * n))
         return params, state
     if isinstance(env, helicopter.Helicopter):
         h = helicopter
         params = sims.HelicopterParams(
-            float(env.noise_level), np.array(env._gust_scale), np.array(env.levels),
-            np.array(env._control_of, np.int64), bool(env.heading), h.DT, h.SUBSTEPS,
-            h.GUST_MEMORY, np.array(h.DRAG_VEL), np.array(h.DRAG_ANG),
-            np.array(h.CONTROL_COEFFS), h.TAIL_ROTOR_SIDE_THRUST, h.GRAVITY, h.CONTROL_LIMIT,
-            np.array(h.STATE_LIMITS), h.MIN_QW, h.CRASH_COST_PER_STEP, h._EPS, env.episode_cap)
+            float(env.noise_level), np.array(env._gust_scale, float), np.array(env.levels, float),
+            np.array(env._control_of, np.int64), bool(env.heading), float(h.DT),
+            int(h.SUBSTEPS), float(h.GUST_MEMORY), np.array(h.DRAG_VEL, float),
+            np.array(h.DRAG_ANG, float), np.array(h.CONTROL_COEFFS, float),
+            float(h.TAIL_ROTOR_SIDE_THRUST), float(h.GRAVITY), float(h.CONTROL_LIMIT),
+            np.array(h.STATE_LIMITS, float), float(h.MIN_QW), float(h.CRASH_COST_PER_STEP),
+            float(h._EPS), int(env.episode_cap))
         state = sims.HelicopterState(zeros(12), zeros(4), zeros(6), zeros(4), zeros(3),
                                      zeros(2, np.int64), zeros(6))
         return params, state

@@ -3,8 +3,8 @@
 `HelicopterTiles` and `HelicopterPairRBF` of `marl_ros.core.features`, the same operations in the
 same order (numpy's own `exp` loop for the RBFs), so the same bits.
 
-`pack_features(features)` turns a features object into its parameter tuple; `phi_into(basis,
-state, phi)` dispatches on the tuple's type when compiling.
+`pack_features(features)` turns a features object into its parameter tuple, in the one type of
+every basis (`AnyBasis`); `phi_into(basis, state, phi)` dispatches on its `kind`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
-from numba.extending import overload
 
 from marl_ros.core import features as feats
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
-from marl_ros.core.fast.native import exp_into
+from marl_ros.core.fast.native import c_arrays, exp_into
 
 
 class GridBasis(NamedTuple):
@@ -78,26 +77,62 @@ class PairRBFBasis(NamedTuple):
 Basis = GridBasis | DiscreteBasis | RBFBasis | TilesBasis | PairRBFBasis
 
 
-def pack_features(features: feats.Features) -> Basis:
-    """The compiled basis equal to `features` (TypeError for a basis it does not have)."""
+class AnyBasis(NamedTuple):
+    """Any basis in one type, `kind` the index of its slot (the others idle): a kernel that
+    takes it compiles once for every basis, not once per basis (see `sims.AnySim`)."""
+
+    kind: int  # GRID, DISCRETE, RBF, TILES or PAIR_RBF
+    grid: GridBasis
+    discrete: DiscreteBasis
+    rbf: RBFBasis
+    tiles: TilesBasis
+    pair_rbf: PairRBFBasis
+
+
+GRID, DISCRETE, RBF, TILES, PAIR_RBF = range(5)
+_KINDS = (GridBasis, DiscreteBasis, RBFBasis, TilesBasis, PairRBFBasis)
+
+
+def _idle() -> list[Basis]:
+    """A basis of each kind of the right types, for the idle slots (never run)."""
+    z, zi = np.zeros, (lambda *shape: np.zeros(shape, np.int64))
+    return [GridBasis(0, 0), DiscreteBasis(zi(0), zi(0), zi(0), zi(0), zi(0), False),
+            RBFBasis(z(0), z(0), 0, z(0), zi(5)),
+            TilesBasis(zi(2, 0), z((2, 0)), z((2, 0)), zi(0, 0), 0.0, 0),
+            PairRBFBasis(zi(2, 0), z((2, 0, 0)), z((2, 0)), z((2, 0, 0)), z(0), zi(5))]
+
+
+def pack_features(features: feats.Features) -> AnyBasis:
+    """The compiled basis equal to `features`, as the one type of every basis (TypeError for a
+    basis it does not have)."""
+    own = c_arrays(_pack_own(features))
+    slots = _idle()
+    kind = _KINDS.index(type(own))
+    slots[kind] = own
+    return AnyBasis(kind, *slots)
+
+
+def _pack_own(features: feats.Features) -> Basis:
+    """The basis's own tuple."""
     if isinstance(features, feats.GridOneHot):
-        return GridBasis(features.rows, features.cols)
+        return GridBasis(int(features.rows), int(features.cols))
     if isinstance(features, feats.IndependentDiscretization):
         singles = np.arange(features.state_dim, dtype=np.int64)
         return DiscreteBasis(singles, singles, np.zeros_like(singles),
                              features.offsets.astype(np.int64),
-                             features.cardinalities.astype(np.int64), features.bias)
+                             features.cardinalities.astype(np.int64), bool(features.bias))
     if isinstance(features, feats.PairwiseDiscretization):
         return DiscreteBasis(*(x.astype(np.int64) for x in (
             features._first, features._second, features._mult, features._base,
-            features.cardinalities)), features.bias)
+            features.cardinalities)), bool(features.bias))
     if isinstance(features, feats.RBF):
-        return RBFBasis(features._centers.copy(), features._inv_sigma.copy(), features._repeat,
+        return RBFBasis(features._centers.astype(float), features._inv_sigma.astype(float),
+                        int(features._repeat),
                         np.empty(features._centers.shape[0]), np.zeros(5, np.int64))
     if isinstance(features, feats.HelicopterTiles):
         return TilesBasis(features._columns.astype(np.int64), features._inv_width[:, :, 0].copy(),
                           features._shift[:, 0, :].copy(), features._base.astype(np.int64),
-                          features._last, features.tiles)
+                          float(features._last), int(features.tiles))
     if isinstance(features, feats.HelicopterPairRBF):
         centers = features._centers.copy()
         return PairRBFBasis(features._columns.astype(np.int64), centers,
@@ -198,18 +233,16 @@ def pair_rbf_phi(basis, state, phi):
     phi[phi.shape[0] - 1] = 1.0
 
 
-_KERNELS = {GridBasis: grid_phi, DiscreteBasis: discrete_phi, RBFBasis: rbf_phi,
-            TilesBasis: tiles_phi, PairRBFBasis: pair_rbf_phi}
-
-
+@njit(cache=True)
 def phi_into(basis, state, phi):
-    """phi(state) into `phi` (compiled code only)."""
-    raise NotImplementedError("compiled code only")
-
-
-@overload(phi_into)
-def _phi_into(basis, state, phi):
-    kernel = _KERNELS.get(getattr(basis, "instance_class", None))
-    if kernel is None:
-        raise TypeError(f"no compiled features for {basis}")
-    return lambda basis, state, phi: kernel(basis, state, phi)
+    """phi(state) into `phi` for an `AnyBasis`."""
+    if basis.kind == GRID:
+        grid_phi(basis.grid, state, phi)
+    elif basis.kind == DISCRETE:
+        discrete_phi(basis.discrete, state, phi)
+    elif basis.kind == RBF:
+        rbf_phi(basis.rbf, state, phi)
+    elif basis.kind == TILES:
+        tiles_phi(basis.tiles, state, phi)
+    else:
+        pair_rbf_phi(basis.pair_rbf, state, phi)

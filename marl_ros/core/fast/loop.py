@@ -58,12 +58,13 @@ def make_lane(n_features: int, padding: np.ndarray, state_dim: int,
     """Zeroed arrays for one run with the sub-actions of `padding` (N, A) (their indices);
     `table` (J, N): the composite action of each joint index (method joint)."""
     n, a = padding.shape
-    table = np.zeros((0, n), np.int64) if table is None else np.ascontiguousarray(table,
-                                                                               np.int64)
+    # copies: a read-only array (the joint table, a learner's padding) is another type to
+    # numba, so another compile of every kernel
+    table = np.zeros((0, n), np.int64) if table is None else np.array(table, np.int64)
     return Lane(np.zeros(n_features), np.zeros(n_features), np.zeros(n, np.int64),
                 np.zeros(n, np.int64), np.zeros(state_dim), np.zeros(n),
                 np.zeros((n, a), np.bool_), np.zeros(1, np.int64),
-                np.ascontiguousarray(padding, np.bool_), table,
+                np.array(padding, np.bool_), table,
                 np.zeros((1, table.shape[0]), np.bool_), np.zeros(1, np.int64),
                 np.zeros(1, np.int64), np.zeros(1))
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+from typing import Any
 
 import llvmlite.binding as llvm
 import numpy as np
@@ -269,6 +270,14 @@ def fma(typingctx, x, y, z):
 # ----- borrowed arrays -------------------------------------------------------------------------
 
 
+def c_arrays(tup: Any) -> Any:
+    """The named tuple `tup` with each array a writable C-contiguous copy: numba types an
+    array by its layout and read-only flag too, and a kernel compiles once more for each
+    (about a minute with the whole-run kernels inlined)."""
+    return type(tup)(*(np.array(v, order="C") if isinstance(v, np.ndarray) else v
+                       for v in tup))
+
+
 @intrinsic
 def borrowed(typingctx, tup):
     """The tuple `tup` with every array in it as a borrowed view: the same data, shape and
@@ -281,16 +290,23 @@ def borrowed(typingctx, tup):
     if not isinstance(tup, types.BaseTuple):
         return None
 
-    def codegen(context, builder, signature, args):
-        value = args[0]
-        for k, member in enumerate(tup.types):
+    def borrow(context, builder, typ, value):
+        # into the tuples inside too (`sims.AnySim`): the result counts as a new reference, so
+        # an array left with its meminfo would be released once more than it was taken
+        for k, member in enumerate(typ.types):
             if isinstance(member, types.Array):
                 view = context.make_array(member)(context, builder,
                                                   value=builder.extract_value(value, k))
                 view.meminfo = context.get_constant_null(types.MemInfoPointer(member.dtype))
                 view.parent = context.get_constant_null(types.pyobject)
                 value = builder.insert_value(value, view._getvalue(), k)
+            elif isinstance(member, types.BaseTuple):
+                inner = borrow(context, builder, member, builder.extract_value(value, k))
+                value = builder.insert_value(value, inner, k)
         return value
+
+    def codegen(context, builder, signature, args):
+        return borrow(context, builder, tup, args[0])
 
     return tup(tup), codegen
 

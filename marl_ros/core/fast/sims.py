@@ -7,7 +7,11 @@ The core layer knows no domain: every constant comes in through the parameter tu
 `marl_ros.experiments.fast_runs` fills from the domain objects and their modules (one source of
 truth). A domain is a pair (parameters, state): immutable scalars and arrays, and mutable arrays
 (`steps` holds the episode's step counter). `sim_reset`, `sim_legal` and `sim_step` dispatch on
-the parameter tuple's type when compiling.
+`AnySim.kind` at run time.
+
+`AnySim` and `AnySimState` hold any of the three in one type (the other two slots idle, see
+`any_sim`): a kernel specialized on a domain's own tuples compiles once per domain (about 50 s
+each with the whole-run kernels inlined), on `AnySim` once for all three.
 """
 
 from __future__ import annotations
@@ -17,9 +21,9 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from numba.extending import overload
 
 from marl_ros.core.fast import cache  # noqa: F401  (before the first cached function)
+from marl_ros.core.fast.native import c_arrays
 
 
 class GridWorldParams(NamedTuple):
@@ -104,6 +108,49 @@ class HelicopterState(NamedTuple):
     world: np.ndarray  # (3,)
     steps: np.ndarray  # int64 (2,): the episode's step counter, the model's time counter t
     normals: np.ndarray  # (6,)
+
+
+class AnySim(NamedTuple):
+    """Any domain's parameters in one type: `kind` says which slot is the domain's."""
+
+    kind: int  # GRIDWORLD, PST or HELICOPTER
+    gridworld: GridWorldParams
+    pst: PSTParams
+    helicopter: HelicopterParams
+
+
+class AnySimState(NamedTuple):
+    """The state of the domain of an `AnySim`, in its kind's slot."""
+
+    gridworld: GridWorldState
+    pst: PSTState
+    helicopter: HelicopterState
+
+
+GRIDWORLD, PST, HELICOPTER = 0, 1, 2
+
+
+def _idle() -> tuple[tuple, tuple]:
+    """Parameters and states of the right types for the slots a domain leaves idle (never run:
+    `kind` never selects them)."""
+    z, zi = np.zeros, (lambda *shape: np.zeros(shape, np.int64))
+    params = (GridWorldParams(zi(0, 0), 0, 0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0),
+              PSTParams(0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, np.zeros((0, 0), np.bool_), 0),
+              HelicopterParams(0.0, z(0), z((0, 0)), zi(0), False, 0.0, 0, 0.0, z(0), z(0),
+                               z(0), 0.0, 0.0, 0.0, z(0), 0.0, 0.0, 0.0, 0))
+    states = (GridWorldState(zi(0), zi(0)), PSTState(zi(0), zi(0), zi(0), zi(0), zi(0), z(0)),
+              HelicopterState(z(0), z(0), z(0), z(0), z(0), zi(0), z(0)))
+    return params, states
+
+
+def any_sim(params: NamedTuple, state: NamedTuple) -> tuple[AnySim, AnySimState]:
+    """A domain's (parameters, state) as an (`AnySim`, `AnySimState`)."""
+    kind = {GridWorldParams: GRIDWORLD, PSTParams: PST, HelicopterParams: HELICOPTER}[
+        type(params)]
+    idle_params, idle_states = _idle()
+    slots_p, slots_s = list(idle_params), list(idle_states)
+    slots_p[kind], slots_s[kind] = c_arrays(params), c_arrays(state)
+    return AnySim(kind, *slots_p), AnySimState(*slots_s)
 
 
 # ----- GridWorld ----------------------------------------------------------------------------
@@ -400,56 +447,43 @@ def _helicopter_reward(p, st, qw, rewards):
 
 # ----- dispatch ----------------------------------------------------------------------------
 
-_KERNELS = {
-    GridWorldParams: (gridworld_reset, gridworld_legal, gridworld_step),
-    PSTParams: (pst_reset, pst_legal, pst_step),
-    HelicopterParams: (helicopter_reset, helicopter_legal, helicopter_step),
-}
 
-
-def _kernels(params):
-    cls = getattr(params, "instance_class", None)
-    if cls not in _KERNELS:
-        raise TypeError(f"no compiled domain for {params}")
-    return _KERNELS[cls]
-
-
+@njit(cache=True)
 def sim_reset(p, st, obs):
-    """Start an episode: the domain's physics reset (no draw), its first observation."""
-    raise NotImplementedError("compiled code only")
+    """Start an episode of an `AnySim`'s domain: the physics reset (no draw), its first
+    observation into `obs`."""
+    if p.kind == GRIDWORLD:
+        gridworld_reset(p.gridworld, st.gridworld, obs)
+    elif p.kind == PST:
+        pst_reset(p.pst, st.pst, obs)
+    else:
+        helicopter_reset(p.helicopter, st.helicopter, obs)
 
 
+@njit(cache=True)
 def sim_legal(p, st, legal):
     """The domain's `valid_mask()` in the current state into the bool (N, A) `legal`."""
-    raise NotImplementedError("compiled code only")
+    if p.kind == GRIDWORLD:
+        gridworld_legal(p.gridworld, st.gridworld, legal)
+    elif p.kind == PST:
+        pst_legal(p.pst, st.pst, legal)
+    else:
+        helicopter_legal(p.helicopter, st.helicopter, legal)
 
 
+@njit(cache=True)
 def sim_step(p, st, rng, actions, obs, rewards):
     """`Domain.step(actions)`: the next observation and per-sub-action rewards in place;
     returns (terminal, truncated, the single reward)."""
-    raise NotImplementedError("compiled code only")
-
-
-@overload(sim_reset)
-def _sim_reset(p, st, obs):
-    reset = _kernels(p)[0]
-    return lambda p, st, obs: reset(p, st, obs)
-
-
-@overload(sim_legal)
-def _sim_legal(p, st, legal):
-    fill = _kernels(p)[1]
-    return lambda p, st, legal: fill(p, st, legal)
-
-
-@overload(sim_step)
-def _sim_step(p, st, rng, actions, obs, rewards):
-    step = _kernels(p)[2]
-
-    def impl(p, st, rng, actions, obs, rewards):
-        terminal, reward = step(p, st, rng, actions, obs, rewards)
-        st.steps[0] += 1
-        truncated = not terminal and st.steps[0] >= p.cap
-        return terminal, truncated, reward
-
-    return impl
+    if p.kind == GRIDWORLD:
+        terminal, reward = gridworld_step(p.gridworld, st.gridworld, rng, actions, obs, rewards)
+        steps, cap = st.gridworld.steps, p.gridworld.cap
+    elif p.kind == PST:
+        terminal, reward = pst_step(p.pst, st.pst, rng, actions, obs, rewards)
+        steps, cap = st.pst.steps, p.pst.cap
+    else:
+        terminal, reward = helicopter_step(p.helicopter, st.helicopter, rng, actions, obs,
+                                           rewards)
+        steps, cap = st.helicopter.steps, p.helicopter.cap
+    steps[0] += 1
+    return terminal, not terminal and steps[0] >= cap, reward
