@@ -76,6 +76,7 @@ STOP_TIMEOUT = 15.0
 RECORDER_READY_TIMEOUT = 15.0
 DEFAULT_RESPAWN = 3
 SPLIT_PARTS_CHECKED = 100  # --record X.mcap with --respawn: X_1.mcap .. must not exist
+SPIN_BATCH = 1000  # the most messages one spin of the monitor takes (the watch loop goes on)
 
 
 def add_parser(subparsers: Any) -> None:
@@ -240,6 +241,7 @@ class _Monitor:
         self.stats: dict[str, float] = {}
         self.returns: deque[float] = deque(maxlen=10)
         self.n_episodes = 0
+        self.taken = 0  # messages handled, of this run or not
         self.rejections = ifc.Rejections()
         self._csv_file: IO[str] = episodes_csv.open("w", newline="")
         self._csv = csv.writer(self._csv_file)
@@ -254,6 +256,7 @@ class _Monitor:
 
     def _of_this_run(self, raw: bytes, decode: Any) -> dict[str, float] | None:
         """The decoded message if it is of this run; else None (counted by kind)."""
+        self.taken += 1
         try:
             values = decode(raw)
         except self.ifc.MalformedMessage as err:
@@ -283,8 +286,27 @@ class _Monitor:
         return self.node.count_subscribers(topic)
 
     def spin(self, seconds: float) -> None:
-        """Take the messages that came, waiting up to `seconds` for one."""
+        """Take the messages that came, waiting up to `seconds` for the first: all that are
+        waiting (up to SPIN_BATCH), not one per call, so that a monitor that fell behind (a
+        loaded machine, a flood of foreign messages) catches up instead of losing the run's
+        last episodes at the stop."""
+        taken = self.taken
         self.executor.spin_once(timeout_sec=seconds)
+        for _ in range(SPIN_BATCH):
+            if self.taken == taken:
+                return
+            taken = self.taken
+            self.executor.spin_once(timeout_sec=0.0)
+
+    def drain(self, quiet: float, deadline: float) -> None:
+        """Take messages until none came for `quiet` seconds, or `deadline` seconds passed:
+        the late statistics and episodes once the learner stopped."""
+        end = time.monotonic() + deadline
+        while time.monotonic() < end:
+            taken = self.taken
+            self.spin(quiet)
+            if self.taken == taken:
+                return
 
     def close(self) -> None:
         """Close episodes.csv, the node and the context."""
@@ -631,8 +653,7 @@ class _Run:
         codes = self.supervisor.stop(order, STOP_TIMEOUT, self.signals)
         if self.parts and self.parts[-1] not in self.part_codes:
             self.part_codes[self.parts[-1]] = codes.get("recorder", 0)
-        for _ in range(5):  # late statistics and episodes
-            self.monitor.spin(0.05)
+        self.monitor.drain(quiet=0.2, deadline=10.0)  # late statistics and episodes
         return codes
 
     def repair_parts(self) -> list[str]:
