@@ -21,6 +21,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 # branches), beside the clone as CI has it; `make venv` runs its install.sh.
 ROS2_TOOLS = REPO_ROOT.parent / "shared" / "ros2-tools"
 ROS2 = Path(sys.executable).parent / "ros2"
+SIGINT_NOTICE = 10.0  # seconds for ros2 launch to log a SIGINT (`Ros2.interrupt_launch`)
 
 
 def ros2_tools_missing() -> str | None:
@@ -171,8 +172,19 @@ class Ros2:
     def interrupt_launch(self, proc: subprocess.Popen[str], timeout: float = 30.0) -> int:
         """SIGINT to `ros2 launch` alone, which passes it on to each node once: without a
         terminal it does not expect them to have had it (a second one would cut their final
-        checkpoint and recording short). The whole group is stopped if it hangs."""
+        checkpoint and recording short). The whole group is stopped if it hangs.
+
+        ros2 launch now and then takes no notice of a SIGINT while its nodes print nothing
+        (no "user interrupted" line, and the nodes run on: its event loop waits for their
+        output, as in ros2/launch#473): one it has not logged within SIGINT_NOTICE seconds
+        is sent again, as a user presses Ctrl-C again (launch ignores a second one it did
+        take)."""
         os.kill(proc.pid, signal.SIGINT)
+        try:
+            wait_for(lambda: proc.poll() is not None or "user interrupted with ctrl-c" in
+                     self.log(proc), SIGINT_NOTICE, "ros2 launch to take the SIGINT", poll=0.1)
+        except TimeoutError:
+            os.kill(proc.pid, signal.SIGINT)
         try:
             return proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
