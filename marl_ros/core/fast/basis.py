@@ -113,7 +113,7 @@ def pack_features(features: feats.Features) -> AnyBasis:
 
 
 def _pack_own(features: feats.Features) -> Basis:
-    """The basis's own tuple."""
+    """The basis's own tuple (views of the features' arrays: `pack_features` copies them)."""
     if isinstance(features, feats.GridOneHot):
         return GridBasis(int(features.rows), int(features.cols))
     if isinstance(features, feats.IndependentDiscretization):
@@ -130,13 +130,13 @@ def _pack_own(features: feats.Features) -> Basis:
                         int(features._repeat),
                         np.empty(features._centers.shape[0]), np.zeros(5, np.int64))
     if isinstance(features, feats.HelicopterTiles):
-        return TilesBasis(features._columns.astype(np.int64), features._inv_width[:, :, 0].copy(),
-                          features._shift[:, 0, :].copy(), features._base.astype(np.int64),
+        return TilesBasis(features._columns.astype(np.int64), features._inv_width[:, :, 0],
+                          features._shift[:, 0, :], features._base.astype(np.int64),
                           float(features._last), int(features.tiles))
     if isinstance(features, feats.HelicopterPairRBF):
-        centers = features._centers.copy()
+        centers = features._centers
         return PairRBFBasis(features._columns.astype(np.int64), centers,
-                            features._inv_sigma[:, :, 0].copy(), np.empty_like(centers),
+                            features._inv_sigma[:, :, 0], np.empty(centers.shape),
                             np.empty(features.n_features - 1), np.zeros(5, np.int64))
     raise TypeError(f"no compiled features for {features!r}")
 

@@ -127,7 +127,8 @@ class AnySimState(NamedTuple):
     helicopter: HelicopterState
 
 
-GRIDWORLD, PST, HELICOPTER = 0, 1, 2
+GRIDWORLD, PST, HELICOPTER = range(3)
+_KINDS = (GridWorldParams, PSTParams, HelicopterParams)
 
 
 def _idle() -> tuple[tuple, tuple]:
@@ -145,8 +146,7 @@ def _idle() -> tuple[tuple, tuple]:
 
 def any_sim(params: NamedTuple, state: NamedTuple) -> tuple[AnySim, AnySimState]:
     """A domain's (parameters, state) as an (`AnySim`, `AnySimState`)."""
-    kind = {GridWorldParams: GRIDWORLD, PSTParams: PST, HelicopterParams: HELICOPTER}[
-        type(params)]
+    kind = _KINDS.index(type(params))
     idle_params, idle_states = _idle()
     slots_p, slots_s = list(idle_params), list(idle_states)
     slots_p[kind], slots_s[kind] = c_arrays(params), c_arrays(state)
