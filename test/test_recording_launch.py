@@ -10,7 +10,6 @@ import json
 import subprocess
 
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from ros_helpers import cmdline, process_ids, start_learner, start_sim, wait_until
@@ -143,7 +142,6 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     return proc.returncode, output, out, record
 
 
-@pytest.mark.alone  # what the stopped recorder loses depends on the load
 def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
     """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
     publishers' history (1000 deep for observations and commands): it counts that per topic
@@ -180,7 +178,6 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     assert f"/command: {recording.lost['/command']}" in inspected.stdout
 
 
-@pytest.mark.alone  # what the stopped recorder loses depends on the load
 def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
                                                                           probe):
     """Stopped for ~300 steps (about 30 Omegas, far less than the 1000 commands the history
