@@ -97,6 +97,22 @@ def _recorder_pid(record) -> int | None:  # noqa: ANN001
                  and str(record) in cmdline(pid)), None)
 
 
+def _what_happened(output: str, out) -> str:  # noqa: ANN001
+    """The launch's output, its summary's exit codes and recording, and the logs' last lines:
+    what a failed assertion on a stalled-recorder run shows."""
+    lines = [output]
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+        lines.append(f"exit codes {summary.get('exit_codes')}, recording "
+                     f"{summary.get('recording')}")
+    except (OSError, ValueError) as err:
+        lines.append(f"no summary: {err}")
+    for log in sorted((out / "logs").glob("*.log")):
+        lines.append(f"--- {log.name}, last lines:")
+        lines.extend(log.read_text(errors="replace").splitlines()[-15:])
+    return "\n".join(lines)
+
+
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int):  # noqa: ANN001, ANN202
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
     statistics at 50 Hz) whose recorder is stopped (SIGSTOP) while the loop makes `behind`
@@ -154,9 +170,10 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     steps = 20000
     code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 2500,
                                                              steps)
-    assert code == 1, output
+    why = _what_happened(output, out)
+    assert code == 1, why
     assert f"recording INCOMPLETE: the recorder fell behind and lost messages in {record}" \
-        in output
+        in output, why
     summary = json.loads((out / "summary.json").read_text())
     assert summary["exit_codes"]["recorder"] == 3
     assert summary["recording"]["lost_messages"] == [str(record)]
@@ -189,10 +206,12 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     steps = 6000
     code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 300,
                                                              steps)
-    assert code == 0, output
-    assert "INCOMPLETE" not in output
+    why = _what_happened(output, out)
+    assert code == 0, why
+    assert "INCOMPLETE" not in output, why
     recording = open_recording(record)
-    assert set(recording.lost) <= {"/omega", "/omega_abs_sum"} and recording.lost["/omega"] > 0
+    assert set(recording.lost) <= {"/omega", "/omega_abs_sum"}, why
+    assert recording.lost.get("/omega", 0) > 0, why
     assert len({messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
                 for m in recording.messages() if m.topic == "/command"}) == steps
     log = (out / "logs" / "recorder.log").read_text()
