@@ -113,10 +113,12 @@ def _what_happened(output: str, out) -> str:  # noqa: ANN001
     return "\n".join(lines)
 
 
-def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int):  # noqa: ANN001, ANN202
+def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int,  # noqa: ANN001, ANN202
+                                 pace: tuple[str, ...] = (), stats_hz: float = 50.0):
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
-    statistics at 50 Hz) whose recorder is stopped (SIGSTOP) while the loop makes `behind`
-    steps; (launch's exit status, its output, the output folder, the recording)."""
+    statistics at `stats_hz`; `pace`: more launch options) whose recorder is stopped (SIGSTOP)
+    while the loop makes at least `behind` steps (more by how late this process hears the
+    statistics); (launch's exit status, its output, the output folder, the recording)."""
     import os
     import signal
 
@@ -129,10 +131,10 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     out, record = tmp_path / "run", tmp_path / "run.mcap"
     params = tmp_path / "params.yaml"
     params.write_text("learner:\n  ros__parameters:\n    publish_every: 10\n"
-                      "    stats_rate_hz: 50.0\n")
+                      f"    stats_rate_hz: {stats_hz}\n")
     proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
                             str(steps), "--record", str(record), "--out", str(out), "--quiet",
-                            "--params-file", str(params)), env=ros_env)
+                            "--params-file", str(params), *pace), env=ros_env)
     recorder = None
     try:
         try:
@@ -158,35 +160,47 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     return proc.returncode, output, out, record
 
 
+def _sim_duplicates(out) -> int:  # noqa: ANN001
+    """How many repeated commands the sim ignored (the learner's answers to its re-sent
+    observations: on a loaded machine a lockstep step can wait past the sim's resend_timeout)."""
+    import re
+
+    found = re.search(r"duplicate: (\d+)", (out / "logs" / "sim.log").read_text())
+    return int(found.group(1)) if found else 0
+
+
 def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe):
-    """A recorder stopped (SIGSTOP) while the lockstep loop runs on misses what leaves the
-    publishers' history (1000 deep for observations and commands): it counts that per topic
+    """A recorder stopped (SIGSTOP) while the lockstep loop makes 5,000 steps misses what
+    leaves the publishers' history (1000 deep for observations and commands; what the
+    transport buffered for it while it was stopped is far less): it counts that per topic
     (DDS's message-lost event), logs it, writes it into the file, exits 3 (the launch's
     `lost_exit_status`), and the launch calls the recording incomplete (exit 1). The commands
-    in the file plus those counted lost are every step, or nearly (see below)."""
+    in the file plus those counted lost are every command sent, or nearly (see below)."""
     from marl_ros.recording.mcap_io import open_recording
     from marl_ros.ros import messages
 
     steps = 20000
-    code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 2500,
+    code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 5000,
                                                              steps)
     why = _what_happened(output, out)
     assert code == 1, why
     assert f"recording INCOMPLETE: the recorder fell behind and lost messages in {record}" \
         in output, why
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["exit_codes"]["recorder"] == 3
+    assert summary["exit_codes"]["recorder"] == 3, why
     assert summary["recording"]["lost_messages"] == [str(record)]
     assert summary["recording"]["repaired"] == []  # the file itself is complete
 
     recording = open_recording(record)
     commands = {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
                 for m in recording.messages() if m.topic == "/command"}
-    assert recording.lost["/command"] >= 1000 and recording.lost["/omega"] > 0
+    assert recording.lost["/command"] >= 1000 and recording.lost["/omega"] > 0, why
     # A lost command is counted once the recorder hears of it from the learner's writer: what
     # that writer still held unacknowledged when it left (at most its history, 1000) may
-    # never be heard of; nothing is counted twice.
-    assert steps - 1000 <= len(commands) + recording.lost["/command"] <= steps
+    # never be heard of; nothing is counted twice. The learner sends a command once per step,
+    # and again for each observation the sim re-sent (the sim ignores those repeats).
+    sent = steps + _sim_duplicates(out)
+    assert sent - 1000 <= len(commands) + recording.lost["/command"] <= sent, why
     log = (out / "logs" / "recorder.log").read_text()
     assert "messages lost on '/command'" in log
     assert f"'/command' {recording.lost['/command']}" in log
@@ -197,23 +211,29 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
 
 def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
                                                                           probe):
-    """Stopped for ~300 steps (about 30 Omegas, far less than the 1000 commands the history
-    keeps): only the latched topics, whose publishers keep their latest value, miss values.
-    They are counted and noted, and the recording is complete (exit 0), every command in it."""
+    """Stopped for about 3 s of a realtime loop at 200 steps/s (600 steps: 60 Omegas, some
+    1,300 messages in all, more than the transport buffers for a stopped reader, and far fewer
+    commands than the 1000 their publisher's history keeps, statistics at 10 Hz far fewer than
+    their 100; at this pace how late this process hears of the steps changes the stop by a
+    few hundred steps, not thousands): only
+    the latched topics, whose publishers keep their latest value, miss values. They are
+    counted and noted, and the recording is complete (exit 0), every command in it."""
     from marl_ros.recording.mcap_io import open_recording
     from marl_ros.ros import messages
 
-    steps = 6000
-    code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 300,
-                                                             steps)
+    steps = 1500
+    code, output, out, record = _run_with_a_stalled_recorder(
+        ros_env, tmp_path, probe, 600, steps, ("--mode", "realtime", "--rate-hz", "200"),
+        stats_hz=10.0)
     why = _what_happened(output, out)
     assert code == 0, why
     assert "INCOMPLETE" not in output, why
     recording = open_recording(record)
     assert set(recording.lost) <= {"/omega", "/omega_abs_sum"}, why
     assert recording.lost.get("/omega", 0) > 0, why
+    commanded = json.loads((out / "summary.json").read_text())["final_stats"]["steps"]
     assert len({messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
-                for m in recording.messages() if m.topic == "/command"}) == steps
+                for m in recording.messages() if m.topic == "/command"}) == commanded, why
     log = (out / "logs" / "recorder.log").read_text()
     assert "values of '/omega' replaced by newer ones" in log and "LOST" not in log
     assert json.loads((out / "summary.json").read_text())["exit_codes"]["recorder"] == 0
