@@ -125,9 +125,10 @@ class LSPI(Learner):
         return batch
 
     def _policy_iteration(self, batch: Transitions, report: FitReport) -> None:
+        layout = BatchLayout(batch, self.n_features, self.n_indices, self.n_sub_actions)
         for _ in range(self.policy_iterations):
             old = self._theta
-            objectives = self._evaluate_policy(batch)
+            objectives = self._evaluate_policy(batch, layout)
             report.objectives.append(objectives)
             change = float(np.linalg.norm(self._theta - old)) / max(
                 float(np.linalg.norm(self._theta)), 1e-300
@@ -143,8 +144,8 @@ class LSPI(Learner):
         psi = PsiRows(self, batch)
         return [psi.psi(i, 0, len(batch)) for i in range(self.n_sub_actions)]
 
-    def _evaluate_policy(self, batch: Transitions) -> list[float]:
-        psi = PsiRows(self, batch)
+    def _evaluate_policy(self, batch: Transitions, layout: BatchLayout) -> list[float]:
+        psi = PsiRows(self, batch, layout)
         t = len(batch)
         scale = 2.0 / (t * t)
         sums = psi.normal_sums()
@@ -221,9 +222,9 @@ class LSTDQ(LSPI):
 
     algo = "lstdq"
 
-    def _evaluate_policy(self, batch: Transitions) -> list[float]:
+    def _evaluate_policy(self, batch: Transitions, layout: BatchLayout) -> list[float]:
         t = len(batch)
-        sums = PsiRows(self, batch).lstdq_sums()
+        sums = PsiRows(self, batch, layout).lstdq_sums()
         mats = [a_i / t for a_i, _ in sums]
         rhs_m = np.stack([b_i / t for _, b_i in sums], axis=1)
         changes = []
@@ -296,6 +297,43 @@ SPARSE_FRACTION = 0.25  # a chunk of phi with at most this fraction of its entri
 PSI_KEEP_BYTES = 256 * 2**20  # Psi kept between the passes of one evaluation up to this size
 
 
+class BatchLayout:
+    """What `PsiRows` needs of a batch that its policy does not change: the chunks' bounds,
+    the flat positions of a chunk's entries, and which entries of phi and phi' are written
+    (`entries`). Made once per `fit` and shared by its policy evaluations (finding the written
+    entries was a third of an evaluation's sums on one-hot GridWorld)."""
+
+    def __init__(self, batch: Transitions, f: int, a: int, n: int) -> None:
+        t = len(batch)
+        self.batch, self.f = batch, f
+        self.bounds = [(s, min(s + PSI_CHUNK, t)) for s in range(0, t, PSI_CHUNK)]
+        # flat position of (row r, feature j, index 0) in a chunk; index k is at + k
+        rows = min(t, PSI_CHUNK)
+        self.at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
+        # Psi (and the entries) kept between the passes of an evaluation up to PSI_KEEP_BYTES
+        self.keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
+        self._entries_kept: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def entries(self, name: str, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index arrays (rows of the batch, features) of the entries of batch.<name> (phi or
+        next_phi) in rows start..stop-1 that are written: those that are not +0.0, row by
+        row, or every entry (a (rows, 1) and a (1, f) array) when they are more than a quarter
+        of all (dense features)."""
+        key = (name, start)
+        if key in self._entries_kept:
+            return self._entries_kept[key]
+        block = getattr(self.batch, name)[start:stop]
+        written = (block != 0.0) | np.signbit(block)
+        if np.count_nonzero(written) <= SPARSE_FRACTION * block.size:
+            rows, features = np.nonzero(written)
+            entries = (start + rows, features)
+        else:
+            entries = (np.arange(start, stop)[:, None], np.arange(self.f)[None, :])
+        if self.keep:
+            self._entries_kept[key] = entries
+        return entries
+
+
 class PsiRows:
     """The rows psi_i^t of Eq. 8 for a batch and the greedy policy of a learner's current
     Theta, made `PSI_CHUNK` rows at a time, and the sums over the batch that the fits need,
@@ -317,41 +355,19 @@ class PsiRows:
     For sparse features (one-hot, tiles: at most a quarter of the entries not +0.0), Psi is
     written only where phi or phi' has an entry that is not +0.0: elsewhere the whole-row writes
     put +0.0 into zeros and subtract gamma * (+0.0) = +0.0, which leaves every entry as it is,
-    -0.0 included. The positions are kept with the kept chunks (made once for every i)."""
+    -0.0 included. The positions come from the fit's `BatchLayout` (made once per fit)."""
 
-    def __init__(self, learner: LSPI, batch: Transitions) -> None:
+    def __init__(self, learner: LSPI, batch: Transitions, layout: BatchLayout | None = None
+                 ) -> None:
         t, f, a, n = len(batch), learner.n_features, learner.n_indices, learner.n_sub_actions
         q_next = (batch.next_phi @ learner.theta.reshape(f, a * n)).reshape(t, a, n)
         self.pi, _ = greedy_values(np.swapaxes(q_next, 1, 2), batch.next_legal)  # (T, N)
         self.discount = np.where(batch.terminal, 0.0, learner.gamma)  # (T,)
         self.batch, self.f, self.a, self.n = batch, f, a, n
-        self.bounds = [(s, min(s + PSI_CHUNK, t)) for s in range(0, t, PSI_CHUNK)]
-        # flat position of (row r, feature j, index 0) in a chunk; index k is at + k
-        rows = min(t, PSI_CHUNK)
-        self._at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
-        keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
-        self._kept: dict[tuple[int, int], np.ndarray] | None = {} if keep else None
+        layout = BatchLayout(batch, f, a, n) if layout is None else layout
+        self.bounds, self._at, self._entries = layout.bounds, layout.at, layout.entries
+        self._kept: dict[tuple[int, int], np.ndarray] | None = {} if layout.keep else None
         self._sparse_kept: dict[tuple[str, int, int], scipy.sparse.csr_matrix] = {}
-        self._entries_kept: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
-
-    def _entries(self, name: str, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
-        """Index arrays (rows of the batch, features) of the entries of batch.<name> (phi or
-        next_phi) in rows start..stop-1 that are written: those that are not +0.0, row by
-        row, or every entry (a (rows, 1) and a (1, f) array) when they are more than a quarter
-        of all (dense features)."""
-        key = (name, start)
-        if key in self._entries_kept:
-            return self._entries_kept[key]
-        block = getattr(self.batch, name)[start:stop]
-        written = (block != 0.0) | np.signbit(block)
-        if np.count_nonzero(written) <= SPARSE_FRACTION * block.size:
-            rows, features = np.nonzero(written)
-            entries = (start + rows, features)
-        else:
-            entries = (np.arange(start, stop)[:, None], np.arange(self.f)[None, :])
-        if self._kept is not None:
-            self._entries_kept[key] = entries
-        return entries
 
     def phi(self, i: int, start: int, stop: int) -> np.ndarray:
         """phi_i(s_t, a_t^i) for rows start..stop-1, (rows, f * a): phi in the columns of the
