@@ -13,11 +13,16 @@ venv: $(STAMP)
 # line says they did not run). A ROS 2 install brings the same tools.
 ROS2_TOOLS := ../shared/ros2-tools
 
+# The package's bytecode, written ahead: where PYTHONDONTWRITEBYTECODE is set (as in CI) every
+# process (each node, each CLI call) would compile the modules it imports again.
+BYTECODE = $(BIN)/python -m compileall -q marl_ros sim_nodes
+
 # Re-runs only when the pins, the package metadata or the tools' wheels change; safe to run again.
 $(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOLS)/wheels/*.whl)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(BYTECODE)
 	@if [ -x $(ROS2_TOOLS)/install.sh ]; then $(ROS2_TOOLS)/install.sh $(VENV); \
 	else echo "no $(ROS2_TOOLS): the ros2 command-line tests will not run"; fi
 	$(BIN)/marl-ros compile
@@ -35,6 +40,7 @@ run: venv
 # the DDS flood tests and the lockstep recording time out or drop messages when another worker
 # shares the 2 cores. Both parts run; the exit status fails if either failed.
 test: venv
+	$(BYTECODE)
 	$(BIN)/marl-ros compile --runs
 	@status=0; \
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not alone" || status=$$?; \
