@@ -160,6 +160,15 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     return proc.returncode, output, out, record
 
 
+def _command_keys(record) -> set[tuple[int, int, int]]:  # noqa: ANN001
+    """The (session, episode, step) of every command in the gridworld recording `record`."""
+    from marl_ros.recording.mcap_io import open_recording
+    from marl_ros.ros import messages
+
+    return {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
+            for m in open_recording(record).messages(["/command"])}
+
+
 def _sim_duplicates(out) -> int:  # noqa: ANN001
     """How many repeated commands the sim ignored (the learner's answers to its re-sent
     observations: on a loaded machine a lockstep step can wait past the sim's resend_timeout)."""
@@ -177,7 +186,6 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     `lost_exit_status`), and the launch calls the recording incomplete (exit 1). The commands
     in the file plus those counted lost are every command sent, or nearly (see below)."""
     from marl_ros.recording.mcap_io import open_recording
-    from marl_ros.ros import messages
 
     steps = 20000
     code, output, out, record = _run_with_a_stalled_recorder(ros_env, tmp_path, probe, 5000,
@@ -192,8 +200,7 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
     assert summary["recording"]["repaired"] == []  # the file itself is complete
 
     recording = open_recording(record)
-    commands = {messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
-                for m in recording.messages() if m.topic == "/command"}
+    commands = _command_keys(record)
     assert recording.lost["/command"] >= 1000 and recording.lost["/omega"] > 0, why
     # A lost command is counted once the recorder hears of it from the learner's writer: what
     # that writer still held unacknowledged when it left (at most its history, 1000) may
@@ -215,11 +222,10 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     1,300 messages in all, more than the transport buffers for a stopped reader, and far fewer
     commands than the 1000 their publisher's history keeps, statistics at 10 Hz far fewer than
     their 100; at this pace how late this process hears of the steps changes the stop by a
-    few hundred steps, not thousands): only
-    the latched topics, whose publishers keep their latest value, miss values. They are
-    counted and noted, and the recording is complete (exit 0), every command in it."""
+    few hundred steps, not thousands): only the latched topics, whose publishers keep their
+    latest value, miss values. They are counted and noted, and the recording is complete
+    (exit 0), every command in it."""
     from marl_ros.recording.mcap_io import open_recording
-    from marl_ros.ros import messages
 
     steps = 1500
     code, output, out, record = _run_with_a_stalled_recorder(
@@ -231,12 +237,11 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     recording = open_recording(record)
     assert set(recording.lost) <= {"/omega", "/omega_abs_sum"}, why
     assert recording.lost.get("/omega", 0) > 0, why
-    commanded = json.loads((out / "summary.json").read_text())["final_stats"]["steps"]
-    assert len({messages.decode_command(m.data, ("vertical", "horizontal"), (3, 3)).key
-                for m in recording.messages() if m.topic == "/command"}) == commanded, why
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(_command_keys(record)) == summary["final_stats"]["steps"], why
     log = (out / "logs" / "recorder.log").read_text()
     assert "values of '/omega' replaced by newer ones" in log and "LOST" not in log
-    assert json.loads((out / "summary.json").read_text())["exit_codes"]["recorder"] == 0
+    assert summary["exit_codes"]["recorder"] == 0
 
 
 def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe, tmp_path):
