@@ -114,9 +114,11 @@ def _what_happened(output: str, out) -> str:  # noqa: ANN001
 
 
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int,  # noqa: ANN001, ANN202
-                                 pace: tuple[str, ...] = (), stats_hz: float = 50.0):
+                                 pace: tuple[str, ...] = (), stats_hz: float = 50.0,
+                                 transports: str | None = None):
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
-    statistics at `stats_hz`; `pace`: more launch options) whose recorder is stopped (SIGSTOP)
+    statistics at `stats_hz`; `pace`: more launch options; `transports`: Fast DDS's
+    FASTDDS_BUILTIN_TRANSPORTS for the run) whose recorder is stopped (SIGSTOP)
     while the loop makes at least `behind` steps (more by how late this process hears the
     statistics); (launch's exit status, its output, the output folder, the recording)."""
     import os
@@ -134,7 +136,9 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
                       f"    stats_rate_hz: {stats_hz}\n")
     proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
                             str(steps), "--record", str(record), "--out", str(out), "--quiet",
-                            "--params-file", str(params), *pace), env=ros_env)
+                            "--params-file", str(params), *pace),
+                 env=ros_env if transports is None else
+                 {**ros_env, "FASTDDS_BUILTIN_TRANSPORTS": transports})
     recorder = None
     try:
         try:
@@ -219,7 +223,8 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
 def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
                                                                           probe):
     """Stopped for about 3 s of a realtime loop at 200 steps/s (600 steps: 60 Omegas, some
-    1,300 messages in all, more than the transport buffers for a stopped reader, and far fewer
+    1,300 messages in all, far more than a UDP socket buffers for a stopped reader (the run
+    uses UDP alone: how much shared memory buffers varies from run to run), and far fewer
     commands than the 1000 their publisher's history keeps, statistics at 10 Hz far fewer than
     their 100; at this pace how late this process hears of the steps changes the stop by a
     few hundred steps, not thousands): only the latched topics, whose publishers keep their
@@ -230,7 +235,7 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     steps = 1500
     code, output, out, record = _run_with_a_stalled_recorder(
         ros_env, tmp_path, probe, 600, steps, ("--mode", "realtime", "--rate-hz", "200"),
-        stats_hz=10.0)
+        stats_hz=10.0, transports="UDPv4")
     why = _what_happened(output, out)
     assert code == 0, why
     assert "INCOMPLETE" not in output, why

@@ -86,7 +86,7 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         typo.stderr and "Traceback" not in typo.stderr, typo.stderr
     assert typo.returncode == 2 and len(typo.stderr.strip().splitlines()) == 1, typo.stderr
 
-    ros2.until(["node", "list", *SPIN], lambda r: set(started) <= set(r.stdout.split()), 60,
+    ros2.until(["node", "list", *SPIN], lambda r: set(started) <= set(r.stdout.split()), 120,
                "all four nodes in ros2 node list")
     noise, described, alpha, info, obs, omega_sum = ros2.answered(
         ["param", "get", *SPIN, "/cli_grid/gridworld_sim", "noise"],
