@@ -62,8 +62,18 @@ class Bound(structref.StructRefProxy):
     """A learner's compiled parameters (`GTDParams`), state (`GTDState`), work arrays and
     generator, passed to the kernels as one object."""
 
+    def __new__(cls, params: Any, tdstate: Any, work: Any, rng: np.random.Generator) -> Any:
+        # numba's own constructor is an uncached njit, compiled again by every process (about
+        # 2 s of a learner node's start on a 2-core VM): this one is cached like the kernels
+        return _new_bound(params, tdstate, work, rng)
+
 
 structref.define_proxy(Bound, BoundType, ["params", "tdstate", "work", "rng"])
+
+
+@njit(cache=True)
+def _new_bound(params, tdstate, work, rng):
+    return Bound(params, tdstate, work, rng)
 
 
 @njit(cache=True)
