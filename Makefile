@@ -25,18 +25,19 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOL
 	$(BYTECODE)
 	@if [ -x $(ROS2_TOOLS)/install.sh ]; then $(ROS2_TOOLS)/install.sh $(VENV); \
 	else echo "no $(ROS2_TOOLS): the ros2 command-line tests will not run"; fi
-	$(BIN)/marl-ros compile
 	@touch $(STAMP)
 
 # The main job: GridWorld sim, learner and recorder as separate ROS 2 nodes, learning in
-# lockstep; each run writes a new folder (checkpoint, episodes, summary, logs, run.mcap).
+# lockstep; each run writes a new folder (checkpoint, episodes, summary, logs, run.mcap). The
+# learner node's kernels first (about a minute the first time, cached after: about 2 s).
 RUN_DIR = runs/make-run-$(shell date +%Y%m%d-%H%M%S)
 run: venv
+	$(BIN)/marl-ros compile
 	$(BIN)/marl-ros launch --domain gridworld --steps 20000 --out $(RUN_DIR) --record $(RUN_DIR)/run.mcap
 
-# The whole-run kernels compiled first (one compile serves every domain; cached: about 1 s after
-# the first time), so that no worker compiles them beside the timing-sensitive ROS tests of the
-# other. Two workers (a test file stays on one; the longest files first, test/conftest.py's
+# Every kernel compiled first (the per-step and the whole-run ones side by side in two processes;
+# one compile serves every domain; cached: a few seconds after the first time), so that no worker
+# compiles them beside the timing-sensitive ROS tests of the other. Two workers (a test file stays on one; the longest files first, test/conftest.py's
 # LONGEST_FIRST), then the tests marked `alone` in one process:
 # the DDS flood tests and the lockstep recording time out or drop messages when another worker
 # shares the 2 cores. Both parts run; the exit status fails if either failed.

@@ -210,6 +210,16 @@ def test_marl_ros_compile_loads_the_kernels_ahead_of_time():
     assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n", run.stdout), run.stdout
 
 
+def test_marl_ros_compile_runs_compiles_the_whole_run_kernels_in_a_second_process():
+    run = subprocess.run([sys.executable, "-m", "marl_ros.cli", "compile", "--runs"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n"
+                        r"whole-run kernels \(every domain and figure\): \d+\.\d s\n"
+                        r"both, side by side in two processes: \d+\.\d s\n", run.stdout), \
+        run.stdout
+
+
 def test_a_negative_zero_left_by_the_other_path_is_seen():
     """Theta may hold -0.0 after the Python path's steps (an underflow does it); the compiled
     TD part then must not skip the features that are 0 (`gtd.add_to_block`)."""

@@ -6,15 +6,20 @@
 
 Without it everything still works: the learner node runs the Python path while it loads or
 compiles its kernels in the background, and an in-process run compiles on its first use (about a
-minute with an empty cache, for every domain at once; about a second once cached). `make venv` runs
-`marl-ros compile`. The cache is the package's own `__pycache__` when writable, else the user's
-cache directory (`NUMBA_CACHE_DIR` overrides both).
+minute with an empty cache, for every domain at once; about a second once cached). `make run`
+runs `marl-ros compile`, `make test` `marl-ros compile --runs`. With `--runs` the whole-run
+kernels compile in a second process beside the per-step ones (the two share no compiled code
+and numba's compiler is single-threaded: on a 2-core VM 116 s instead of 188 s one after the
+other). The cache is the package's own `__pycache__` when writable, else the user's cache
+directory (`NUMBA_CACHE_DIR` overrides both).
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from marl_ros.errors import UserError
@@ -30,9 +35,20 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
         raise UserError(f"the compiled fast path cannot run here: {problem}")
     from marl_ros.core.fast.steps import warm_up
 
-    report(f"per-step kernels (learner node): {warm_up():.1f} s")
     if not runs:
+        report(f"per-step kernels (learner node): {warm_up():.1f} s")
         return
+    started = time.perf_counter()
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        whole_runs = pool.submit(compile_whole_runs)
+        report(f"per-step kernels (learner node): {warm_up():.1f} s")
+        for line in whole_runs.result():
+            report(line)
+    report(f"both, side by side in two processes: {time.perf_counter() - started:.1f} s")
+
+
+def compile_whole_runs() -> list[str]:
+    """Compile or load the whole-run kernels of in-process runs; the lines to report."""
     from marl_ros.experiments.config import resolve_config
     from marl_ros.experiments.fast_runs import fast_path_problem, run_seed_fast
     from marl_ros.experiments.reproduce.plan import figure_config, load_paper
@@ -44,14 +60,17 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
     configs = [(domain, resolve_config(domain, "gtd", run=tiny)) for domain in DOMAIN_NAMES]
     configs += [(f"{fig}'s features", figure_config(paper, fig, method="mar", run=tiny))
                 for fig in ("fig1b", "fig1c")]
+    lines = []
     started = time.perf_counter()
     for name, cfg in configs:
         problem = fast_path_problem(cfg)
         if problem is not None:
-            report(f"{name}: runs on the Python path ({problem})")
+            lines.append(f"{name}: runs on the Python path ({problem})")
             continue
         run_seed_fast(cfg, "mar", 0)
-    report(f"whole-run kernels (every domain and figure): {time.perf_counter() - started:.1f} s")
+    lines.append(f"whole-run kernels (every domain and figure): "
+                 f"{time.perf_counter() - started:.1f} s")
+    return lines
 
 
 def add_parser(subparsers: Any) -> None:
