@@ -37,15 +37,15 @@ run: venv
 
 # Every kernel compiled first (the per-step and the whole-run ones side by side in two processes;
 # one compile serves every domain; cached: a few seconds after the first time), so that no worker
-# compiles them beside the timing-sensitive ROS tests of the other. Two workers (a test file stays on one; the longest files first, test/conftest.py's
-# LONGEST_FIRST), then the tests marked `alone` in one process:
-# the DDS flood tests and the lockstep recording time out or drop messages when another worker
-# shares the 2 cores. Both parts run; the exit status fails if either failed.
+# compiles them beside the timing-sensitive ROS tests of the other. Two workers (a test file
+# stays on one), then the tests marked `alone` in one process: the DDS flood tests and the
+# lockstep recording time out or drop messages when another worker shares the 2 cores. Both
+# parts run; the exit status fails if either failed.
 test: venv
 	$(BYTECODE)
 	$(BIN)/marl-ros compile --runs
 	@status=0; \
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder -m "not alone" || status=$$?; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not alone" || status=$$?; \
 	$(BIN)/python -m pytest -q -m alone || status=$$?; \
 	exit $$status
 

@@ -24,24 +24,9 @@ ROS2_TOOLS_MISSING = ros2_tools_missing()
 collect_ignore = ["test_ros2_cli.py"] if ROS2_TOOLS_MISSING else []
 
 
-# The files that took longest (`pytest --durations=80`, summed per file: 100 to 20 s each on a
-# 2-core VM), longest first. `make test` runs with `--no-loadscope-reorder`, so pytest-xdist hands
-# out the files in this order: the long ones start first and the many short files fill the
-# gaps, instead of the long ones coming last (xdist's default order: most tests first) with one
-# worker idle at the end. Only the order changes, never what runs.
-LONGEST_FIRST = (
-    "test_recording_launch.py", "test_ros2_cli.py", "test_reproduce.py",
-    "test_launch_signals.py", "test_ros_control.py", "test_recording_ros.py", "test_joint.py",
-    "test_recording_offline.py", "test_agent.py", "test_gym_ros.py", "test_ros_fuzz.py",
-    "test_gym_experiment.py",
-)
-
-
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The longest files first (`LONGEST_FIRST`). Named on the command line, test_ros2_cli.py is
-    collected all the same: leave its tests out then too (the summary says why)."""
-    rank = {name: place for place, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+    """Named on the command line, test_ros2_cli.py is collected all the same: leave its tests
+    out then too (the summary says why)."""
     if ROS2_TOOLS_MISSING:
         left_out = [item for item in items if item.path.name == "test_ros2_cli.py"]
         if left_out:

@@ -257,6 +257,9 @@ def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe,
 
     from marl_ros.recording.mcap_io import open_recording
 
+    # over UDP alone: a stopped reader's shared-memory port buffers what arrives for it, on a
+    # loaded machine all of the stall (nothing lost: see the Omegas-replaced test below)
+    nodes.env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     record = tmp_path / "alone.mcap"
     recorder = nodes.start("marl_ros.recording.recorder", "-o", str(record), "--topics",
                            "/observation", "/command", "/learner_stats", name="recorder")
