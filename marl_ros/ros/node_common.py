@@ -231,6 +231,11 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
             node = factory()
         except (ParameterError, rclpy.exceptions.NameValidationException) as err:
             print(f"{prog}: error: {err}", file=sys.stderr, flush=True)
+            # the half-built node destroyed now, before the shutdown, as a built one is: left
+            # to the interpreter's exit, a refusing sim once hung there (a CI run)
+            half_built = _half_built_node(err)
+            if half_built is not None:
+                half_built.destroy_node()
             return 2
         if early:
             node.stop(early[0])
@@ -255,6 +260,18 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
         defaults = (signal.default_int_handler, signal.SIG_DFL)
         for sig, handler in previous.items():
             signal.signal(sig, signal.SIG_IGN if handler in defaults else handler)
+
+
+def _half_built_node(err: BaseException) -> ManagedNode | None:
+    """The node whose construction raised `err` (the `self` of a frame of its traceback), once
+    rclpy's Node was built (ManagedNode's own attributes are set right after it)."""
+    frame = err.__traceback__
+    while frame is not None:
+        candidate = frame.tb_frame.f_locals.get("self")
+        if isinstance(candidate, ManagedNode) and hasattr(candidate, "stop_reason"):
+            return candidate
+        frame = frame.tb_next
+    return None
 
 
 def non_ros_args(argv: Sequence[str] | None = None) -> list[str]:
