@@ -113,12 +113,18 @@ def _what_happened(output: str, out) -> str:  # noqa: ANN001
     return "\n".join(lines)
 
 
+# Fast DDS over UDP alone, for the tests that need a stopped recorder to lose messages: a stopped
+# reader's shared-memory port buffers what arrives for it, on a loaded machine all of a stall
+# (nothing lost), where a UDP socket buffers far less.
+UDP_ALONE = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+
+
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int,  # noqa: ANN001, ANN202
                                  pace: tuple[str, ...] = (), stats_hz: float = 50.0,
-                                 transports: str | None = None):
+                                 udp_alone: bool = False):
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
-    statistics at `stats_hz`; `pace`: more launch options; `transports`: Fast DDS's
-    FASTDDS_BUILTIN_TRANSPORTS for the run) whose recorder is stopped (SIGSTOP)
+    statistics at `stats_hz`; `pace`: more launch options; `udp_alone`: the run over
+    `UDP_ALONE`) whose recorder is stopped (SIGSTOP)
     while the loop makes at least `behind` steps (more by how late this process hears the
     statistics); (launch's exit status, its output, the output folder, the recording)."""
     import os
@@ -137,8 +143,7 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
                             str(steps), "--record", str(record), "--out", str(out), "--quiet",
                             "--params-file", str(params), *pace),
-                 env=ros_env if transports is None else
-                 {**ros_env, "FASTDDS_BUILTIN_TRANSPORTS": transports})
+                 env={**ros_env, **UDP_ALONE} if udp_alone else ros_env)
     recorder = None
     try:
         try:
@@ -235,7 +240,7 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     steps = 1500
     code, output, out, record = _run_with_a_stalled_recorder(
         ros_env, tmp_path, probe, 600, steps, ("--mode", "realtime", "--rate-hz", "200"),
-        stats_hz=10.0, transports="UDPv4")
+        stats_hz=10.0, udp_alone=True)
     why = _what_happened(output, out)
     assert code == 0, why
     assert "INCOMPLETE" not in output, why
@@ -257,9 +262,7 @@ def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe,
 
     from marl_ros.recording.mcap_io import open_recording
 
-    # over UDP alone: a stopped reader's shared-memory port buffers what arrives for it, on a
-    # loaded machine all of the stall (nothing lost: see the Omegas-replaced test below)
-    nodes.env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    nodes.env.update(UDP_ALONE)
     record = tmp_path / "alone.mcap"
     recorder = nodes.start("marl_ros.recording.recorder", "-o", str(record), "--topics",
                            "/observation", "/command", "/learner_stats", name="recorder")

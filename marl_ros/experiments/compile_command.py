@@ -9,7 +9,7 @@ compiles its kernels in the background, and an in-process run compiles on its fi
 minute with an empty cache, for every domain at once; about a second once cached). `make run`
 runs `marl-ros compile`, `make test` `marl-ros compile --runs`. With `--runs` the whole-run
 kernels compile in a second process beside the per-step ones (the two share no compiled code
-and numba's compiler is single-threaded: on a 2-core VM 116 s instead of 188 s one after the
+and numba's compiler is single-threaded: on a 2-core VM 123 s instead of 188 s one after the
 other). The cache is the package's own `__pycache__` when writable, else the user's cache
 directory (`NUMBA_CACHE_DIR` overrides both).
 """
