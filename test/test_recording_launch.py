@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
@@ -113,18 +114,45 @@ def _what_happened(output: str, out) -> str:  # noqa: ANN001
     return "\n".join(lines)
 
 
-# Fast DDS over UDP alone, for the tests that need a stopped recorder to lose messages: a stopped
-# reader's shared-memory port buffers what arrives for it, on a loaded machine all of a stall
-# (nothing lost), where a UDP socket buffers far less.
-UDP_ALONE = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+# Fast DDS over UDP alone with small socket buffers (the profile file says why), for the tests
+# that need a stopped recorder to lose messages: shared memory, or a UDP socket sized by a host
+# tuned for DDS, can buffer all of a stall (nothing lost), on a loaded machine most of all.
+SMALL_UDP = {"FASTRTPS_DEFAULT_PROFILES_FILE":
+             str(Path(__file__).with_name("fastdds_small_udp.xml"))}
+
+
+class _LearnerSteps:
+    """The learner's step count as this test process hears it (its statistics)."""
+
+    def __init__(self, probe) -> None:  # noqa: ANN001
+        self.probe, self.steps, self.heard = probe, 0.0, 0
+        probe.node.create_subscription(ifc.Float64MultiArray, ifc.LEARNER_STATS, self._on_stats,
+                                       ifc.STREAM_QOS)
+
+    def _on_stats(self, msg) -> None:  # noqa: ANN001
+        self.steps = ifc.decode_stats(msg)["steps"]
+        self.heard += 1
+
+    def now(self) -> float:
+        """The latest count once every statistics message already waiting is taken: while the
+        probe does not spin (`wait_until`, `wait_for`) up to STREAM_QOS's 100 old ones queue,
+        and a stall counted from one of those would be over before it began."""
+        quiet = 0
+        while quiet < 2:  # one spin takes one ready callback, maybe not this one's
+            heard = self.heard
+            self.probe.spin(0.0)
+            quiet = quiet + 1 if self.heard == heard else 0
+        return self.steps
+
+    def wait(self, steps: float, timeout: float, what: str) -> None:
+        self.probe.wait_for(lambda: self.steps >= steps, timeout, what)
 
 
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int,  # noqa: ANN001, ANN202
-                                 pace: tuple[str, ...] = (), stats_hz: float = 50.0,
-                                 udp_alone: bool = False):
+                                 pace: tuple[str, ...] = (), stats_hz: float = 50.0):
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
-    statistics at `stats_hz`; `pace`: more launch options; `udp_alone`: the run over
-    `UDP_ALONE`) whose recorder is stopped (SIGSTOP)
+    statistics at `stats_hz`; `pace`: more launch options; every node over `SMALL_UDP`)
+    whose recorder is stopped (SIGSTOP)
     while the loop makes at least `behind` steps (more by how late this process hears the
     statistics); (launch's exit status, its output, the output folder, the recording)."""
     import os
@@ -132,10 +160,7 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
 
     from marl_ros.ros.procs import wait_for
 
-    latest = {"steps": 0.0}
-    probe.node.create_subscription(
-        ifc.Float64MultiArray, ifc.LEARNER_STATS,
-        lambda msg: latest.update(steps=ifc.decode_stats(msg)["steps"]), ifc.STREAM_QOS)
+    learner = _LearnerSteps(probe)
     out, record = tmp_path / "run", tmp_path / "run.mcap"
     params = tmp_path / "params.yaml"
     params.write_text("learner:\n  ros__parameters:\n    publish_every: 10\n"
@@ -143,11 +168,11 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
     proc = spawn(python_cmd("marl_ros.cli", "launch", "--domain", "gridworld", "--steps",
                             str(steps), "--record", str(record), "--out", str(out), "--quiet",
                             "--params-file", str(params), *pace),
-                 env={**ros_env, **UDP_ALONE} if udp_alone else ros_env)
+                 env={**ros_env, **SMALL_UDP})
     recorder = None
     try:
         try:
-            probe.wait_for(lambda: latest["steps"] >= 200 or proc.poll() is not None, 120,
+            probe.wait_for(lambda: learner.steps >= 200 or proc.poll() is not None, 120,
                            "the run to learn")
         except TimeoutError:
             stop(proc)
@@ -156,9 +181,7 @@ def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: i
         assert proc.poll() is None, proc.communicate()[0]
         recorder = wait_for(lambda: _recorder_pid(record), 10, "the recorder's pid")
         os.kill(recorder, signal.SIGSTOP)
-        stopped_at = latest["steps"]
-        probe.wait_for(lambda: latest["steps"] >= stopped_at + behind, 120,
-                       f"{behind} steps while the recorder is stopped")
+        learner.wait(learner.now() + behind, 120, f"{behind} steps while the recorder is stopped")
         os.kill(recorder, signal.SIGCONT)
         recorder = None
         output, _ = proc.communicate(timeout=180)
@@ -228,8 +251,8 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
 def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
                                                                           probe):
     """Stopped for about 3 s of a realtime loop at 200 steps/s (600 steps: 60 Omegas, some
-    1,300 messages in all, far more than a UDP socket buffers for a stopped reader (the run
-    uses UDP alone: how much shared memory buffers varies from run to run), and far fewer
+    1,300 messages in all, far more than the small UDP sockets of `SMALL_UDP` buffer for a stopped
+    reader, and far fewer
     commands than the 1000 their publisher's history keeps, statistics at 10 Hz far fewer than
     their 100; at this pace how late this process hears of the steps changes the stop by a
     few hundred steps, not thousands): only the latched topics, whose publishers keep their
@@ -240,7 +263,7 @@ def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env
     steps = 1500
     code, output, out, record = _run_with_a_stalled_recorder(
         ros_env, tmp_path, probe, 600, steps, ("--mode", "realtime", "--rate-hz", "200"),
-        stats_hz=10.0, udp_alone=True)
+        stats_hz=10.0)
     why = _what_happened(output, out)
     assert code == 0, why
     assert "INCOMPLETE" not in output, why
@@ -262,31 +285,30 @@ def test_a_recorder_alone_exits_0_on_sigint_and_notes_what_it_lost(nodes, probe,
 
     from marl_ros.recording.mcap_io import open_recording
 
-    nodes.env.update(UDP_ALONE)
+    nodes.env.update(SMALL_UDP)
     record = tmp_path / "alone.mcap"
     recorder = nodes.start("marl_ros.recording.recorder", "-o", str(record), "--topics",
                            "/observation", "/command", "/learner_stats", name="recorder")
     wait_until(lambda: "Subscribed to topic '/command'" in nodes.log(recorder), 60,
                "the recorder to subscribe")
-    latest = {"steps": 0.0}
-    probe.node.create_subscription(
-        ifc.Float64MultiArray, ifc.LEARNER_STATS,
-        lambda msg: latest.update(steps=ifc.decode_stats(msg)["steps"]), ifc.STREAM_QOS)
+    steps = _LearnerSteps(probe)
     start_sim(nodes, "gridworld", "seed:=2")
     learner = start_learner(nodes, "seed:=2", "stats_rate_hz:=50.0")
-    probe.wait_for(lambda: latest["steps"] >= 200, 120, "the run to learn")
+    steps.wait(200, 120, "the run to learn")
     # the learner does not wait for subscribers here: stop the recorder once it receives
     wait_until(lambda: "First message on '/command'" in nodes.log(recorder), 60, "a command")
     os.kill(recorder.pid, signal.SIGSTOP)
     try:
-        stopped_at = latest["steps"]
-        probe.wait_for(lambda: latest["steps"] >= stopped_at + 2500, 120,
-                       "2,500 steps while the recorder is stopped")
+        steps.wait(steps.now() + 2500, 120, "2,500 steps while the recorder is stopped")
     finally:
         os.kill(recorder.pid, signal.SIGCONT)
     # DDS tells of the loss once the recorder hears the writers again: before they are gone
-    wait_until(lambda: "messages lost on '/command'" in nodes.log(recorder), 60,
-               "the recorder to hear of its lost commands")
+    try:
+        wait_until(lambda: "messages lost on '/command'" in nodes.log(recorder), 60,
+                   "the recorder to hear of its lost commands")
+    except TimeoutError as err:
+        tail = "\n".join(nodes.log(recorder).splitlines()[-15:])
+        raise AssertionError(f"{err}; the recorder's last lines:\n{tail}") from None
     assert stop(learner) == 0
     assert stop(recorder) == 0
     log = nodes.log(recorder)

@@ -96,10 +96,11 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         ["topic", "echo", *ONCE, *SPIN, "/cli_heli/observation"],
         ["topic", "echo", *ONCE, *SPIN, "/omega_abs_sum"])
     # a fresh `ros2 topic info` may see an endpoint before its node's name
-    # (_NODE_NAME_UNKNOWN_ on a loaded machine): asked again until both names are known
+    # (_NODE_NAME_UNKNOWN_ on a loaded machine), or one endpoint only (a CI run saw 30 s pass
+    # so): asked again until both names are known, with the deadline of `node list`
     command = ros2.until(["topic", "info", "-v", *SPIN, "/cli_heli/command"],
                          lambda r: "_NODE_NAME_UNKNOWN_" not in r.stdout
-                         and r.stdout.count("Node name:") == 2, 30,
+                         and r.stdout.count("Node name:") == 2, 120,
                          "both endpoints of /cli_heli/command with their node names")
     assert _param_value(noise.stdout) == "0.25"
     n_uavs = next(p for p in DOMAINS["pst"].PARAMETERS if p.name == "n_uavs")

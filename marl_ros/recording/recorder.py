@@ -19,7 +19,8 @@ recorded from its first message.
 
 Lost messages: a publisher's history holds its last `depth` messages (its QoS), and what leaves it
 before this recorder took it is gone, reliable or not. DDS tells the recorder (the subscription's
-message-lost event), so such losses are never silent: the first on a topic is logged at once, the
+message-lost status), so such losses are never silent: the first on a topic is logged when the
+recorder next looks (every housekeeping round, at most 0.1 s apart), the
 counts per topic are logged at the end and written into the file (metadata record
 `marl_ros_lost`, which `marl-ros inspect` shows). The exit status stays 0, as for any clean stop,
 unless `lost_exit_status` says otherwise (`marl-ros launch` gives 3, to know that the recording
@@ -86,6 +87,35 @@ RECORDER_PARAMS = (
 )
 
 
+class LostCounter:
+    """How many messages DDS counts lost on one subscription (its message-lost status), read
+    when asked rather than pushed by a message-lost event callback.
+
+    Why not the callback: with the EventsExecutor, the rmw_fastrtps of the Jazzy wheels (8.4.3)
+    can deadlock when a loss is announced while the executor takes the previous one (a Fast DDS
+    receive thread holds the reader's lock and waits for the event's; the executor holds the
+    event's and waits for the reader's: ros2/rmw_fastrtps#890, fixed after 8.4.3). A recorder
+    that fell behind then hung for good. Without an event callback Fast DDS never calls into
+    rmw on a loss, and reading the status takes the two locks in one order only."""
+
+    def __init__(self, subscription: Any) -> None:
+        from rclpy.event_handler import QoSSubscriptionEventType
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        with subscription.handle:
+            self._event = _rclpy.EventHandle(
+                subscription.handle, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+
+    def total(self) -> int:
+        """Messages lost so far (DDS's running total)."""
+        with self._event:
+            status = self._event.take_event()
+        return int(status.total_count) if status is not None else 0
+
+    def destroy(self) -> None:
+        self._event.destroy_when_not_in_use()
+
+
 class Recorder(ManagedNode):
     """Subscribes (raw) to the selected topics as they appear and writes them to MCAP."""
 
@@ -121,6 +151,7 @@ class Recorder(ManagedNode):
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self.lost: dict[str, int] = {}  # messages lost on the way, by topic (DDS counts them)
+        self._lost_counters: dict[str, LostCounter] = {}
         self._latest_only: set[str] = set()  # topics whose publishers keep 1 message
         self.received = 0
         self.failure: OSError | None = None
@@ -186,15 +217,14 @@ class Recorder(ManagedNode):
         except LookupError as err:
             self._skip(topic, str(err))
             return
-        from rclpy.event_handler import SubscriptionEventCallbacks
-
         if all(o.get("history") == "keep_last" and o.get("depth") == 1 for o in offers):
             self._latest_only.add(topic)
         channel = self.writer.add_topic(topic, type_name, offers, type_hash)
-        self._recorded[topic] = self.create_subscription(
+        subscription = self.create_subscription(
             msg_class, topic, self._callback(channel), request_for_offers(offers, self._depth),
-            raw=True, event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost(topic)),
-        )
+            raw=True)
+        self._recorded[topic] = subscription
+        self._lost_counters[topic] = LostCounter(subscription)
         self.get_logger().info(f"Subscribed to topic '{topic}' ({type_name})")
 
     # ----- writing ----------------------------------------------------------------------------
@@ -225,10 +255,13 @@ class Recorder(ManagedNode):
 
         return on_message
 
-    def _on_lost(self, topic: str) -> Any:
-        def on_lost(status: Any) -> None:
+    def _look_for_losses(self) -> None:
+        for topic, counter in self._lost_counters.items():
+            total = counter.total()
+            if total <= self.lost.get(topic, 0):
+                continue
             first = topic not in self.lost
-            self.lost[topic] = max(self.lost.get(topic, 0), int(status.total_count))
+            self.lost[topic] = total
             if first and topic in self._latest_only:
                 self.get_logger().info(
                     f"values of '{topic}' replaced by newer ones before they arrived (its "
@@ -240,8 +273,6 @@ class Recorder(ManagedNode):
                     "their publisher's history (its QoS depth); counted, and noted in the file "
                     "at the end")
 
-        return on_lost
-
     def _lost_summary(self) -> str:
         return ", ".join(f"'{topic}' {n}" for topic, n in sorted(self.lost.items()))
 
@@ -250,6 +281,7 @@ class Recorder(ManagedNode):
         self._next_housekeeping = t + self._housekeeping_ns
         if self.failure is not None:
             return
+        self._look_for_losses()
         if t >= self._next_discovery:
             self._next_discovery = t + self._period_ns
             self._discover()
@@ -269,6 +301,10 @@ class Recorder(ManagedNode):
 
     def finish(self) -> None:
         """Close the file properly (after SIGINT/SIGTERM), or report a write failure."""
+        self._look_for_losses()
+        for counter in self._lost_counters.values():
+            counter.destroy()  # before its subscription
+        self._lost_counters.clear()
         if self.failure is None:
             try:
                 if self.lost:
