@@ -113,6 +113,7 @@ class LostCounter:
         return int(status.total_count) if status is not None else 0
 
     def destroy(self) -> None:
+        """Release the event handle (before its subscription goes)."""
         self._event.destroy_when_not_in_use()
 
 
