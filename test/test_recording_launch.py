@@ -151,10 +151,10 @@ class _LearnerSteps:
 def _run_with_a_stalled_recorder(ros_env, tmp_path, probe, behind: int, steps: int,  # noqa: ANN001, ANN202
                                  pace: tuple[str, ...] = (), stats_hz: float = 50.0):
     """A `launch --record` of `steps` gridworld steps (Omega published every 10 steps,
-    statistics at `stats_hz`; `pace`: more launch options; every node over `SMALL_UDP`)
-    whose recorder is stopped (SIGSTOP)
-    while the loop makes at least `behind` steps (more by how late this process hears the
-    statistics); (launch's exit status, its output, the output folder, the recording)."""
+    statistics at `stats_hz`; `pace`: more launch options; every node over `SMALL_UDP`) whose
+    recorder is stopped (SIGSTOP) while the loop makes at least `behind` steps (more by how late
+    this process hears the statistics); (launch's exit status, its output, the output folder,
+    the recording)."""
     import os
     import signal
 
@@ -251,13 +251,12 @@ def test_a_recorder_that_falls_behind_says_what_it_lost(ros_env, tmp_path, probe
 def test_omegas_replaced_before_they_arrive_leave_the_recording_complete(ros_env, tmp_path,
                                                                           probe):
     """Stopped for about 3 s of a realtime loop at 200 steps/s (600 steps: 60 Omegas, some
-    1,300 messages in all, far more than the small UDP sockets of `SMALL_UDP` buffer for a stopped
-    reader, and far fewer
-    commands than the 1000 their publisher's history keeps, statistics at 10 Hz far fewer than
-    their 100; at this pace how late this process hears of the steps changes the stop by a
-    few hundred steps, not thousands): only the latched topics, whose publishers keep their
-    latest value, miss values. They are counted and noted, and the recording is complete
-    (exit 0), every command in it."""
+    1,300 messages in all, far more than the small UDP sockets of `SMALL_UDP` buffer for a
+    stopped reader, and far fewer commands than the 1000 their publisher's history keeps,
+    statistics at 10 Hz far fewer than their 100; at this pace how late this process hears of
+    the steps changes the stop by a few hundred steps, not thousands): only the latched topics,
+    whose publishers keep their latest value, miss values. They are counted and noted, and the
+    recording is complete (exit 0), every command in it."""
     from marl_ros.recording.mcap_io import open_recording
 
     steps = 1500
