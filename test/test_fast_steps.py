@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import copy
 import itertools
+import os
 import re
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import marl_ros
 from marl_ros.core.agent import Agent
 from marl_ros.core.fast.background import BackgroundSteps
 from marl_ros.core.fast.steps import CompiledSteps, JointSteps, compiled_steps, steps_problem
@@ -207,17 +211,58 @@ def test_marl_ros_compile_loads_the_kernels_ahead_of_time():
     run = subprocess.run([sys.executable, "-m", "marl_ros.cli", "compile"], capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n", run.stdout), run.stdout
+    assert re.fullmatch(r"cache: \S+/marl_ros_fast_[0-9a-f]{24}\n"
+                        r"per-step kernels \(learner node\): \d+\.\d s\n", run.stdout), run.stdout
 
 
 def test_marl_ros_compile_runs_compiles_the_whole_run_kernels_in_a_second_process():
     run = subprocess.run([sys.executable, "-m", "marl_ros.cli", "compile", "--runs"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert re.fullmatch(r"per-step kernels \(learner node\): \d+\.\d s\n"
+    assert re.fullmatch(r"cache: \S+/marl_ros_fast_[0-9a-f]{24}\n"
+                        r"per-step kernels \(learner node\): \d+\.\d s\n"
                         r"whole-run kernels \(every domain and figure\): \d+\.\d s\n"
                         r"both, side by side in two processes: \d+\.\d s\n", run.stdout), \
         run.stdout
+
+
+_LOAD = ("import marl_ros; from marl_ros.core.fast.cache import cache_path; "
+         "from marl_ros.core.fast.steps import warm_up; warm_up(); "
+         "print(marl_ros.__file__); print(cache_path())")
+
+
+def _load_kernels(pythonpath: Path | None = None) -> tuple[str, str, str]:
+    """The package file, the cache folder and numba's cache log of a fresh process that loads
+    the per-step kernels (from the copy on `pythonpath`, if given)."""
+    env = dict(os.environ, NUMBA_DEBUG_CACHE="1")
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
+    run = subprocess.run([sys.executable, "-c", _LOAD], capture_output=True, text=True,
+                         timeout=300, env=env, cwd=pythonpath or Path.cwd())
+    assert run.returncode == 0, run.stdout + run.stderr
+    *log, package, folder = run.stdout.strip().splitlines()
+    return package, folder, "\n".join(log)
+
+
+def test_a_copy_of_the_sources_elsewhere_loads_what_was_compiled(tmp_path):
+    """The cache is filed by the hash of the sources, not by their path: a copy (as `colcon
+    build` installs) loads the kernels this checkout compiled; an edited copy has its own."""
+    _, ours, _ = _load_kernels()  # compiles them, if the cache had not
+    copy = tmp_path / "copy"
+    shutil.copytree(Path(marl_ros.__file__).parent, copy / "marl_ros",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    package, folder, log = _load_kernels(copy)
+    assert package == str(copy / "marl_ros" / "__init__.py")
+    assert folder == ours and os.path.basename(folder).startswith("marl_ros_fast_")
+    assert log.count("[cache] data loaded from") >= 3 and "data saved to" not in log, log
+    edited = copy / "marl_ros" / "core" / "fast" / "steps.py"
+    edited.write_text(edited.read_text() + "\n# an edit\n")
+    env = dict(os.environ, PYTHONPATH=str(copy))
+    own = subprocess.run([sys.executable, "-c", "from marl_ros.core.fast.cache import "
+                          "cache_path; print(cache_path())"], capture_output=True, text=True,
+                         timeout=60, env=env, cwd=copy)
+    assert own.returncode == 0, own.stderr
+    assert own.stdout.strip() != ours and "marl_ros_fast_" in own.stdout
 
 
 def test_a_negative_zero_left_by_the_other_path_is_seen():

@@ -59,7 +59,8 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         "/**/gridworld_sim:\n  ros__parameters:\n    noise: 0.25\n    seed: 7\n"
         "/**/pst_sim:\n  ros__parameters:\n    n_uavs: 2\n    mode: realtime\n"
         "    rate_hz: 40.0\n"
-        "/**/helicopter_sim:\n  ros__parameters:\n    noise_level: 0.5\n")
+        "/**/helicopter_sim:\n  ros__parameters:\n    noise_level: 0.5\n    mode: realtime\n"
+        "    rate_hz: 100.0\n")  # the learner serves it while all is checked: not flat out
     learner_file = tmp_path / "helicopter.params.yaml"
     learner_file.write_text(readme_params_file())
     checkpoint = tmp_path / "heli.npz"  # checkpoint_every 0: written on ~/save_checkpoint
@@ -136,6 +137,8 @@ def test_ros2_run_each_sim_and_the_learner_with_params_file_and_namespace(ros2, 
         assert code == 0, ros2.log(proc)
         assert re.search(r"stopped .*after \d+ steps", ros2.log(proc)), (name, ros2.log(proc))
     assert "[WARN]" not in "".join(ros2.log(p) for p in started.values())
+    # the installed learner loaded the kernels the venv compiled (not compiled them again)
+    assert "compiled learner steps ready" in ros2.log(started["/learner"])
     for line in control_log_lines:  # each change logged with its step
         assert line in ros2.log(started["/learner"]), (line, ros2.log(started["/learner"]))
 

@@ -10,8 +10,10 @@ minute with an empty cache, for every domain at once; about a second once cached
 runs `marl-ros compile`, `make test` `marl-ros compile --runs`. With `--runs` the whole-run
 kernels compile in a second process beside the per-step ones (the two share no compiled code
 and numba's compiler is single-threaded: on a 2-core VM 123 s instead of 188 s one after the
-other). The cache is the package's own `__pycache__` when writable, else the user's cache
-directory (`NUMBA_CACHE_DIR` overrides both).
+other). The cache (its folder is the first line printed) is one folder per version of the
+sources, in `NUMBA_CACHE_DIR` if set, else in the user's cache directory (numba's), else in
+the package's `__pycache__`: every copy of the same sources (a `colcon build` install of them
+too) finds what this command compiled (`marl_ros.core.fast.cache`).
 """
 
 from __future__ import annotations
@@ -33,8 +35,10 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
     problem = unavailable_reason()
     if problem is not None:
         raise UserError(f"the compiled fast path cannot run here: {problem}")
+    from marl_ros.core.fast.cache import cache_path
     from marl_ros.core.fast.steps import warm_up
 
+    report(f"cache: {cache_path()}")
     if not runs:
         report(f"per-step kernels (learner node): {warm_up():.1f} s")
         return

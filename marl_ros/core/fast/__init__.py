@@ -43,8 +43,9 @@ Design (why numba, why this shape):
   inside a loop costs the same (`basis.tiles_phi`).
 - The domains (`sims`) and features (`basis`) are transcriptions; their constants come from the
   Python modules through the parameter tuples, so there is one source of truth.
-- Start-up: `njit(cache=True)` everywhere, cached next to the sources or, for a read-only
-  install, in the user's cache directory (`cache`), keyed by the hash of the whole package.
+- Start-up: `njit(cache=True)` everywhere, cached in one folder per hash of the whole package,
+  in the user's cache directory (`cache`): every copy of the same sources (a `colcon build`
+  install too) loads what one of them compiled.
   Nothing imports numba until a fast run starts (`marl-ros --help` does not).
 
 `available()` says whether the fast path can run here (numba importable, bindings equal to
