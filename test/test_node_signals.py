@@ -5,7 +5,10 @@ abort in a destructor (-6). Real nodes over DDS: a lockstep sim and learner, and
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 
+import pytest
 from recording_helpers import Processes
 from ros_helpers import start_learner, start_sim, wait_until
 
@@ -43,3 +46,37 @@ def test_a_second_signal_after_finish_is_ignored(nodes, tmp_path):
     assert _twice(nodes, recorder, signal.SIGINT, signal.SIGTERM, "Recorded ") == 0
     assert "Traceback" not in nodes.log(recorder)
     assert open_recording(record).topics["/command"].count > 0  # a complete file
+
+
+_SIGNAL_IN_FINISH = """
+import os, signal, sys
+from marl_ros.ros.node_common import ManagedNode, run_node
+
+class Node(ManagedNode):
+    def __init__(self):
+        super().__init__("signal_in_finish")
+        self.stop("built")  # stop at once: straight to finish
+
+    def finish(self):
+        if sys.argv[1] == "after":
+            self.log_summary("summary")
+        os.kill(os.getpid(), signal.SIGINT)  # the second signal, inside finish
+        signal.sigtimedwait([], 0)  # (a no-op system call: the handler runs by now)
+        print("finish went on", flush=True)
+
+sys.exit(run_node(Node, ["signal_in_finish"]))
+"""
+
+
+@pytest.mark.parametrize("when, code, went_on", [("before", 130, False), ("after", 0, True)])
+def test_a_signal_inside_finish_is_ignored_once_the_summary_is_logged(ros_env, when, code,
+                                                                      went_on):
+    """Whoever reads the summary line may signal at once, while `finish` is still returning:
+    from `log_summary` on the signal is ignored (exit 0, the rest of finish runs); before it,
+    it cuts finish short (130)."""
+    run = subprocess.run([sys.executable, "-c", _SIGNAL_IN_FINISH, when], env=ros_env,
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == code, run.stdout + run.stderr
+    assert ("finish went on" in run.stdout) is went_on, run.stdout
+    assert ("summary" in run.stderr) is (when == "after"), run.stderr
+    assert "Traceback" not in run.stderr, run.stderr

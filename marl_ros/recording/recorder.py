@@ -332,16 +332,16 @@ class Recorder(ManagedNode):
         lost = sum(n for topic, n in self.lost.items() if topic not in self._latest_only)
         if lost:
             self.exit_code = self._lost_exit
-            self.get_logger().warning(
+            self.log_summary(
                 f"{recorded}; LOST {lost} messages on the way (this recorder fell behind its "
                 f"publishers' history): {self._lost_summary()}; the file's metadata record "
-                f"'{LOST_METADATA}' says so too")
+                f"'{LOST_METADATA}' says so too", "warning")
         elif self.lost:
-            self.get_logger().info(
+            self.log_summary(
                 f"{recorded}; replaced before they arrived (latest-value topics): "
                 f"{self._lost_summary()} (in the file's metadata record '{LOST_METADATA}')")
         else:
-            self.get_logger().info(recorded)
+            self.log_summary(recorded)
 
 
 def _compile(name: str, pattern: str) -> re.Pattern[str] | None:

@@ -760,7 +760,7 @@ class LearnerNode(LearnerControl, ManagedNode):
         last = ("no episode finished" if math.isnan(self.last_return)
                 else f"last return {self.last_return:.6g}")
         ignored = self.ignored.summary()
-        self.get_logger().info(
+        self.log_summary(
             f"stopped ({self.stop_reason}) after {self.total_steps} steps in total (by this "
             f"process, per stream: {per_stream}), {self.total_episodes} episodes; {last}; "
             f"rejected observations: {self.rejections.summary()}; "

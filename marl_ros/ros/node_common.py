@@ -177,6 +177,7 @@ class ManagedNode(Node):
         super().__init__(name, **kwargs)
         self.stop_reason: str | None = None
         self.exit_code = 0  # what the executable returns after a normal stop
+        self.outputs_complete = False  # `finish` logged its summary: all is written
 
     def stop(self, reason: str) -> None:
         """End the spin (the first reason given is kept)."""
@@ -185,6 +186,13 @@ class ManagedNode(Node):
 
     def finish(self) -> None:
         """Called once after spinning stopped."""
+
+    def log_summary(self, text: str, severity: str = "info") -> None:
+        """`finish`'s last line. Everything is written once it shows, so from here on a second
+        signal is ignored (`run_node`): marked before the line is logged, as whoever reads the
+        log may signal as soon as it appears."""
+        self.outputs_complete = True
+        getattr(self.get_logger(), severity)(text)
 
 
 HelpSections = Sequence[tuple[str, Sequence[ParamSpec]]]
@@ -200,8 +208,9 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
     is built (its `finish` runs). `-h`/`--help` before `--ros-args` prints the node's parameters
     (`help_text()`: a description and the parameter sections; default: this package's node
     `prog`) and returns 0 without starting anything. A second signal before `finish` is done
-    interrupts it (exit status 130: its outputs may be incomplete); one after it (a Ctrl-C
-    pressed twice) is ignored while the node and the process end."""
+    interrupts it (exit status 130: its outputs may be incomplete); one after it, or once
+    `finish` logged its summary line (`log_summary`), is ignored while the node and the
+    process end (a Ctrl-C pressed twice)."""
     import signal
 
     argv = list(sys.argv if args is None else args)
@@ -215,7 +224,7 @@ def run_node(factory: Callable[[], ManagedNode], args: Sequence[str] | None = No
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name
-        if finished:
+        if finished or (node is not None and node.outputs_complete):
             return  # the process is ending anyway; a KeyboardInterrupt now would kill it (-2)
         if (node is None and early) or (node is not None and node.stop_reason is not None):
             raise KeyboardInterrupt

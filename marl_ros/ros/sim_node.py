@@ -355,7 +355,7 @@ class SimNode(ManagedNode):
         """The summary log line: steps, rejected commands, ignored repeats, substituted
         indices."""
         ignored = self.ignored.summary()
-        self.get_logger().info(
+        self.log_summary(
             f"stopped after {self.steps_total} steps in episode {self.acceptance.episode}; "
             f"rejected commands: {self.rejections.summary()}"
             f"{'' if ignored == 'none' else f'; ignored repeats (harmless): {ignored}'}"
