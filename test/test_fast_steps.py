@@ -257,12 +257,14 @@ def test_a_copy_of_the_sources_elsewhere_loads_what_was_compiled(tmp_path):
     assert log.count("[cache] data loaded from") >= 3 and "data saved to" not in log, log
     edited = copy / "marl_ros" / "core" / "fast" / "steps.py"
     edited.write_text(edited.read_text() + "\n# an edit\n")
-    env = dict(os.environ, PYTHONPATH=str(copy))
+    env = dict(os.environ, PYTHONPATH=str(copy), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     own = subprocess.run([sys.executable, "-c", "from marl_ros.core.fast.cache import "
                           "cache_path; print(cache_path())"], capture_output=True, text=True,
                          timeout=60, env=env, cwd=copy)
     assert own.returncode == 0, own.stderr
-    assert own.stdout.strip() != ours and "marl_ros_fast_" in own.stdout
+    own_folder = Path(own.stdout.strip())
+    assert own_folder.parent == tmp_path / "cache"  # NUMBA_CACHE_DIR first
+    assert own_folder.name.startswith("marl_ros_fast_") and own_folder.name != Path(ours).name
 
 
 def test_a_negative_zero_left_by_the_other_path_is_seen():

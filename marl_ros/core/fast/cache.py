@@ -12,8 +12,10 @@ They also file the cache under that stamp rather than under where the package li
 path, so a fresh `colcon build` made its learner compile the kernels again (about a minute of
 CPU in the background) after `marl-ros compile` had filled the cache. What the cache holds
 refers to the functions by module name (`marl_ros.core.fast.loop`), never by path, and numba
-keys each entry by the CPU and numba's version too. The locators must be installed before the
-first `njit(cache=True)` of the package runs: every kernel module imports this one first.
+keys each entry by the CPU and numba's version too. Each version of the sources leaves its
+folder (about 11 MB); an old one can be deleted at any time. The locators must be installed
+before the first `njit(cache=True)` of the package runs: every kernel module imports this one
+first.
 """
 
 from __future__ import annotations
