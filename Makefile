@@ -40,15 +40,18 @@ run: venv
 # compiles them beside the timing-sensitive ROS tests of the others. Three workers on 2 cores (a
 # test file stays on one): most tests wait on processes starting and on DDS discovery and
 # acknowledgements, and a third worker fills those waits (stage 1 took 330 s instead of 494 s,
-# the tests' own durations unchanged). Then the tests marked `alone` in one process: the DDS
-# flood tests and the lockstep recording time out or drop messages when another worker shares
-# the cores. Both parts run; the exit status fails if either failed.
+# the tests' own durations unchanged), the longest files first (test/conftest.py: xdist would
+# order files by their number of tests, which left the few long ROS tests to the end). Then the
+# tests marked `alone` in one process: the DDS flood tests and the lockstep recording time out
+# or drop messages when another worker shares the cores. Both parts run; the exit status fails
+# if either failed.
 WORKERS ?= 3
 test: venv
 	$(BYTECODE)
 	$(BIN)/marl-ros compile --runs
 	@status=0; \
-	$(BIN)/python -m pytest -q -n $(WORKERS) --dist loadfile -m "not alone" || status=$$?; \
+	$(BIN)/python -m pytest -q -n $(WORKERS) --dist loadfile --no-loadscope-reorder -m "not alone" \
+		|| status=$$?; \
 	$(BIN)/python -m pytest -q -m alone || status=$$?; \
 	exit $$status
 

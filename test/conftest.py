@@ -24,9 +24,20 @@ ROS2_TOOLS_MISSING = ros2_tools_missing()
 collect_ignore = ["test_ros2_cli.py"] if ROS2_TOOLS_MISSING else []
 
 
+# The longest files (about 50-95 s each on 2 cores), handed out first: `make test`'s workers
+# take whole files in collection order, and these, late in the alphabet, made a long tail.
+LONGEST_FIRST = (
+    "test_recording_launch.py", "test_reproduce.py", "test_ros2_cli.py", "test_launch_signals.py",
+    "test_recording_offline.py", "test_ros_control.py", "test_fast.py", "test_joint.py",
+)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Named on the command line, test_ros2_cli.py is collected all the same: leave its tests
-    out then too (the summary says why)."""
+    """The files of LONGEST_FIRST first (in that order; the rest as collected). Named on the
+    command line, test_ros2_cli.py is collected all the same: leave its tests out then too
+    (the summary says why)."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
     if ROS2_TOOLS_MISSING:
         left_out = [item for item in items if item.path.name == "test_ros2_cli.py"]
         if left_out:
