@@ -107,10 +107,11 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
         timeout=300,
     )
     assert result.returncode == 0, f"colcon build failed:\n{result.stdout}\n{result.stderr}"
+    from ros_helpers import marl_ros_cli
+
     # the per-step kernels its learners load: the cache is one for every copy of the same
     # sources (marl_ros.core.fast.cache), so the venv's compile serves the install's
-    compiled = subprocess.run([str(Path(sys.executable).parent / "marl-ros"), "compile"],
-                              capture_output=True, text=True, timeout=600)
+    compiled = marl_ros_cli("compile", env=_venv_env(), timeout=600)
     assert compiled.returncode == 0, compiled.stdout + compiled.stderr
     return ColconInstall(workspace)
 

@@ -226,21 +226,27 @@ def test_marl_ros_compile_runs_compiles_the_whole_run_kernels_in_a_second_proces
         run.stdout
 
 
-_LOAD = ("import marl_ros; from marl_ros.core.fast.cache import cache_path; "
-         "from marl_ros.core.fast.steps import warm_up; warm_up(); "
-         "print(marl_ros.__file__); print(cache_path())")
+_CACHE_PATH = "from marl_ros.core.fast.cache import cache_path; print(cache_path())"
+_LOAD = ("import marl_ros; from marl_ros.core.fast.steps import warm_up; warm_up(); "
+         f"print(marl_ros.__file__); {_CACHE_PATH}")
+
+
+def _python(code: str, pythonpath: Path | None = None, **env: str) -> list[str]:
+    """The stdout lines of a fresh process running `code` (with the package copy on
+    `pythonpath`, if given, and `env` added)."""
+    env = dict(os.environ, **env)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, env=env, cwd=pythonpath or Path.cwd())
+    assert run.returncode == 0, run.stdout + run.stderr
+    return run.stdout.strip().splitlines()
 
 
 def _load_kernels(pythonpath: Path | None = None) -> tuple[str, str, str]:
     """The package file, the cache folder and numba's cache log of a fresh process that loads
     the per-step kernels (from the copy on `pythonpath`, if given)."""
-    env = dict(os.environ, NUMBA_DEBUG_CACHE="1")
-    if pythonpath is not None:
-        env["PYTHONPATH"] = str(pythonpath)
-    run = subprocess.run([sys.executable, "-c", _LOAD], capture_output=True, text=True,
-                         timeout=300, env=env, cwd=pythonpath or Path.cwd())
-    assert run.returncode == 0, run.stdout + run.stderr
-    *log, package, folder = run.stdout.strip().splitlines()
+    *log, package, folder = _python(_LOAD, pythonpath, NUMBA_DEBUG_CACHE="1")
     return package, folder, "\n".join(log)
 
 
@@ -257,12 +263,7 @@ def test_a_copy_of_the_sources_elsewhere_loads_what_was_compiled(tmp_path):
     assert log.count("[cache] data loaded from") >= 3 and "data saved to" not in log, log
     edited = copy / "marl_ros" / "core" / "fast" / "steps.py"
     edited.write_text(edited.read_text() + "\n# an edit\n")
-    env = dict(os.environ, PYTHONPATH=str(copy), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    own = subprocess.run([sys.executable, "-c", "from marl_ros.core.fast.cache import "
-                          "cache_path; print(cache_path())"], capture_output=True, text=True,
-                         timeout=60, env=env, cwd=copy)
-    assert own.returncode == 0, own.stderr
-    own_folder = Path(own.stdout.strip())
+    own_folder = Path(_python(_CACHE_PATH, copy, NUMBA_CACHE_DIR=str(tmp_path / "cache"))[-1])
     assert own_folder.parent == tmp_path / "cache"  # NUMBA_CACHE_DIR first
     assert own_folder.name.startswith("marl_ros_fast_") and own_folder.name != Path(ours).name
 

@@ -20,9 +20,9 @@ recorded from its first message.
 Lost messages: a publisher's history holds its last `depth` messages (its QoS), and what leaves it
 before this recorder took it is gone, reliable or not. DDS tells the recorder (the subscription's
 message-lost status), so such losses are never silent: the first on a topic is logged when the
-recorder next looks (every housekeeping round, at most 0.1 s apart), the
-counts per topic are logged at the end and written into the file (metadata record
-`marl_ros_lost`, which `marl-ros inspect` shows). The exit status stays 0, as for any clean stop,
+recorder next looks (every housekeeping round, at most 0.1 s apart), the counts per topic are
+logged at the end and written into the file (metadata record `marl_ros_lost`, which
+`marl-ros inspect` shows). The exit status stays 0, as for any clean stop,
 unless `lost_exit_status` says otherwise (`marl-ros launch` gives 3, to know that the recording
 is incomplete). A topic whose publishers keep only their last message (history depth 1: the
 latest value is what counts, Omega for example) is the exception: a value that a newer one
