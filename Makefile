@@ -17,11 +17,19 @@ ROS2_TOOLS := ../shared/ros2-tools
 # process (each node, each CLI call) would compile the modules it imports again.
 BYTECODE = $(BIN)/python -m compileall -q marl_ros sim_nodes
 
+# The pins go in with uv (pinned in requirements.txt too; it fetches and unpacks in parallel
+# and writes the bytecode on every core: on a fresh 2-core machine 19 s where pip took 66 s),
+# from the same registry; pip installs them instead wherever uv cannot.
+PIP = $(BIN)/python -m pip install --quiet --disable-pip-version-check
+PINS = $(PIP) "$$(grep -E '^uv==' requirements.txt)" && \
+	$(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -r requirements.txt \
+	|| { echo "uv could not install the pins: pip installs them"; $(PIP) -r requirements.txt; }
+
 # Re-runs only when the pins, the package metadata or the tools' wheels change; safe to run again.
 $(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOLS)/wheels/*.whl)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PINS)
+	$(PIP) --no-deps --no-build-isolation -e .
 	$(BYTECODE)
 	@if [ -x $(ROS2_TOOLS)/install.sh ]; then $(ROS2_TOOLS)/install.sh $(VENV); \
 	else echo "no $(ROS2_TOOLS): the ros2 command-line tests will not run"; fi
