@@ -8,7 +8,8 @@ import pytest
 
 from marl_ros.core.agent import Agent, evaluation_rng, evaluation_seed
 from marl_ros.experiments.config import resolve_config
-from marl_ros.experiments.runs import build_agent, evaluate_greedy, run_seed
+from marl_ros.experiments.groups import run_seed_group
+from marl_ros.experiments.runs import build_agent, evaluate_greedy
 from marl_ros.sims import make_domain
 
 
@@ -173,9 +174,8 @@ def test_gridworld_gtd_greedy_policy_reaches_the_goal() -> None:
     cfg = resolve_config("gridworld", "gtd",
                          run={"steps": 6000, "eval_every": 6000, "eval_episodes": 3,
                               "eval_max_steps": 30})
-    reached = sum(
-        run_seed(cfg, "mar", seed).records[-1]["eval_length"] < 30 for seed in range(5)
-    )
+    runs = run_seed_group(cfg, "mar", range(5))  # compiled: the Python path's bits (test_fast)
+    reached = sum(run.records[-1]["eval_length"] < 30 for run in runs)
     assert reached >= 4
 
 
@@ -201,8 +201,8 @@ def test_pst_gtd_beats_a_random_policy_by_a_clear_margin() -> None:
     rejected, and can stumble on a harmless frozen policy)."""
     cfg = resolve_config("pst", "gtd",
                          run={"steps": 30000, "eval_every": 30000, "eval_episodes": 10})
-    for seed in range(2):
-        run = run_seed(cfg, "mar", seed)
+    # compiled (`run_seed_group`: the Python path's bits, test_fast.py), as `experiment` runs it
+    for seed, run in zip(range(2), run_seed_group(cfg, "mar", range(2)), strict=True):
         learned = run.records[-1]["eval_return"]
         random_return = _random_policy_return(10, seed)
         assert random_return < -30
