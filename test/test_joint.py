@@ -348,7 +348,7 @@ def test_run_seed_with_method_joint_learns_gridworld():
     cfg = gridworld_gtd()
     assert fast_path_problem(cfg, method="joint") is None  # compiled (test_fast.py)
     assert not batchable(cfg, "joint") and batchable(cfg, "mar")
-    run = run_seed(cfg, "joint", 0)
+    (run,) = run_seed_group(cfg, "joint", [0])  # compiled; equal to run_seed below
     returns = [r["eval_return"] for r in run.records]
     assert returns[-1] > returns[0] and returns[-1] > 0.9, returns
     assert run.theta.shape == (54 * 9, 1) and np.array_equal(run.omegas[-1], np.eye(2) / 2)
