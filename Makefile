@@ -21,9 +21,11 @@ BYTECODE = $(BIN)/python -m compileall -q marl_ros sim_nodes
 # and writes the bytecode on every core: on a fresh 2-core machine 19 s where pip took 66 s),
 # from the same registry; pip installs them instead wherever uv cannot.
 PIP = $(BIN)/python -m pip install --quiet --disable-pip-version-check
-PINS = $(PIP) "$$(grep -E '^uv==' requirements.txt)" && \
-	$(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -r requirements.txt \
-	|| { echo "uv could not install the pins: pip installs them"; $(PIP) -r requirements.txt; }
+PINS = { $(PIP) "$$(grep -E '^uv==' requirements.txt)" && \
+	$(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -r requirements.txt; } \
+	|| { echo "uv could not install the pins: pip installs them"; \
+	grep -vE '^uv==' requirements.txt > $(VENV)/pins-without-uv.txt && \
+	$(PIP) -r $(VENV)/pins-without-uv.txt; }
 
 # Re-runs only when the pins, the package metadata or the tools' wheels change; safe to run again.
 $(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard $(ROS2_TOOLS)/wheels/*.whl)
