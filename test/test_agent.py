@@ -202,9 +202,9 @@ def test_pst_gtd_beats_a_random_policy_by_a_clear_margin() -> None:
     cfg = resolve_config("pst", "gtd",
                          run={"steps": 30000, "eval_every": 30000, "eval_episodes": 10})
     # compiled (`run_seed_group`: the Python path's bits, test_fast.py), as `experiment` runs it
-    for seed, run in zip(range(2), run_seed_group(cfg, "mar", range(2)), strict=True):
+    for run in run_seed_group(cfg, "mar", range(2)):
         learned = run.records[-1]["eval_return"]
-        random_return = _random_policy_return(10, seed)
+        random_return = _random_policy_return(10, run.seed)
         assert random_return < -30
         assert learned > random_return + 30
         assert run.stats["rejected_updates"] == 0
