@@ -164,6 +164,40 @@ def test_fold_and_absorb_keep_theta() -> None:
     assert relative(sp.base_gram, st.theta.T @ st.theta) < 1e-14
 
 
+def test_jacobi_eigenpairs_agree_with_lapack() -> None:
+    """`sparse.eigh_jacobi` (Eq. 11's eigenpairs in the sparse numerics) against scipy's dsyev
+    (the exact numerics' and the Python path's): Gram matrices of N = 1..6 columns at scales
+    1e-6..1e6, with repeated columns (a 0 eigenvalue), multiples of I and diagonal ones; the
+    eigenvalues ascending and within 1e-14 of LAPACK's, the vectors orthonormal and
+    reconstructing the matrix; an entry that is not finite is refused (1, as LAPACK's info)."""
+    from scipy.linalg.lapack import dsyev
+
+    rng = np.random.default_rng(5)
+    for n in range(1, 7):
+        values, vectors, work = np.zeros(n), np.zeros(n * n), np.zeros((n, 2 * n + 3))
+        for trial in range(40):
+            theta = rng.standard_normal((30, n)) * 10.0 ** rng.integers(-6, 7)
+            if trial % 4 == 1 and n > 1:
+                theta[:, -1] = theta[:, 0]
+            gram = theta.T @ theta
+            if trial % 4 == 2:
+                gram = 3.0 * np.eye(n)
+            elif trial % 4 == 3:
+                gram = np.diag(rng.random(n))
+            assert sparse.eigh_jacobi(gram, values, vectors, work) == 0
+            lapack_values, _, info = dsyev(gram)
+            assert info == 0
+            scale = np.abs(gram).max()
+            assert np.all(np.diff(values) >= 0.0)
+            assert np.abs(values - lapack_values).max() <= 1e-14 * scale
+            v = vectors.reshape(n, n).T  # column-major: column k is the k-th eigenvector
+            assert np.abs(v.T @ v - np.eye(n)).max() <= 1e-14
+            assert np.abs(v @ np.diag(values) @ v.T - gram).max() <= 1e-14 * scale
+    gram = np.eye(3)
+    gram[0, 1] = gram[1, 0] = np.nan
+    assert sparse.eigh_jacobi(gram, np.zeros(3), np.zeros(9), np.zeros((3, 9))) == 1
+
+
 def test_numerics_setting_is_checked() -> None:
     cfg = config("pst")
     check_run_config(dict(cfg, numerics="sparse"))

@@ -486,9 +486,17 @@ def omega_from_gram(p, st, w):
     """Omega from Theta^T Theta in `w.gram`: the eps shift and the floor; False (Omega left as
     it is) when the eigenvalues failed or the largest is outside the safe range, where
     `_update_omega_scaled` must run."""
-    n = p.n
     info = syev(w.gram, w.eig_values, w.eig_vectors, w.lapack_work, w.lapack_ints,
                 w.lapack_chars)
+    return omega_from_eigen(p, st, w, info)
+
+
+@_inlined
+def omega_from_eigen(p, st, w, info):
+    """`omega_from_gram` after the eigendecomposition of Theta^T Theta (ascending eigenvalues
+    in `w.eig_values`, eigenvectors column-major in `w.eig_vectors`, `info` 0 when it
+    succeeded)."""
+    n = p.n
     top = w.eig_values[n - 1]
     if info != 0 or not p.safe_low < top < p.safe_high:
         return False

@@ -14,7 +14,9 @@ them costs what the active features cost:
   regularizer step Theta <- Theta R becomes M <- M R (N^3 flops instead of d N^2); the TD part
   Theta[r, i] += s becomes B[r, :] += s M^-1[i, :] (N flops per entry).
 - Q(s, .) = (phi_active B_active) M, over the active features only.
-- Eq. 11's Gram: Theta^T Theta = M^T (B^T B) M, with B^T B kept up to date row by row.
+- Eq. 11's Gram: Theta^T Theta = M^T (B^T B) M, with B^T B kept up to date row by row;
+  its eigenpairs by Jacobi rotations (`eigh_jacobi`) instead of LAPACK's dsyev, whose
+  call costs more than the work for N = 3.
 - Folding (`fold`): B <- B M, M <- I and B^T B recomputed from B, every `GTDParams.fold_every`
   updates and whenever M grows ill-conditioned (||M||_1 ||M^-1||_1 > FOLD_CONDITION), so that
   no rounding builds up for long; also before anything reads Theta (the end of a run, the
@@ -46,7 +48,7 @@ from marl_ros.core.fast.gtd import (
     _update_omega_scaled,
     choose,
     nonzeros,
-    omega_from_gram,
+    omega_from_eigen,
     refresh_step,
     scheduled_alpha,
     td_steps,
@@ -80,6 +82,7 @@ class SparseState(NamedTuple):
     augmented: np.ndarray  # (N, 2 N): Gauss-Jordan's [M | I]
     old_row: np.ndarray  # (N,)
     new_row: np.ndarray  # (N,)
+    eigen: np.ndarray  # (N, 2 N + 3): Jacobi's matrix, its rotations and three vectors
 
 
 def worthwhile(phi: np.ndarray) -> bool:
@@ -95,7 +98,8 @@ def make_sparse(params: GTDParams, state: GTDState) -> SparseState:
     return SparseState(np.eye(n), np.eye(n), theta.T @ theta, np.zeros(1, np.int64),
                        np.zeros((d, n)), np.zeros(d, np.int64), np.zeros(1, np.int64),
                        np.zeros(d, np.bool_), np.zeros(a * n), np.zeros((n, n)),
-                       np.zeros((n, 2 * n)), np.zeros(n), np.zeros(n))
+                       np.zeros((n, 2 * n)), np.zeros(n), np.zeros(n),
+                       np.zeros((n, 2 * n + 3)))
 
 
 @njit(cache=True)
@@ -186,6 +190,103 @@ def invert(matrix, out, augmented):
         for j in range(n):
             out[i, j] = augmented[i, n + j]
     return True
+
+
+#: Jacobi sweeps before `eigh_jacobi` gives up (it converges in 3-6 for N <= 6)
+JACOBI_SWEEPS = 50
+
+
+@njit(cache=True)
+def _rotate(a, row1, col1, row2, col2, s, tau):
+    """One entry pair of a Jacobi rotation: a[row1, col1] and a[row2, col2]."""
+    g, h = a[row1, col1], a[row2, col2]
+    a[row1, col1] = g - s * (h + g * tau)
+    a[row2, col2] = h + s * (g - h * tau)
+
+
+@njit(cache=True)
+def eigh_jacobi(matrix, values, vectors, work):
+    """The eigendecomposition of a symmetric N x N `matrix` by cyclic Jacobi rotations (Press
+    et al., Numerical Recipes, `jacobi`): eigenvalues ascending into `values`, eigenvectors
+    column-major into `vectors` (N * N, as `native.syev` gives them); returns 0, or 1 when
+    an entry is not finite or the sweeps did not converge (as LAPACK's info). `work`: (N,
+    2 N + 3), columns 0..N-1 the matrix, N..2N-1 the rotations. Why not LAPACK's dsyev, which
+    the exact numerics call: for N = 3 a call costs about 2 us, a fifth of a whole mar step on
+    the helicopter's tiles; this about a tenth of that. Its eigenpairs agree with dsyev's to
+    rounding (both are backward stable), and Omega = V diag(w) V^T does not depend on the
+    order or signs of the eigenvectors."""
+    n = matrix.shape[0]
+    diag, total, change = 2 * n, 2 * n + 1, 2 * n + 2
+    for i in range(n):
+        for j in range(n):
+            x = matrix[i, j]
+            if not math.isfinite(x):
+                return 1
+            work[i, j] = x
+            work[i, n + j] = 1.0 if i == j else 0.0
+        work[i, diag] = x = work[i, i]
+        work[i, total] = x
+        work[i, change] = 0.0
+    converged = False
+    for sweep in range(JACOBI_SWEEPS):
+        off = 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                off += abs(work[p, q])
+        if off == 0.0:
+            converged = True
+            break
+        threshold = 0.2 * off / (n * n) if sweep < 3 else 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = work[p, q]
+                g = 100.0 * abs(apq)
+                dp, dq = work[p, diag], work[q, diag]
+                if sweep > 3 and abs(dp) + g == abs(dp) and abs(dq) + g == abs(dq):
+                    work[p, q] = 0.0  # below the diagonal's rounding
+                elif abs(apq) > threshold:
+                    h = dq - dp
+                    if abs(h) + g == abs(h):
+                        t = apq / h
+                    else:
+                        theta = 0.5 * h / apq
+                        t = 1.0 / (abs(theta) + math.sqrt(1.0 + theta * theta))
+                        if theta < 0.0:
+                            t = -t
+                    c = 1.0 / math.sqrt(1.0 + t * t)
+                    s = t * c
+                    tau = s / (1.0 + c)
+                    h = t * apq
+                    work[p, change] -= h
+                    work[q, change] += h
+                    work[p, diag] = dp - h
+                    work[q, diag] = dq + h
+                    work[p, q] = 0.0
+                    for j in range(p):
+                        _rotate(work, j, p, j, q, s, tau)
+                    for j in range(p + 1, q):
+                        _rotate(work, p, j, j, q, s, tau)
+                    for j in range(q + 1, n):
+                        _rotate(work, p, j, q, j, s, tau)
+                    for j in range(n):
+                        _rotate(work, j, n + p, j, n + q, s, tau)
+        for p in range(n):
+            work[p, total] += work[p, change]
+            work[p, diag] = work[p, total]
+            work[p, change] = 0.0
+    if not converged:
+        return 1
+    for k in range(n):  # ascending, by selection (N is small)
+        low = k
+        for j in range(k + 1, n):
+            if work[j, diag] < work[low, diag]:
+                low = j
+        values[k] = work[low, diag]
+        work[low, diag] = work[k, diag]
+        for i in range(n):
+            vectors[k * n + i] = work[i, n + low]
+            work[i, n + low] = work[i, n + k]
+    return 0
 
 
 @njit(cache=True)
@@ -336,7 +437,8 @@ def add_to_column(p, st, sp, index, i, step, x, active, count):
 
 @_inlined
 def update_omega(p, st, sp, w):
-    """Eq. 11 from Theta^T Theta = M^T (B^T B) M; the scaled fallback on Theta itself."""
+    """Eq. 11 from Theta^T Theta = M^T (B^T B) M (its eigenpairs by `eigh_jacobi`); the scaled
+    fallback on Theta itself."""
     n = p.n
     mix, gram, product = sp.mix, sp.base_gram, sp.product
     for i in range(n):  # product = (B^T B) M
@@ -360,10 +462,23 @@ def update_omega(p, st, sp, w):
                 total += st.theta[row, k] * mix[k, i]
             sp.new_row[i] = total
         e, t_row = sp.fresh[row], sp.new_row
-        for i in range(n):
-            for j in range(n):
-                w.gram[i, j] += t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
-    if not omega_from_gram(p, st, w):
+        # [i, j] gets t_i e_j + e_i t_j + e_i e_j: only row and column j of an e_j that is
+        # not 0 change (a TD part fills one or two of a row's N entries)
+        for j in range(n):
+            if e[j] == 0.0:
+                continue
+            for i in range(n):
+                if i == j or e[i] == 0.0:
+                    change = t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
+                    w.gram[i, j] += change
+                    if i != j:
+                        w.gram[j, i] += change
+                elif i < j:  # both not 0: once for the pair
+                    change = t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
+                    w.gram[i, j] += change
+                    w.gram[j, i] += change
+    info = eigh_jacobi(w.gram, w.eig_values, w.eig_vectors, sp.eigen)
+    if not omega_from_eigen(p, st, w, info):
         fold(st.theta, sp, True)
         _update_omega_scaled(p, st, w)
     st.counters[OMEGA_UPDATES] += 1
