@@ -221,9 +221,18 @@ def test_marl_ros_compile_runs_compiles_the_whole_run_kernels_in_a_second_proces
     assert run.returncode == 0, run.stdout + run.stderr
     assert re.fullmatch(r"cache: \S+/marl_ros_fast_[0-9a-f]{24}\n"
                         r"per-step kernels \(learner node\): \d+\.\d s\n"
+                        r"whole-run episode starts and evaluation: \d+\.\d s\n"
+                        r"whole-run training kernels \(the other process\): \d+\.\d s\n"
                         r"whole-run kernels \(every domain and figure\): \d+\.\d s\n"
-                        r"both, side by side in two processes: \d+\.\d s\n", run.stdout), \
+                        r"all, side by side in two processes: \d+\.\d s\n", run.stdout), \
         run.stdout
+
+
+def test_compile_part_is_checked() -> None:
+    from marl_ros.experiments.fast_runs import compile_part
+
+    with pytest.raises(ValueError, match="part must be 'training' or 'the rest', not 'all'"):
+        compile_part("all")
 
 
 _CACHE_PATH = "from marl_ros.core.fast.cache import cache_path; print(cache_path())"

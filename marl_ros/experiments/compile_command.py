@@ -8,9 +8,11 @@ Without it everything still works: the learner node runs the Python path while i
 compiles its kernels in the background, and an in-process run compiles on its first use (about a
 minute with an empty cache, for every domain at once; about a second once cached). `make run`
 runs `marl-ros compile`, `make test` `marl-ros compile --runs`. With `--runs` the whole-run
-kernels compile in a second process beside the per-step ones (the two share no compiled code
-and numba's compiler is single-threaded: on a 2-core VM 123 s instead of 188 s one after the
-other). The cache (its folder is the first line printed) is one folder per version of the
+training loop (the largest kernel) compiles in a second process while this one compiles the
+per-step kernels and the rest of the whole-run ones (numba's compiler is single-threaded: on a
+2-core VM 73 s, against 80 s with all the whole-run kernels in the second process and 123 s
+against 188 s for that split over one after the other).
+The cache (its folder is the first line printed) is one folder per version of the
 sources, in `NUMBA_CACHE_DIR` if set, else in the user's cache directory (numba's), else in
 the package's `__pycache__`: every copy of the same sources (a `colcon build` install of them
 too) finds what this command compiled (`marl_ros.core.fast.cache`).
@@ -42,13 +44,20 @@ def compile_kernels(runs: bool = False, report: Any = print) -> None:
     if not runs:
         report(f"per-step kernels (learner node): {warm_up():.1f} s")
         return
+    from marl_ros.experiments.fast_runs import compile_part
+
     started = time.perf_counter()
+    # numba's compiler is single-threaded: the whole-run training loop (the largest kernel)
+    # in a second process, the per-step kernels and the rest of the whole-run ones here;
+    # then every domain and figure runs once, from the cache
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        whole_runs = pool.submit(compile_whole_runs)
+        training = pool.submit(compile_part, "training")
         report(f"per-step kernels (learner node): {warm_up():.1f} s")
-        for line in whole_runs.result():
+        report(f"whole-run episode starts and evaluation: {compile_part('the rest'):.1f} s")
+        report(f"whole-run training kernels (the other process): {training.result():.1f} s")
+        for line in pool.submit(compile_whole_runs).result():
             report(line)
-    report(f"both, side by side in two processes: {time.perf_counter() - started:.1f} s")
+    report(f"all, side by side in two processes: {time.perf_counter() - started:.1f} s")
 
 
 def compile_whole_runs() -> list[str]:

@@ -244,6 +244,33 @@ def compiled_evaluation(cfg: Mapping[str, Any], method: str, seed: int
     return CompiledEvaluation(cfg, method, seed)
 
 
+def compile_part(part: str) -> float:
+    """Compile (or load from the cache) one part of the whole-run kernels for a throw-away
+    GridWorld run (one kernel type serves every domain, basis and method): "training"
+    (`loop.train`, from its argument types) or "the rest" (`loop.begin_episode`,
+    `loop.evaluate`, `loop.fold`, run once); the seconds it took. `marl-ros compile --runs`
+    compiles the two in two processes at once."""
+    from numba import typeof
+
+    from marl_ros.experiments.config import resolve_config
+
+    if part not in ("training", "the rest"):
+        raise ValueError(f"part must be 'training' or 'the rest', not {part!r}")
+    started = time.perf_counter()
+    tiny = {"steps": 2, "eval_every": 2, "eval_episodes": 1, "eval_max_steps": 2}
+    run = _Run(resolve_config("gridworld", "gtd", run=tiny), "mar", 0, None)
+    if part == "training":
+        rows = np.zeros((0, run.lane.obs.shape[0] + run.lane.rewards.shape[0] + 3))
+        args = (1, 2, run.sim, run.train_state, run.basis, run.params, run.state, run.sparse,
+                run.work, run.lane, np.random.default_rng(0), run.agent.learner.rng, 0, rows)
+        run.loop.train.compile(tuple(typeof(a) for a in args))
+    else:
+        run.begin()
+        run.evaluate(0)
+        run.loop.fold(run.params, run.state, run.sparse)
+    return time.perf_counter() - started
+
+
 def run_seed_fast(
     cfg: Mapping[str, Any],
     method: str,
