@@ -282,7 +282,8 @@ def test_epsilon_is_one_coin_for_a_uniformly_random_legal_joint_action():
 
 
 @pytest.mark.parametrize("algo, hyper", [("gtd", {}), ("gq", {}),
-                                         ("lspi", {"lambda1": 1e-4, "batch_size": 300})])
+                                         ("lspi", {"lambda1": 1e-4, "batch_size": 300,
+                                                   "policy_iterations": 3})])
 def test_checkpoint_resume_is_bit_identical(algo, hyper, tmp_path):
     env_a, straight = pst_parts(algo, **hyper)
     env_b, first = pst_parts(algo, **hyper)
