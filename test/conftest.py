@@ -17,6 +17,11 @@ from marl_ros.ros.procs import DomainLease
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
+# Fast DDS's participant announcements every 0.25 s instead of 3 s for every process the tests
+# start (they inherit this environment) and for the tests' own nodes: the profile file says why.
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE",
+                      str(Path(__file__).with_name("fastdds_quick_discovery.xml")))
+
 # The ros2 command-line tests need the official tools (../shared/ros2-tools or already in the
 # venv). Without them they are not collected, and the summary says so: a test that fails or
 # skips would turn every run without that folder red or hide the gap among the skips.
