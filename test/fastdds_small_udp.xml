@@ -19,11 +19,6 @@
         <transport_id>small_udp</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
-      <builtin>  <!-- announced every 0.25 s, as in fastdds_quick_discovery.xml -->
-        <discovery_config>
-          <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
-        </discovery_config>
-      </builtin>
     </rtps>
   </participant>
 </profiles>
