@@ -16,7 +16,7 @@ them costs what the active features cost:
 - Q(s, .) = (phi_active B_active) M, over the active features only.
 - Eq. 11's Gram: Theta^T Theta = M^T (B^T B) M, with B^T B kept up to date row by row;
   its eigenpairs by Jacobi rotations (`eigh_jacobi`) instead of LAPACK's dsyev, whose
-  call costs more than the work for N = 3.
+  call costs more than the work for N <= 4.
 - Folding (`fold`): B <- B M, M <- I and B^T B recomputed from B, every `GTDParams.fold_every`
   updates and whenever M grows ill-conditioned (||M||_1 ||M^-1||_1 > FOLD_CONDITION), so that
   no rounding builds up for long; also before anything reads Theta (the end of a run, the
@@ -211,10 +211,11 @@ def eigh_jacobi(matrix, values, vectors, work):
     column-major into `vectors` (N * N, as `native.syev` gives them); returns 0, or 1 when
     an entry is not finite or the sweeps did not converge (as LAPACK's info). `work`: (N,
     2 N + 3), columns 0..N-1 the matrix, N..2N-1 the rotations. Why not LAPACK's dsyev, which
-    the exact numerics call: for N = 3 a call costs about 2 us, a fifth of a whole mar step on
-    the helicopter's tiles; this about a tenth of that. Its eigenpairs agree with dsyev's to
-    rounding (both are backward stable), and Omega = V diag(w) V^T does not depend on the
-    order or signs of the eigenvectors."""
+    the exact numerics call: for N = 3 a call costs 1-2 us, a tenth to a fifth of a whole mar
+    step on the helicopter's tiles, this 0.7 us (`bench/eigen.py`; 3x faster at N = 2, about
+    as fast at N = 6). Its eigenpairs agree with dsyev's to rounding (both are backward
+    stable), and Omega = V diag(w) V^T does not depend on the order or signs of the
+    eigenvectors."""
     n = matrix.shape[0]
     diag, total, change = 2 * n, 2 * n + 1, 2 * n + 2
     for i in range(n):
