@@ -17,8 +17,9 @@ from marl_ros.ros.procs import DomainLease
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
-# Fast DDS's participant announcements every 0.25 s instead of 3 s for every process the tests
-# start (they inherit this environment) and for the tests' own nodes: the profile file says why.
+# Fast DDS's writer heartbeats every 0.1 s and participant announcements every 0.25 s instead of
+# 3 s, for every process the tests start (they inherit this environment) and for the tests' own
+# nodes: a node's first message no longer waits for a heartbeat (the profile file says why).
 os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE",
                       str(Path(__file__).with_name("fastdds_quick_discovery.xml")))
 

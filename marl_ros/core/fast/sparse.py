@@ -469,14 +469,11 @@ def update_omega(p, st, sp, w):
             if e[j] == 0.0:
                 continue
             for i in range(n):
-                if i == j or e[i] == 0.0:
-                    change = t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
-                    w.gram[i, j] += change
-                    if i != j:
-                        w.gram[j, i] += change
-                elif i < j:  # both not 0: once for the pair
-                    change = t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
-                    w.gram[i, j] += change
+                if i > j and e[i] != 0.0:  # both not 0: the pair is added from column i
+                    continue
+                change = t_row[i] * e[j] + e[i] * t_row[j] + e[i] * e[j]
+                w.gram[i, j] += change
+                if i != j:
                     w.gram[j, i] += change
     info = eigh_jacobi(w.gram, w.eig_values, w.eig_vectors, sp.eigen)
     if not omega_from_eigen(p, st, w, info):
