@@ -7,9 +7,10 @@
 The log is a lockstep GridWorld run synthesized in process (`marl_ros.recording.synthetic`:
 random legal actions, the contract's encoders, the recorder's writer), so it holds what a
 recorded `marl-ros launch` run holds on its observation and command topics, one observation
-and one command per step. Each learn-offline runs in a child process (`marl-ros learn-offline
-LOG --algo A`), and its peak RSS is that child's `ru_maxrss` (os.wait4), so the numbers
-are those of the command a user runs.
+and one command per step, with one run id (`learn-offline` reads the log once more to find that
+it holds one run only: the default without a recorder's note). Each learn-offline runs in a
+child process (`marl-ros learn-offline LOG --algo A`), and its peak RSS is that child's
+`ru_maxrss` (os.wait4), so the numbers are those of the command a user runs.
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ from pathlib import Path
 
 from marl_ros.recording.synthetic import SyntheticRun, write_run
 
+RUN_ID = 123456789  # in every header, as a launched run's; not noted: learn-offline finds it
+
 
 def make_log(path: Path, messages: int, seed: int = 0) -> int:
     """A synthesized GridWorld lockstep log of about `messages` messages at `path`."""
-    return write_run(path, SyntheticRun("gridworld", steps=messages // 2, seed=seed))
+    return write_run(path, SyntheticRun("gridworld", steps=messages // 2, seed=seed, run=RUN_ID))
 
 
 def measure(log: Path, algo: str, out: Path) -> tuple[float, float, float, int]:

@@ -171,6 +171,8 @@ def test_dying_children_with_and_without_respawn(tmp_path):
     split = read_transitions(open_recording(parts))  # the split set: its parts, or its folder
     assert len(split) > 500 and split.counts == read_transitions(
         open_recording(respawned.rec)).counts
+    # the run the recorder was told (both parts note it) is the one learned from
+    assert (split.runs.run, split.runs.chosen_by) == (summary["run_id"], "noted by the recorder")
     assert tmp_path / "figures" / "learning_curve.png" in plot_recording(parts,
                                                                         tmp_path / "figures")
     assert respawned.leftovers() == []

@@ -21,7 +21,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from marl_ros.experiments.config import resolve_config
 from marl_ros.experiments.runs import build_agent, make_env
-from marl_ros.recording.mcap_io import RecordingWriter, open_recording
+from marl_ros.recording.mcap_io import RecordingError, RecordingWriter, open_recording
 from marl_ros.recording.offline import learn_offline, read_transitions
 from marl_ros.recording.synthetic import SyntheticRun, run_messages, write_messages
 from marl_ros.ros import contract as ifc
@@ -38,8 +38,15 @@ def _mcap_messages(files: list[Path], topics: list[str]) -> Iterator[tuple[str, 
                 yield channel.topic, message.data
 
 
-def reference_transitions(files: list[Path]) -> dict[str, Any]:
-    """The transitions, counts, info and streams as the replaced implementation made them."""
+def reference_transitions(files: list[Path], run: int | str | None = None) -> dict[str, Any]:
+    """The transitions, counts, info and streams as the replaced implementation made them,
+    from the messages of run `run` ('all': of every run; None: of none, headers of before
+    run ids). A valid message of another run (an observation of any shape) is left out and
+    counted; a command or sim_info without a run id is the kept run's."""
+
+    def mine(of: int | None, bound: bool = False) -> bool:
+        return run == "all" or of == run or (bound and of is None)
+
     recording = open_recording(files)
     streams: dict[str, dict[str, str]] = {}
     for topic in recording.topics:
@@ -49,6 +56,7 @@ def reference_transitions(files: list[Path]) -> dict[str, Any]:
     streams = {ns: t for ns, t in streams.items() if ifc.OBSERVATION in t}
     rejections = ifc.Rejections()
     counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
+    others = {"observations": 0, "commands": 0}
     state: dict[str, Any] = {"spec": None, "info": None}
     rows, episodes, used = [], 0, []
     for namespace, topics in sorted(streams.items()):
@@ -65,8 +73,17 @@ def reference_transitions(files: list[Path]) -> dict[str, Any]:
                 continue
             try:
                 if kind == ifc.SIM_INFO:
-                    state["info"] = state["info"] or ifc.decode_sim_info(message)
+                    if state["info"] is None:
+                        info = ifc.decode_sim_info(message)
+                        state["info"] = info if mine(info.get("run"), bound=True) else None
                 elif kind == ifc.OBSERVATION:
+                    try:
+                        unbound = ifc.decode_observation(message, None)
+                    except ifc.MalformedMessage:
+                        unbound = None
+                    if unbound is not None and not mine(unbound.run):
+                        others["observations"] += 1
+                        continue
                     obs = ifc.decode_observation(message, state["spec"])
                     state["spec"] = state["spec"] or obs.spec
                     counts["observations"] += 1
@@ -85,11 +102,16 @@ def reference_transitions(files: list[Path]) -> dict[str, Any]:
             except ifc.MalformedMessage as err:
                 rejections.add(err.kind)
                 continue
+            if not mine(command.run, bound=True):
+                others["commands"] += 1
+                continue
             counts["commands"] += 1
             commands.setdefault(command.key, command.actions)
         used.append(namespace or "/")
         episodes += len({(s, e) for s, e, _ in observations})
         rows += _reference_rows(observations, commands, counts)
+    counts["other_run_observations"] = others["observations"]
+    counts["other_run_commands"] = others["commands"]
     counts["rejected"] = rejections.total
     counts["transitions"] = len(rows)
     sizes = tuple(state["spec"].sub_action_sizes)
@@ -129,10 +151,12 @@ def _reference_rows(observations: dict, commands: dict, counts: dict) -> list[tu
     return rows
 
 
-def assert_same_transitions(files: list[Path]) -> Any:
-    """The streaming reader's transitions equal the reference's, field by field."""
-    logged = read_transitions(open_recording(files))
-    expected = reference_transitions(files)
+def assert_same_transitions(files: list[Path], run: int | str | None = None,
+                            expected_run: int | str | None = None) -> Any:
+    """The streaming reader's transitions (of `run`: None, its default) equal the
+    reference's (of `expected_run`, default `run`), field by field."""
+    logged = read_transitions(open_recording(files), run=run)
+    expected = reference_transitions(files, run if expected_run is None else expected_run)
     for name in ("states", "actions", "rewards", "next_states", "terminals", "next_masks",
                  "next_actions"):
         got = getattr(logged, name)
@@ -288,3 +312,108 @@ def test_the_commands_take_a_split_recording_or_its_folder(tmp_path, ros_env):
     assert inspected.stdout.index("run.mcap") < inspected.stdout.index("run_1.mcap")
     assert f"Replayed {len(messages)} messages from '{parts[0]} (+1 split part)'" in \
         replayed.stderr
+
+
+# ----- logs of several runs ---------------------------------------------------------------------
+
+
+def _forged(command: bytes, run: int) -> bytes:
+    """`command` (gridworld, header with a run id) claiming run `run` and other actions."""
+    values = np.frombuffer(command[-6 * 8:], float).copy()
+    values[3], values[4:] = run, (values[4:] + 1) % 3
+    return command[:-6 * 8] + values.tobytes()
+
+
+def several_runs() -> tuple[list, dict[int, list]]:
+    """What a recorder on a shared graph hears on `/observation` and `/command`: run 11
+    (gridworld, two sessions, re-sends), run 22 (PST: another shape), run 33 (gridworld
+    again), interleaved; before each of run 11's commands, a copy claiming run 33 with other
+    actions. Returns (all of it, each run's own messages)."""
+    runs = {11: list(run_messages(SyntheticRun("gridworld", steps=700, seed=3, sessions=2,
+                                               resend_every=7, run=11))),
+            22: list(run_messages(SyntheticRun("pst", steps=400, seed=4, run=22))),
+            33: list(run_messages(SyntheticRun("gridworld", steps=400, seed=5, run=33)))}
+    others = [iter(runs[22]), iter(runs[33])]
+    mixed = []
+    for k, (topic, data) in enumerate(runs[11]):
+        if topic == "/command":
+            mixed.append((topic, _forged(data, 33)))
+        mixed.append((topic, data))
+        mixed += [m for m in (next(others[k % 2], None),) if m is not None]
+    for rest in others:
+        mixed += list(rest)
+    return mixed, runs
+
+
+def _count(messages: list, kind: str) -> int:
+    return sum(topic == f"/{kind}" for topic, _ in messages)
+
+
+def test_a_log_of_several_runs_gives_the_chosen_runs_transitions_only(tmp_path):
+    """Run 11's transitions from a log shared with two other runs (one of another shape) and
+    forged commands: equal to the reference's and to those of a log of run 11 alone. The
+    others' messages are left out and counted, as the nodes do: an observation of any shape
+    by its run id, a command when it decodes for the sub-actions (PST's are of another length)."""
+    mixed, runs = several_runs()
+    write_messages(tmp_path / "mixed.mcap", mixed)
+    write_messages(tmp_path / "own.mcap", runs[11])
+    logged, _ = assert_same_transitions([tmp_path / "mixed.mcap"], run=11)
+    alone = read_transitions(open_recording(tmp_path / "own.mcap"))
+    assert alone.runs.run == 11 and alone.runs.chosen_by == "the only run in it"
+    for name in ("states", "actions", "rewards", "next_states", "terminals", "next_masks",
+                 "next_actions"):
+        assert np.array_equal(getattr(logged, name), getattr(alone, name)), name
+    assert logged.info == alone.info and logged.info["run"] == 11
+    assert logged.rejections == {"length": _count(runs[22], "command")}
+    assert logged.counts["commands"] == alone.counts["commands"] == _count(runs[11], "command")
+    assert logged.counts["other_run_commands"] == 2 * _count(runs[33], "command") + _count(
+        runs[11], "command") - _count(runs[33], "command")
+    assert logged.run_counts == {run: _count(messages, "observation")
+                                 for run, messages in runs.items()}
+    assert logged.counts["other_run_observations"] == logged.run_counts[22] + \
+        logged.run_counts[33]
+    pst, _ = assert_same_transitions([tmp_path / "mixed.mcap"], run=22)
+    assert pst.sizes == (3, 3, 3) and pst.info["domain"] == "pst" and len(pst) > 300
+    every, expected = assert_same_transitions([tmp_path / "mixed.mcap"], run="all")
+    assert every.counts["other_run_observations"] == 0 and expected["rejections"]["layout"]
+
+
+def test_which_run_is_learned_from_by_default(tmp_path):
+    """The run the recorder noted; else a log of several runs is refused with their counts,
+    as is a run id that is not in it."""
+    mixed, _ = several_runs()
+    write_messages(tmp_path / "mixed.mcap", mixed)
+    write_messages(tmp_path / "noted.mcap", mixed, noted_run=33)
+    noted = read_transitions(open_recording(tmp_path / "noted.mcap"))
+    assert noted.runs.run == 33 and noted.runs.chosen_by == "noted by the recorder"
+    assert noted.info["run"] == 33 and len(noted) > 300
+    assert np.array_equal(noted.states, read_transitions(
+        open_recording(tmp_path / "mixed.mcap"), run=33).states)
+    with pytest.raises(RecordingError, match=r"observations of run 11 \(\d+ observations\), "
+                       r"run \d+ .* run \d+ .*its recorder noted none: choose .*--run-id"):
+        read_transitions(open_recording(tmp_path / "mixed.mcap"))
+    with pytest.raises(RecordingError, match="no valid observation of run 44 .*run 11"):
+        read_transitions(open_recording(tmp_path / "mixed.mcap"), run=44)
+
+
+def test_learn_offline_and_inspect_name_the_run(tmp_path, ros_env):
+    """learn-offline refuses a log of several runs without --run-id (exit 2, no model),
+    learns from the one it names and says what it left out; inspect shows the noted run."""
+    mixed, _ = several_runs()
+    write_messages(tmp_path / "mixed.mcap", mixed)
+    write_messages(tmp_path / "noted.mcap", mixed, noted_run=11)
+    cli = [sys.executable, "-m", "marl_ros.cli"]
+    refused, chosen, bad, inspected = run_all([
+        [*cli, "learn-offline", str(tmp_path / "mixed.mcap"), "--quiet",
+         "--out", str(tmp_path / "refused.npz")],
+        [*cli, "learn-offline", str(tmp_path / "mixed.mcap"), "--quiet", "--run-id", "11",
+         "--out", str(tmp_path / "chosen.npz")],
+        [*cli, "learn-offline", str(tmp_path / "mixed.mcap"), "--run-id", "eleven"],
+        [*cli, "inspect", str(tmp_path / "noted.mcap")]], env=ros_env)
+    assert refused.returncode == 2 and "choose the run to learn from with --run-id" in \
+        refused.stderr and not (tmp_path / "refused.npz").exists()
+    assert chosen.returncode == 0, chosen.stderr
+    assert "learned from run 11 (--run-id); left out, as other runs': " in chosen.stdout
+    assert bad.returncode == 2 and "a run id is an integer" in bad.stderr
+    assert inspected.returncode == 0 and "Run id:            11 (noted by the recorder)" in \
+        inspected.stdout

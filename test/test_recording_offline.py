@@ -78,6 +78,9 @@ def test_transitions_follow_the_episodes_and_steps_of_the_run(gridworld_log):
     # the run's first steps may be missed while DDS discovery completes; most are there
     assert 0.8 * STEPS <= len(logged) <= STEPS
     assert logged.info["domain"] == "gridworld" and logged.sizes == (3, 3)
+    # the sim drew its run id and the recorder was told none: the only run in the log
+    assert (logged.runs.run, logged.runs.chosen_by) == (logged.info["run"], "the only run in it")
+    assert logged.counts["other_run_observations"] == logged.counts["other_run_commands"] == 0
     moves = logged.next_states - logged.states
     assert np.all(np.abs(moves) <= 1)  # one grid step at most (or none: a wall, an edge)
     goal = np.all(logged.next_states == [5, 8], axis=1)

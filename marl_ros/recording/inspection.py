@@ -73,6 +73,9 @@ def describe(recording: Recording, bounds: dict[str, tuple[int, int]] | None = N
         rows.append(row)
     lines.append("Topic information: " + (rows[0] if rows else ""))
     lines += [_INDENT + row for row in rows[1:]]
+    if recording.run_ids:  # not in `ros2 bag info`: the run the recorder was told it records
+        lines.append("Run id:            " + ", ".join(str(r) for r in recording.run_ids)
+                     + " (noted by the recorder)")
     if recording.lost:  # not in `ros2 bag info`: the recorder could not keep up
         lost = [f"{topic}: {'unknown' if n < 0 else n}" for topic, n in
                 sorted(recording.lost.items())]

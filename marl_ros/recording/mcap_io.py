@@ -52,6 +52,8 @@ STORAGE_ID = "mcap"
 METADATA_FILE = "metadata.yaml"
 #: the recorder's metadata record of the messages it lost on the way, by topic
 LOST_METADATA = "marl_ros_lost"
+#: the recorder's metadata record of the run it recorded (`run_id`, when it was given one)
+RUN_METADATA = "marl_ros"
 BAG_METADATA_VERSION = 9  # rosbag2 Jazzy
 DEFAULT_CHUNK_SIZE = 256 * 1024
 DEFAULT_MAX_CHUNK_AGE = 1.0
@@ -484,6 +486,8 @@ class Recording:
         self.file_stats: list[tuple[str, int, int, int]] = []
         #: messages the recorder lost on the way, by topic (its `marl_ros_lost` record)
         self.lost: dict[str, int] = {}
+        #: the runs the recorder noted (its `marl_ros` record), in the order of the parts
+        self.run_ids: list[int] = []
         self._summaries: list[Any] = []
         starts, ends = [], []
         for file in self.files:
@@ -491,9 +495,11 @@ class Recording:
             if problem:
                 raise RecordingError(problem)
             self.size_bytes += file.stat().st_size
-            summary, header, distro, lost = self._read_summary(file)
+            summary, header, distro, lost, run_id = self._read_summary(file)
             for topic, n in lost.items():
                 self.lost[topic] = self.lost.get(topic, 0) + n
+            if run_id is not None and run_id not in self.run_ids:
+                self.run_ids.append(run_id)
             self._summaries.append(summary)
             self.profile = self.profile or header.profile
             self.library = self.library or header.library
@@ -524,7 +530,7 @@ class Recording:
         self.end_ns = max(ends) if ends else 0
 
     @staticmethod
-    def _read_summary(file: Path) -> tuple[Any, Any, str, dict[str, int]]:
+    def _read_summary(file: Path) -> tuple[Any, Any, str, dict[str, int], int | None]:
         from mcap.reader import SeekingReader
 
         try:
@@ -537,13 +543,15 @@ class Recording:
                         f"{file} has no summary section (not written by a recorder that indexes "
                         f"its files); `marl-ros inspect --repair {file}` adds one"
                     )
-                distro, lost = "", {}
+                distro, lost, run_id = "", {}, None
                 for record in reader.iter_metadata():
                     if record.name == "rosbag2":
                         distro = _distro_from_rosbag2_record(record.metadata) or distro
                     elif record.name == LOST_METADATA:
                         lost = _lost_counts(record.metadata)
-                return summary, header, distro, lost
+                    elif record.name == RUN_METADATA:
+                        run_id = _run_id(record.metadata)
+                return summary, header, distro, lost, run_id
         except RecordingError:
             raise
         except Exception as err:  # noqa: BLE001 - any parse failure means a corrupt summary
@@ -606,6 +614,16 @@ def _lost_counts(data: dict[str, str]) -> dict[str, int]:
         except ValueError:
             counts[topic] = -1
     return counts
+
+
+def _run_id(data: dict[str, str]) -> int | None:
+    """The run id of a `marl_ros` record (None when it holds none that is valid: run ids are
+    integers in 1..2^53-1, msg_docs/README.md)."""
+    try:
+        run_id = int(data.get("run_id", ""))
+    except ValueError:
+        return None
+    return run_id if 1 <= run_id < 2**53 else None
 
 
 def _distro_from_rosbag2_record(data: dict[str, str]) -> str:

@@ -6,7 +6,8 @@
 Transitions are rebuilt from the recorded `observation` and `command` topics of every sim
 namespace in the recording (decoded with `marl_ros.ros.interface`): the command answering
 observation (session, episode, step) = k, followed by observation k+1 of the same session and
-episode, is one transition (s_k, a_k, r_{k+1}, s_{k+1}, terminal_{k+1}, masks_{k+1}); the action
+episode, is one transition (s_k, a_k, r_{k+1}, s_{k+1}, terminal_{k+1}, masks_{k+1}) of one run
+(`--run-id`; by default the run the recorder noted, else the only one in the file); the action
 of step k+1 is kept for gtd's SARSA target (steps without it, where the run stopped or a
 truncated episode ended, are left out of a SARSA fit). Episode boundaries and step ids are
 respected: re-sent observations and commands count once, nothing is paired across episodes or
@@ -66,11 +67,13 @@ def learn_offline(
     epochs: int = 1,
     progress: bool = False,
     fit_chunk: int = FIT_CHUNK,
+    run: int | str | None = None,
 ) -> tuple[Path, LoggedTransitions, Any]:
     """Fit `algo`/`method` to the transitions of a recording (a file, a bag folder, a split
     set's folder or its parts in order) and save the agent to `out`; `progress` shows tqdm
-    bars; gtd turns `fit_chunk` transitions into features at a time. Returns (model path, the
-    transitions, the agent)."""
+    bars; gtd turns `fit_chunk` transitions into features at a time; `run` chooses whose
+    messages (`read_transitions`: by default the run the recorder noted, or the only one).
+    Returns (model path, the transitions, the agent)."""
     import numpy as np
 
     from marl_ros.recording.transitions import read_transitions
@@ -81,7 +84,7 @@ def learn_offline(
         raise UserError(f"--method must be one of {', '.join(OFFLINE_METHODS)}, got {method!r}")
     recording = open_recording(path)
     with _bar(progress, _message_total(recording), "reading", "msg") as bar:
-        logged = read_transitions(recording, bar.update)
+        logged = read_transitions(recording, bar.update, run)
     cfg, agent = _agent_for(recording.label, logged, algo, method, seed, domain, hyper)
     keep = np.ones(len(logged), bool)
     next_actions = None
@@ -113,7 +116,9 @@ def learn_offline(
     agent.total_steps = len(rows)
     meta = {"domain": cfg["domain"], "domain_params": cfg["domain_params"],
             "source": _source(path), "algo": algo, "method": method, "seed": seed,
-            "counts": logged.counts, "streams": logged.streams, "episodes": logged.episodes}
+            "counts": logged.counts, "streams": logged.streams, "episodes": logged.episodes,
+            "run": logged.runs.describe() if logged.runs else None,
+            "runs_found": {str(r): n for r, n in logged.run_counts.items()}}
     try:
         return save_model(agent, out, meta), logged, agent
     except OSError as err:
@@ -236,12 +241,16 @@ def _learn(args: argparse.Namespace) -> int:
                        else None)
     model, logged, agent = learn_offline(
         args.file, args.algo, args.method, args.out, args.domain, args.seed, hyper, args.epochs,
-        progress=not args.quiet)
+        progress=not args.quiet, run=args.run_id)
     c = logged.counts
     print(f"{c['used']} of {len(logged)} transitions used, from {logged.episodes} episodes on "
           f"{', '.join(logged.streams)} ({c['observations']} observations, {c['commands']} "
           f"commands; skipped: {c['unanswered']} unanswered, {c['no_successor']} without a "
           f"next step, {c['rejected']} malformed)")
+    others = c["other_run_observations"] + c["other_run_commands"]
+    print(f"learned from {logged.runs.describe() if logged.runs else 'every run'}"
+          + (f"; left out, as other runs': {c['other_run_observations']} observations and "
+             f"{c['other_run_commands']} commands" if others else ""))
     omega = np.array2string(agent.omega, precision=4, suppress_small=True)
     print(f"{args.algo}/{args.method}: Omega = {omega}, sum|Omega| = "
           f"{float(np.abs(agent.omega).sum()):.4f}")
@@ -267,6 +276,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_choice(text: str) -> int | str:
+    """--run-id: a run id (1..2^53-1) or 'all'."""
+    if text == "all":
+        return text
+    try:
+        run = int(text)
+    except ValueError:
+        run = 0
+    if not 1 <= run < 2**53:
+        raise argparse.ArgumentTypeError(
+            f"a run id is an integer in 1..2^53-1 (or 'all' for every run), got {text!r}")
+    return run
+
+
 def add_parser(subparsers: Any) -> None:
     """Register `marl-ros learn-offline` and `marl-ros evaluate`."""
     learn = recording_command(
@@ -281,6 +304,10 @@ def add_parser(subparsers: Any) -> None:
     learn.add_argument("--epochs", type=int, default=1, help="passes over the log (gtd)")
     learn.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="a learner hyper-parameter, e.g. --set lambda2=0.01")
+    learn.add_argument("--run-id", type=_run_choice, metavar="N|all",
+                       help="learn from the messages of run N only (default: the run the "
+                       "recorder noted, else the only run in the recording; a recording "
+                       "holding several needs it), or of every run ('all')")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     evaluate = subparsers.add_parser(
         "evaluate", help="run a model's greedy policy on the simulator",

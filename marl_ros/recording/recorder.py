@@ -44,7 +44,12 @@ import sys
 import time
 from typing import Any
 
-from marl_ros.recording.mcap_io import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_AGE, LOST_METADATA
+from marl_ros.recording.mcap_io import (
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_MAX_CHUNK_AGE,
+    LOST_METADATA,
+    RUN_METADATA,
+)
 from marl_ros.recording.record_command import add_arguments, parameter_overrides
 from marl_ros.ros.node_common import (
     ManagedNode,
@@ -148,7 +153,7 @@ class Recorder(ManagedNode):
                                  f"{err.strerror or err}") from None
         self.output = str(self.writer.bag_dir or self.writer.path)
         if p["run_id"]:  # which run this is (a recording may also hold others' messages)
-            self.writer.add_metadata("marl_ros", {"run_id": str(p["run_id"])})
+            self.writer.add_metadata(RUN_METADATA, {"run_id": str(p["run_id"])})
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self.lost: dict[str, int] = {}  # messages lost on the way, by topic (DDS counts them)

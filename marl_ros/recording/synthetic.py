@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marl_ros.recording.mcap_io import RecordingWriter
+from marl_ros.recording.mcap_io import RUN_METADATA, RecordingWriter
 
 STEP_NS = 1_000_000  # log time between two messages: a 1 kHz loop
 
@@ -26,7 +26,8 @@ STEP_NS = 1_000_000  # log time between two messages: a 1 kHz loop
 @dataclass
 class SyntheticRun:
     """What to synthesize: `steps` sim steps per namespace, split evenly into `sessions`;
-    every `resend_every`-th observation (0: none) is written twice, and so is its command."""
+    every `resend_every`-th observation (0: none) is written twice, and so is its command.
+    `run`: the run id in the headers and sim_info (None: headers of before run ids)."""
 
     domain: str = "gridworld"
     steps: int = 1000
@@ -34,15 +35,20 @@ class SyntheticRun:
     namespaces: Sequence[str] = ("",)
     sessions: int = 1
     resend_every: int = 0
+    run: int | None = None
 
 
-def write_messages(path: str | os.PathLike[str], messages: Iterable[tuple[str, bytes]]) -> int:
+def write_messages(path: str | os.PathLike[str], messages: Iterable[tuple[str, bytes]],
+                   noted_run: int | None = None) -> int:
     """Write (topic, CDR bytes) pairs of contract topics to a new .mcap file at `path`, one
-    millisecond of log time apart; the number of messages."""
+    millisecond of log time apart, with the recorder's note of run `noted_run` if given; the
+    number of messages."""
     from marl_ros.recording.qos import profile_to_dict
     from marl_ros.ros import contract as ifc
 
     writer = RecordingWriter(path)
+    if noted_run is not None:
+        writer.add_metadata(RUN_METADATA, {"run_id": str(noted_run)})
     channels: dict[str, int] = {}
     log_time = 1_700_000_000 * 10**9
     try:
@@ -86,7 +92,8 @@ def _session_messages(namespace: str, run: SyntheticRun, seed: int, steps: int,
     spec = ifc.ObservationSpec(tuple(env.state_labels), tuple(env.sub_action_names),
                                tuple(env.sub_action_sizes),
                                tuple(tuple(c) for c in env.sub_action_choices))
-    observations, commands = ifc.ObservationEncoder(spec), ifc.CommandEncoder(spec.sub_action_names)
+    observations = ifc.ObservationEncoder(spec, run.run)
+    commands = ifc.CommandEncoder(spec.sub_action_names, run.run)
     obs_topic, cmd_topic = (ifc.namespaced(namespace or "/", name)
                             for name in (ifc.OBSERVATION, ifc.COMMAND))
     info = {"domain": env.name, "session": session, "params": env.params, "gamma": env.gamma,
@@ -95,6 +102,8 @@ def _session_messages(namespace: str, run: SyntheticRun, seed: int, steps: int,
             "sub_action_sizes": list(spec.sub_action_sizes),
             "sub_action_choices": [list(c) for c in spec.sub_action_choices],
             "mode": "lockstep", "seed": seed}
+    if run.run is not None:
+        info["run"] = run.run
     yield (ifc.namespaced(namespace or "/", ifc.SIM_INFO),
            serialize_message(ifc.String(data=json.dumps(info, sort_keys=True))))
     state, rewards, terminal, truncated = env.reset(seed=seed), None, False, False

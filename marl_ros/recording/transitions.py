@@ -5,7 +5,10 @@ What a transition is (see `marl_ros.recording.offline`): the command answering o
 episode, gives (s_k, a_k, r_{k+1}, s_{k+1}, terminal_{k+1}, masks_{k+1}) and the action of step
 k+1 when it was recorded. The first valid copy of each observation and command counts (in
 log-time order), rows come in (session, episode, step) order per stream, streams in namespace
-order. Malformed messages are counted by kind and skipped.
+order. Malformed messages are counted by kind and skipped. One run's messages are learned from
+(`RunFilter`, `choose_run`): the others' are left out and counted, by the rules of the nodes
+(an observation of any shape by its header's run id, a command that decodes for the run's
+sub-actions by its own, one without a run id bound by its session; msg_docs/README.md).
 
 How, at scale: one pass over the recording reads every observation, command and sim_info topic
 (`Recording.messages`, about 1 us per message). An observation or a command is kept as its
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import array
 import sys
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +41,42 @@ MAX_LAYOUTS = 16  # per stream and topic: more distinct layouts are decoded one 
 _CDR_LE = b"\x00\x01"  # the encapsulation of little-endian CDR, which numpy reads natively
 _KEY = np.dtype([("session", "<i8"), ("episode", "<i8"), ("step", "<i8")])
 _EXACT = 2.0 ** 53  # ids must be integers below this (marl_ros.ros.records.MAX_EXACT_INT)
+ALL_RUNS = "all"  # `read_transitions(run=ALL_RUNS)`: every run's messages
+_NO_RUN = -1.0  # the run id column of a header of before run ids
+
+
+@dataclass(frozen=True)
+class RunFilter:
+    """Whose messages a reading learns from: those of run `run` (None: a log of before run
+    ids, whose headers have none), or of every run (`every`); `chosen_by` says why."""
+
+    run: int | None
+    every: bool = False
+    chosen_by: str = "given"
+
+    def keeps(self, run_ids: np.ndarray) -> np.ndarray:
+        """Which observations (their run ids, -1 for none) are this run's."""
+        if self.every:
+            return np.ones(len(run_ids), bool)
+        return run_ids == (_NO_RUN if self.run is None else self.run)
+
+    def keeps_command(self, run_ids: np.ndarray) -> np.ndarray:
+        """Which commands are this run's: those of its run id, and those without one (their
+        session binds them to the sim that sent the observation, as a sim takes them)."""
+        return self.keeps(run_ids) | (run_ids == _NO_RUN)
+
+    def keeps_one(self, run: int | None, command: bool = False) -> bool:
+        """Whether one decoded observation (or command) of run `run` is this run's."""
+        ids = np.array([_NO_RUN if run is None else run], float)
+        return bool((self.keeps_command if command else self.keeps)(ids)[0])
+
+    def describe(self) -> str:
+        """How the summary of a reading names the run learned from."""
+        if self.every:
+            return "every run"
+        if self.run is None:
+            return "the messages without a run id (a log of before run ids)"
+        return f"run {self.run} ({self.chosen_by})"
 
 
 @dataclass
@@ -57,6 +97,9 @@ class LoggedTransitions:
     episodes: int
     counts: dict[str, int] = field(default_factory=dict)
     rejections: dict[str, int] = field(default_factory=dict)  # the malformed, by kind
+    runs: RunFilter | None = None  # whose messages these are
+    #: valid observations per run id found (None: headers of before run ids), kept or not
+    run_counts: dict[int | None, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
@@ -312,24 +355,72 @@ def _as_keys(values: np.ndarray) -> np.ndarray:
 class _Verdicts:
     """The observations of one stream on their way to a verdict."""
 
-    groups: list[tuple[_Layout, Any, np.ndarray, np.ndarray]]  # layout, obs layout, seq, ok
+    groups: list[tuple[_Layout, Any, np.ndarray, np.ndarray]]  # layout, obs layout, seq, mine
     slow: list[tuple[int, bytes]]  # decoded one by one, in arrival order
     rows: _ObservationRows = field(default_factory=_ObservationRows)
     rejected: list[str] = field(default_factory=list)
 
 
-def _first_valid(verdicts: _Verdicts) -> tuple[Any, int, int]:
-    """Decoding in arrival order without an expected shape until the first valid observation:
-    (its spec or None, its seq, how many slow messages got their final verdict on the way)."""
+@dataclass
+class _RunTally:
+    """The runs of a reading: which one is kept, and what was found of each."""
+
+    keep: RunFilter
+    found: Counter = field(default_factory=Counter)  # valid observations per run id
+    other_observations: int = 0
+    other_commands: int = 0
+
+    def observations(self, run_ids: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """The valid observations (rows) that are the kept run's; the others counted."""
+        found = run_ids[valid]
+        for run, n in zip(*np.unique(found, return_counts=True), strict=True):
+            self.found[None if run == _NO_RUN else int(run)] += int(n)
+        mine = valid & self.keep.keeps(run_ids)
+        self.other_observations += int(valid.sum() - mine.sum())
+        return mine
+
+    def observation(self, obs: Any) -> bool:
+        """Whether one decoded (valid) observation is the kept run's; counted."""
+        self.found[obs.run] += 1
+        mine = self.keep.keeps_one(obs.run)
+        self.other_observations += not mine
+        return mine
+
+
+def _observation_runs(values: np.ndarray, layout: Any) -> np.ndarray:
+    """The run id of every row of one observation layout (-1: a header without one)."""
+    if layout.run is None:
+        return np.full(len(values), _NO_RUN)
+    return values[:, layout.run]
+
+
+def _slow_observation(raw: bytes, spec: Any, runs: _RunTally) -> Any:
+    """One observation decoded by itself: the Observation, the kind of its rejection, or
+    None when it is another run's. Its run is read first, from a decode that expects no
+    shape: another run's message is left out, never rejected for a shape it need not have."""
     from marl_ros.ros import contract as ifc
 
+    unbound = _decode_one(raw, lambda m: ifc.decode_observation(m, None))
+    if not isinstance(unbound, str) and not runs.observation(unbound):
+        return None
+    if spec is None:
+        return unbound
+    return _decode_one(raw, lambda m: ifc.decode_observation(m, spec))
+
+
+def _first_valid(verdicts: _Verdicts, runs: _RunTally) -> tuple[Any, int, int]:
+    """Decoding in arrival order without an expected shape until the first valid observation
+    of the kept run: (its spec or None, its seq, how many slow messages got their final
+    verdict on the way)."""
     fast = [(int(seq[ok][0]), obs_layout.spec) for _, obs_layout, seq, ok in verdicts.groups
             if ok.any()]
     first_fast = min(fast, key=lambda f: f[0]) if fast else None
     for done, (s, raw) in enumerate(verdicts.slow):
         if first_fast is not None and s > first_fast[0]:
             return first_fast[1], first_fast[0], done
-        verdict = _decode_one(raw, lambda m: ifc.decode_observation(m, None))
+        verdict = _slow_observation(raw, None, runs)
+        if verdict is None:
+            continue
         if isinstance(verdict, str):
             verdicts.rejected.append(verdict)
             continue
@@ -341,40 +432,51 @@ def _first_valid(verdicts: _Verdicts) -> tuple[Any, int, int]:
 
 
 def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
-                          counts: dict[str, int]) -> _Observations | None:
-    """The valid observations of one stream (None when none is valid and no earlier stream
-    gave the layout), exactly as decoding each in arrival order with the layout of the first
-    valid observation as the expected shape; rejections counted."""
+                          counts: dict[str, int], runs: _RunTally) -> _Observations | None:
+    """The valid observations of the kept run in one stream (None when none is valid and no
+    earlier stream gave the layout), exactly as decoding each in arrival order with the layout
+    of the kept run's first valid observation as the expected shape; rejections counted, and
+    the valid observations of other runs."""
     from marl_ros.ros import contract as ifc
 
     groups, slow = [], list(messages.others)
     for layout in messages.layout_groups():
         obs_layout = _observation_layout(layout)
         seq = np.frombuffer(layout.seq, np.int64)
-        ok = (_observations_ok(layout.matrix(), obs_layout) if obs_layout is not None
-              else np.zeros(len(seq), bool))
-        groups.append((layout, obs_layout, seq, ok))
-        slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~ok)]
+        valid = mine = np.zeros(len(seq), bool)
+        if obs_layout is not None:
+            values = layout.matrix()
+            valid = _observations_ok(values, obs_layout)
+            mine = runs.observations(_observation_runs(values, obs_layout), valid)
+        groups.append((layout, obs_layout, seq, mine))
+        slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~valid)]
     slow.sort(key=lambda item: item[0])
     verdicts = _Verdicts(groups, slow)
     spec, spec_seq, decided = decoded.spec, -1, 0
     if spec is None:
-        spec, spec_seq, decided = _first_valid(verdicts)
+        spec, spec_seq, decided = _first_valid(verdicts, runs)
     if spec is not None:
         decoded.spec = spec
-        for layout, obs_layout, seq, ok in groups:
+        shaped = []  # the kept run's, of a layout of another shape: refused as the decoder does
+        for layout, obs_layout, seq, mine in groups:
             if obs_layout is None:
                 continue  # every message of it is in `slow`
             if obs_layout.spec is spec or spec.same_shape(obs_layout.spec):
-                verdicts.rows.parts.append((seq, layout.matrix(), ok, obs_layout))
-            else:  # a different shape: refused as the decoder refuses it
-                verdicts.slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(ok)]
-        for s, raw in verdicts.slow[decided:]:
-            verdict = _decode_one(raw, lambda m: ifc.decode_observation(m, spec))
-            if isinstance(verdict, str):
-                verdicts.rejected.append(verdict)
+                verdicts.rows.parts.append((seq, layout.matrix(), mine, obs_layout))
             else:
-                verdicts.rows.singles.append((s, verdict))
+                shaped += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(mine)]
+        def bound(raw: bytes) -> Any:  # the run is known: decoded for the expected shape
+            return _decode_one(raw, lambda m: ifc.decode_observation(m, spec))
+
+        for pending, decode in ((shaped, bound),
+                                (verdicts.slow[decided:],
+                                 lambda raw: _slow_observation(raw, spec, runs))):
+            for s, raw in pending:
+                verdict = decode(raw)
+                if isinstance(verdict, str):
+                    verdicts.rejected.append(verdict)
+                elif verdict is not None:
+                    verdicts.rows.singles.append((s, verdict))
     for kind in verdicts.rejected:
         rejections.add(kind)
     if spec is None:
@@ -397,11 +499,12 @@ def _commands_ok(values: np.ndarray, sizes: tuple[int, ...]) -> np.ndarray:
                & (actions < np.asarray(sizes, float))).all(axis=1))
 
 
-def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
-                      counts: dict[str, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(seq, keys, actions) of the valid commands of one stream, decoded for `spec`'s
-    sub-actions (None: none is decoded, only bytes that are no Float64MultiArray are
-    counted, as the reference does); rejections counted."""
+def _resolve_commands(messages: _Messages, spec: Any, rejections: Any, counts: dict[str, int],
+                      runs: _RunTally) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(seq, keys, actions) of the valid commands of the kept run in one stream, decoded for
+    `spec`'s sub-actions (None: none is decoded, only bytes that are no Float64MultiArray are
+    counted, as the reference does); rejections counted, and the valid commands of other
+    runs."""
     from marl_ros.ros import contract as ifc
 
     names, sizes = (tuple(spec.sub_action_names), tuple(spec.sub_action_sizes)) if spec \
@@ -417,9 +520,13 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
         good = spec is not None and not isinstance(
             _decode_one(layout.prefix + bytes(8 * layout.total), decode), str)
         ok = _commands_ok(matrix, sizes) if good else np.zeros(len(seq), bool)
-        rows = slice(None) if ok.all() else ok  # the usual case: no copy of the buffer
-        seqs.append(seq[rows])
         header = layout.total - len(sizes)  # the ids, and the run id if the log has them
+        run_ids = matrix[:, len(ifc.CMD_HEADER)] if header > len(ifc.CMD_HEADER) else \
+            np.full(len(seq), _NO_RUN)
+        mine = ok & runs.keep.keeps_command(run_ids)
+        runs.other_commands += int(ok.sum() - mine.sum())
+        rows = slice(None) if mine.all() else mine  # the usual case: no copy of the buffer
+        seqs.append(seq[rows])
         keys.append(_as_keys(matrix[rows, 0:3]))
         actions.append(matrix[rows, header:].astype(np.intp))
         slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~ok)]
@@ -428,6 +535,8 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any,
             "cdr" if _decode_one(raw, lambda m: m) == "cdr" else None)
         if isinstance(verdict, str):
             rejections.add(verdict)
+        elif verdict is not None and not runs.keep.keeps_one(verdict.run, command=True):
+            runs.other_commands += 1
         elif verdict is not None:
             seqs.append(np.array([s], np.int64))
             keys.append(_as_keys(np.array([verdict.key])))
@@ -510,8 +619,10 @@ class _Decoded:
     info: dict[str, Any] | None = None
 
 
-def _resolve_infos(infos: list[bytes], decoded: _Decoded, rejections: Any) -> None:
-    """The first valid sim_info (bytes that are no String always count as 'cdr')."""
+def _resolve_infos(infos: list[bytes], decoded: _Decoded, rejections: Any,
+                   keep: RunFilter) -> None:
+    """The first valid sim_info of the kept run, or without a run id (bytes that are no
+    String always count as 'cdr')."""
     from rclpy.serialization import deserialize_message
 
     from marl_ros.ros import contract as ifc
@@ -524,9 +635,12 @@ def _resolve_infos(infos: list[bytes], decoded: _Decoded, rejections: Any) -> No
             continue
         if decoded.info is None:
             try:
-                decoded.info = ifc.decode_sim_info(message)
+                info = ifc.decode_sim_info(message)
             except ifc.MalformedMessage as err:
                 rejections.add(err.kind)
+                continue
+            if keep.keeps_one(info.get("run"), command=True):
+                decoded.info = info
 
 
 def stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
@@ -541,11 +655,13 @@ def stream_topics(recording: Recording) -> dict[str, dict[str, str]]:
     return {ns: t for ns, t in streams.items() if ifc.OBSERVATION in t}
 
 
-def read_transitions(recording: Recording,
-                     progress: Callable[[int], None] | None = None) -> LoggedTransitions:
+def read_transitions(recording: Recording, progress: Callable[[int], None] | None = None,
+                     run: int | str | None = None) -> LoggedTransitions:
     """Rebuild the transitions of every sim stream of `recording` (see the module docstring;
-    `progress(n)` is told of every n messages read); RecordingError when it has no
-    observations, no commands or no complete transition."""
+    `progress(n)` is told of every n messages read) from the messages of one run: `run`, or
+    ALL_RUNS, or by default the run the recorder noted, else the only run in it (see
+    `choose_run`); RecordingError when it has no observations, no commands or no complete
+    transition of that run, or when it holds several runs and none is chosen."""
     from marl_ros.ros import contract as ifc
 
     streams = stream_topics(recording)
@@ -559,15 +675,16 @@ def read_transitions(recording: Recording,
             f"{recording.label} has observations ({', '.join(no_commands)}) but no command topic: "
             "the actions taken were not recorded")
     collected = _collect(recording, streams, progress)
+    runs = _RunTally(choose_run(recording, collected, run))
     rejections = ifc.Rejections()
     counts = {"observations": 0, "commands": 0, "unanswered": 0, "no_successor": 0}
     decoded, parts, used = _Decoded(), [], []
     for namespace in sorted(collected):
         stream = collected.pop(namespace)  # its buffers go once its rows are made
-        _resolve_infos(stream.infos, decoded, rejections)
-        obs = _resolve_observations(stream.observations, decoded, rejections, counts)
+        _resolve_infos(stream.infos, decoded, rejections, runs.keep)
+        obs = _resolve_observations(stream.observations, decoded, rejections, counts, runs)
         del stream.observations  # the values buffers, now in `obs`
-        commands = _resolve_commands(stream.commands, decoded.spec, rejections, counts)
+        commands = _resolve_commands(stream.commands, decoded.spec, rejections, counts, runs)
         del stream.commands
         if decoded.spec is None:
             continue
@@ -575,6 +692,12 @@ def read_transitions(recording: Recording,
         if obs is not None:
             parts.append(_pair(obs, commands, counts))
     total = sum(len(p.states) for p in parts)
+    counts["other_run_observations"] = runs.other_observations
+    counts["other_run_commands"] = runs.other_commands
+    if not counts["observations"] and runs.other_observations:
+        raise RecordingError(
+            f"{recording.label} holds no valid observation of {runs.keep.describe()}; its "
+            f"observations are of {_runs_found(runs.found)}: choose one with --run-id")
     if decoded.spec is None or not total:
         raise RecordingError(
             f"{recording.label} holds no complete transition (an observation, the command "
@@ -594,4 +717,58 @@ def read_transitions(recording: Recording,
         joined("states"), joined("actions"), joined("rewards"), joined("next_states"),
         joined("terminals"), joined("next_masks"), joined("next_actions"),
         tuple(decoded.spec.sub_action_sizes), decoded.info, used, episodes, counts,
-        dict(rejections.counts))
+        dict(rejections.counts), runs.keep, dict(runs.found))
+
+
+def choose_run(recording: Recording, collected: dict[str, _Stream],
+               run: int | str | None) -> RunFilter:
+    """Whose messages to learn from. `run` given: that run id, or ALL_RUNS. Else the run the
+    recorder noted (`marl-ros launch` tells it), else the only run whose observations are in
+    the recording; RecordingError when it holds several and none is noted or given (a
+    recorder hears every run on its topics: another run on the same ROS graph, a replay)."""
+    if run == ALL_RUNS:
+        return RunFilter(None, every=True, chosen_by="--run-id all")
+    if run is not None:
+        if isinstance(run, bool) or not isinstance(run, int) or not 1 <= run < _EXACT:
+            raise RecordingError(f"--run-id must be a run id (an integer in 1..2^53-1) or "
+                                 f"'{ALL_RUNS}', got {run!r}")
+        return RunFilter(run, chosen_by="--run-id")
+    if len(recording.run_ids) == 1:
+        return RunFilter(recording.run_ids[0], chosen_by="noted by the recorder")
+    found = _observed_runs(collected)
+    if len(found) <= 1 and not recording.run_ids:
+        return RunFilter(next(iter(found), None), chosen_by="the only run in it")
+    noted = f"its parts' recorders noted runs {', '.join(map(str, recording.run_ids))}" \
+        if recording.run_ids else "its recorder noted none"
+    raise RecordingError(
+        f"{recording.label} holds observations of {_runs_found(found)} and {noted}: choose "
+        f"the run to learn from with --run-id N (or --run-id {ALL_RUNS} for every run)")
+
+
+def _observed_runs(collected: dict[str, _Stream]) -> Counter:
+    """The valid observations of every run id in the collected streams (their buffers are
+    only read)."""
+    tally = _RunTally(RunFilter(None, every=True))
+    for stream in collected.values():
+        messages = stream.observations
+        slow = list(messages.others)
+        for layout in messages.layout_groups():
+            obs_layout = _observation_layout(layout)
+            if obs_layout is None:
+                slow += [(0, layout.raw(r)) for r in range(len(layout.seq))]
+                continue
+            values = layout.matrix()
+            valid = _observations_ok(values, obs_layout)
+            tally.observations(_observation_runs(values, obs_layout), valid)
+            slow += [(0, layout.raw(r)) for r in np.flatnonzero(~valid)]
+        for _, raw in slow:
+            _slow_observation(raw, None, tally)
+    return tally.found
+
+
+def _runs_found(found: Counter) -> str:
+    """`run 12 (300 observations), ...`, most observations first."""
+    if not found:
+        return "no run"
+    return ", ".join(f"{'no run id' if r is None else f'run {r}'} ({n} observations)"
+                     for r, n in found.most_common())
