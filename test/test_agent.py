@@ -209,3 +209,39 @@ def test_pst_gtd_beats_a_random_policy_by_a_clear_margin() -> None:
         assert learned > random_return + 30
         assert run.stats["rejected_updates"] == 0
         assert np.abs(run.theta).max() < 1e3  # values of a bounded return, not a blow-up
+
+
+@pytest.mark.parametrize("domain, features", [
+    ("gridworld", {}), ("pst", {}), ("pst", {"name": "pst_pairs", "pairs": ["locations", "uav"]}),
+    ("helicopter", {}), ("helicopter", {"name": "helicopter_tiles", "tilings": 4, "tiles": 6})])
+def test_offline_features_are_those_of_each_state(domain, features, monkeypatch) -> None:
+    """`Agent.transitions` makes phi chunk by chunk with `Features.many`: the same bits as phi
+    of each state, +0.0 for a terminal s' (whatever it holds), and a bad state named."""
+    import marl_ros.core.agent as agent_module
+
+    monkeypatch.setattr(agent_module, "PHI_ROWS", 7)  # several chunks, and a short last one
+    cfg = config(domain, "gtd")
+    if features:
+        cfg["features"] = features
+    agent = build_agent(cfg, "mar", seed=0)
+    env, rng = make_domain(domain), np.random.default_rng(3)
+    states = [env.reset(seed=3)]
+    for _ in range(60):
+        result = env.step([int(rng.choice(np.flatnonzero(m))) for m in env.valid_mask()])
+        states.append(env.reset() if result.done else result.state)
+    states = np.array(states)
+    terminals = rng.random(len(states) - 1) < 0.2
+    next_states = states[1:].copy()
+    next_states[terminals] = np.nan  # never read: phi of a terminal s' is 0
+    n = env.n_sub_actions
+    batch = agent.transitions(states[:-1], np.zeros((len(terminals), n), np.intp),
+                              np.zeros((len(terminals), n)), next_states, terminals)
+    expected = np.stack([agent.features(s) for s in states[:-1]])
+    assert batch.phi.tobytes() == expected.tobytes()
+    expected_next = np.stack([np.zeros(agent.features.n_features) if t else agent.features(s)
+                              for s, t in zip(next_states, terminals, strict=True)])
+    assert batch.next_phi.tobytes() == expected_next.tobytes() and terminals.any()
+    states[20, 0] = np.inf
+    with pytest.raises(ValueError, match=r"state must be \d+ finite numbers, got array\(\[ *inf"):
+        agent.transitions(states[:-1], np.zeros((len(terminals), n), np.intp),
+                          np.zeros((len(terminals), n)), next_states, terminals)

@@ -51,6 +51,7 @@ from marl_ros.core.learners import make_learner
 from marl_ros.core.transitions import Transition, Transitions
 
 CHECKPOINT_FORMAT = "marl_ros.agent/1"
+PHI_ROWS = 65536  # `Agent.transitions` makes features this many states at a time
 EVAL_DOMAIN_STREAM = 1
 EVAL_TIES_STREAM = 2
 
@@ -167,6 +168,28 @@ class Agent:
 
     # ----- offline ----------------------------------------------------------------------------
 
+    def _phi_rows(self, states: Any, live: np.ndarray) -> np.ndarray:
+        """phi of the `live` rows of `states` (T, D), +0.0 elsewhere, as (T, F): written
+        `PHI_ROWS` rows at a time into one array (`Features.many`: row k equal to phi of
+        state k, bit for bit) rather than stacked from T vectors (twice the memory of the
+        result, as long as the result took), and each state checked as `_phi_of` does."""
+        states = np.asarray(states, dtype=float)
+        if not len(states) and not len(live):
+            return np.zeros((0, self.features.n_features))
+        if states.ndim != 2 or len(states) != len(live) or \
+                states.shape[1] != self.features.state_dim:
+            raise ValueError(f"states must be ({len(live)}, {self.features.state_dim}), got "
+                             f"shape {states.shape}")
+        out = np.zeros((len(states), self.features.n_features))
+        for start in range(0, len(states), PHI_ROWS):
+            rows = start + np.flatnonzero(live[start:start + PHI_ROWS])
+            part = states[rows]
+            bad = ~np.isfinite(part).all(axis=1)
+            if bad.any():
+                self._phi_of(part[np.argmax(bad)])  # raises, naming the state
+            out[rows] = self.features.many(part)
+        return out
+
     def transitions(
         self,
         states: np.ndarray,
@@ -180,16 +203,9 @@ class Agent:
         """A `Transitions` batch from logged states (T, D), actions (T, N), rewards (T, N),
         next states, terminal flags, legal indices of the next states (T, N, A; None: all
         legal) and optionally the next actions taken (for gtd's SARSA target)."""
-        states = np.asarray(states, float)
-        next_states = np.asarray(next_states, float)
         terminals = np.asarray(terminals, bool)
-        phi = np.stack([self._phi_of(s) for s in states]) if len(states) else np.zeros(
-            (0, self.features.n_features)
-        )
-        next_phi = np.stack(
-            [self._zero_phi if t else self._phi_of(s) for s, t in zip(next_states, terminals,
-                                                                     strict=True)]
-        ) if len(states) else np.zeros((0, self.features.n_features))
+        phi = self._phi_rows(states, np.ones(len(terminals), bool))
+        next_phi = self._phi_rows(next_states, ~terminals)  # a terminal s' has phi 0
         pad = self.learner.padding_legal
         if next_masks is None:
             legal = np.broadcast_to(pad, (len(states), *pad.shape)).copy()
