@@ -119,6 +119,28 @@ def test_the_divergence_watch_keeps_the_last_good_theta_and_names_the_cause():
     assert "lambda1" in likely_cause(lspi, None)
 
 
+@pytest.mark.parametrize("method, mode", [("mar", "own"), ("mar", "summed"), ("joint", "own")])
+def test_the_watch_bounds_the_rewards_the_learner_learns_from(method, mode):
+    """A learner of scaled (and summed, or joint) rewards is bounded by those, as the learner
+    node feeds them (`learned_rewards`): it learns sanely, where the sim's raw rewards would
+    call its values an explosion."""
+    learner = make_learner("gtd", method, F, SIZES, 0.9, 0, alpha=0.1, reward_scale=1e5,
+                           rewards=mode)
+    watch, raw = (DivergenceWatch(learner.gamma, learner.n_features) for _ in range(2))
+    batch, false_alarm = transitions(4, 300), None
+    for t in range(len(batch)):
+        learner.update(batch[t])
+        scaled = learner.learned_rewards(batch.rewards[t])
+        expected = batch.rewards[t].sum() if method == "joint" else (
+            np.full(len(SIZES), batch.rewards[t].sum()) if mode == "summed" else batch.rewards[t])
+        assert np.array_equal(scaled, 1e5 * np.atleast_1d(expected))
+        watch.saw_rewards(scaled)
+        assert watch.check(learner) is None, t
+        raw.saw_rewards(batch.rewards[t])
+        false_alarm = false_alarm or raw.check(learner)
+    assert false_alarm is not None  # what bounding by the sim's rewards said
+
+
 @pytest.mark.parametrize("theta_entry, td_error, words", [
     (math.nan, 0.0, "Theta not finite"), (-1e30, 0.0, "a Theta entry of 1e+30"),
     (1e30, 0.0, "a Theta entry of 1e+30"), (0.0, math.nan, "TD error nan"),

@@ -4,7 +4,8 @@ that Theta back, and say what went wrong (`likely_cause`).
 
 A learner has diverged when an update was rejected because its TD error was not finite (the TD
 kernel counts those in `n_rejected`), or when Theta or the TD errors have left every scale the
-rewards can explain. With rewards bounded by R (the largest |r| seen so far, at least 1) and
+rewards can explain. With rewards bounded by R (the largest |r| seen so far, at least 1, of the
+rewards the learner learns from: `Learner.learned_rewards`, after `rewards` and `reward_scale`) and
 discount gamma, every true Q-value is bounded by R / (1 - gamma); with features in [0, 1] (all
 of this package's bases) a Theta entry or a TD error beyond EXPLOSION_FACTOR times that (times
 the number of features F for the TD error, a sum of F products) is an explosion, not learning.

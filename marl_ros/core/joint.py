@@ -247,6 +247,10 @@ class JointLearner:
             batch.next_phi, batch.terminal, code.legal_batch(batch.next_legal),
             None if batch.next_actions is None else code.indices(batch.next_actions)[:, None])
 
+    def learned_rewards(self, rewards: np.ndarray) -> np.ndarray:
+        """The inner learner's rewards of one step: of the summed reward (`joint_transition`)."""
+        return self.inner.learned_rewards(np.array([np.sum(rewards)]))
+
     def update(self, transition: Transition, inner: Any = None) -> None:
         """Learn from one composite transition (as the joint one); `inner` as in `act`."""
         (self.inner if inner is None else inner).update(self.joint_transition(transition))

@@ -258,6 +258,11 @@ class Learner:
         eps = 0.0 if greedy else self.epsilon
         return epsilon_greedy(self.q_values(phi), legal, eps, self.rng if rng is None else rng)
 
+    def learned_rewards(self, rewards: np.ndarray) -> np.ndarray:
+        """The rewards of one step as this learner learns from them (`learning_rewards`:
+        `rewards`, `reward_scale`): what bounds its Q-values (`DivergenceWatch`)."""
+        return learning_rewards(np.asarray(rewards, float), self.rewards, self.reward_scale)
+
     # ----- learning (subclasses) -----------------------------------------------------------------
 
     def update(self, transition: Transition) -> None:

@@ -299,7 +299,8 @@ class LearnerControl:
     def check_divergence(self, rewards: np.ndarray, state: np.ndarray) -> None:
         """After an update: stop learning if the learner diverged (see `_diverge`)."""
         watch = self.watch
-        watch.saw_rewards(rewards)
+        # the bound is on what the learner learns from (summed, scaled): not the sim's rewards
+        watch.saw_rewards(self.learner.learned_rewards(rewards))
         problem = watch.check(self.learner)
         if problem is None:
             self._good_step = self.total_steps
