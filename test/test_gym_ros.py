@@ -15,7 +15,8 @@ from ros_helpers import node_processes, start_sim
 
 import marl_ros.gym  # noqa: F401 - registers marl_ros/Topic-v0
 from marl_ros.gym import DomainEnv, TopicEnv
-from marl_ros.ros import messages
+from marl_ros.ros import messages, topics
+from marl_ros.ros.contract import Float64MultiArray, String
 
 NO_SPEC = "not having a spec"
 
@@ -146,6 +147,35 @@ def test_sim_ignores_reset_requests_not_for_it(nodes, topic_env):
     log = nodes.log(sim)
     assert ("rejected commands: session: 1, unknown-step: 1, value: 1; ignored repeats "
             "(harmless): duplicate: 1") in log, log
+
+
+def test_topic_env_ignores_another_runs_messages(nodes, topic_env):
+    """Another run's sim_info (a replay, a second run on these topics) and a forged next
+    observation of the env's session under another run id are ignored: the step gets the
+    sim's own answer (the in-process trajectory), and the env's commands carry its sim's run
+    id, which the sim takes."""
+    start_sim(nodes, "gridworld", "seed:=5", namespace="/gym_runs")
+    env = topic_env("/gym_runs")
+    env.reset(seed=2)
+    session, episode, step = env.ids
+    assert env.run == env.sim_info["run"] and env._encoder.run == env.run
+    other_run = env.run % (2**53 - 2) + 1
+    node = env._node
+    info_pub = node.create_publisher(String, "/gym_runs/sim_info", topics.LATCHED_QOS)
+    obs_pub = node.create_publisher(Float64MultiArray, "/gym_runs/observation", topics.STEP_QOS)
+    info_pub.publish(messages.encode_sim_info(dict(env.sim_info, run=other_run,
+                                                   session=session + 1)))
+    spec = messages.ObservationSpec(env.state_labels, env.sub_action_names, env.sub_action_sizes)
+    forged = messages.ObservationEncoder(spec, other_run).encode(
+        session, episode, step + 1, True, False, np.array([5.0, 8.0]), np.array([1.0, 1.0]),
+        [np.ones(3, bool), np.ones(3, bool)])
+    env._wait(lambda: env._other_info, "sim_info of the other run")  # heard, and set aside
+    obs_pub.publish(forged)
+    reference = DomainEnv("gridworld")
+    reference.reset(seed=2)
+    assert_same_trajectory([env.step([1, 1])], [reference.step([1, 1])])
+    assert env.ids == (session, episode, step + 1) and env.sim_info["session"] == session
+    env.step([1, 1])  # and the lockstep goes on
 
 
 def test_topic_env_refuses_what_it_cannot_drive(nodes, topic_env):

@@ -11,7 +11,10 @@ The spaces come from the sim's `sim_info`: `MultiDiscrete(sub_action_sizes)` and
 `Box` of the state's length (with our domains' bounds when sim_info names one of our domains
 with its parameters, unbounded otherwise); `gamma`, `episode_cap`, `sub_action_names` and
 `state_labels` are attributes. The sim must run in lockstep mode and be commanded by this env
-alone.
+alone. The env drives the run of the first sim_info it hears (`env.run`): its commands carry
+that run id, and another run's sim_info or observations on the same topics (a replay, a second
+run) are ignored; a timeout names such a sim_info if one came (a sim restarted without
+`run_id` draws a new run id: make a new TopicEnv).
 
 `step` publishes the command for the current (session, episode, step) and spins the node until
 the observation answering it arrives (re-sending the command every `resend_timeout` of the sim,
@@ -94,6 +97,9 @@ class TopicEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._newest: messages.Observation | None = None
         self._current: messages.Observation | None = None  # the step we are at
         self._session: int | None = None  # the sim start this env drives
+        #: the run of the sim (its sim_info's `run`; None: a sim of before run ids)
+        self.run: int | None = None
+        self._other_info: dict[str, Any] | None = None  # the last sim_info of another run
         self._stepped_episode: int | None = None  # the last episode this env acted in
         self._warned_seed = False
         node = self._node
@@ -127,7 +133,8 @@ class TopicEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.resend_timeout = float(info.get("resend_timeout", 0.5))
         self.accepts_reset = info.get("accepts_reset") is True
         self._session = int(info["session"])
-        self._encoder = messages.CommandEncoder(self.sub_action_names)
+        self.run = None if info.get("run") is None else int(info["run"])
+        self._encoder = messages.CommandEncoder(self.sub_action_names, self.run)  # echoes it
         self.action_space = spaces.MultiDiscrete(np.array(self.sub_action_sizes,
                                                           dtype=np.int64))
         low, high = self._bounds(info)
@@ -161,9 +168,15 @@ class TopicEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     def _on_info(self, msg: String) -> None:
         try:
-            self._info = messages.decode_sim_info(msg)
+            info = messages.decode_sim_info(msg)
         except MalformedMessage:
             return  # not a sim_info: the previous one stays
+        if self.run is not None and info.get("run") != self.run:
+            # another run's (a replay, a second run on these topics): never this sim's; kept
+            # to name it if this sim stops answering (a sim restarted without run_id)
+            self._other_info = info
+            return
+        self._info = info
 
     def _on_observation(self, msg: Float64MultiArray) -> None:
         if self._info is None:
@@ -172,8 +185,8 @@ class TopicEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             obs = messages.decode_observation(msg)
         except MalformedMessage:
             return
-        if obs.session != self._session:
-            return  # another start of the sim
+        if obs.session != self._session or obs.run != self.run:
+            return  # another start of the sim, or another run's
         if len(self._seen) >= MAX_KEPT:
             self._seen.pop(next(iter(self._seen)))
         self._seen[(obs.episode, obs.step)] = obs
@@ -196,6 +209,14 @@ class TopicEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 return value
             now = time.monotonic()
             if now > deadline:
+                other = self._other_info
+                if other is not None:
+                    raise TimeoutError(
+                        f"TopicEnv: no {what} from the sim at {self._where} (run {self.run}) "
+                        f"within {self.timeout:g} s; a sim of run {other.get('run')} (session "
+                        f"{other.get('session')}) announced itself there meanwhile: this sim "
+                        "restarted without run_id (make a new TopicEnv), or another run shares "
+                        "its topics")
                 raise TimeoutError(f"TopicEnv: no {what} from the sim at {self._where} within "
                                    f"{self.timeout:g} s (is it running, in lockstep, on this "
                                    "ROS_DOMAIN_ID?)")
