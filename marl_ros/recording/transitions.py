@@ -431,14 +431,10 @@ def _first_valid(verdicts: _Verdicts, runs: _RunTally) -> tuple[Any, int, int]:
     return first_fast[1], first_fast[0], len(verdicts.slow)
 
 
-def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
-                          counts: dict[str, int], runs: _RunTally) -> _Observations | None:
-    """The valid observations of the kept run in one stream (None when none is valid and no
-    earlier stream gave the layout), exactly as decoding each in arrival order with the layout
-    of the kept run's first valid observation as the expected shape; rejections counted, and
-    the valid observations of other runs."""
-    from marl_ros.ros import contract as ifc
-
+def _checked_groups(messages: _Messages, runs: _RunTally) -> _Verdicts:
+    """One stream's observations checked a layout at a time: per layout the rows that are
+    valid and the kept run's (the valid ones of other runs counted), and in arrival order the
+    messages to decode one by one (those of no known layout, and the rows not valid)."""
     groups, slow = [], list(messages.others)
     for layout in messages.layout_groups():
         obs_layout = _observation_layout(layout)
@@ -451,7 +447,19 @@ def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
         groups.append((layout, obs_layout, seq, mine))
         slow += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(~valid)]
     slow.sort(key=lambda item: item[0])
-    verdicts = _Verdicts(groups, slow)
+    return _Verdicts(groups, slow)
+
+
+def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
+                          counts: dict[str, int], runs: _RunTally) -> _Observations | None:
+    """The valid observations of the kept run in one stream (None when none is valid and no
+    earlier stream gave the layout), exactly as decoding each in arrival order with the layout
+    of the kept run's first valid observation as the expected shape; rejections counted, and
+    the valid observations of other runs."""
+    from marl_ros.ros import contract as ifc
+
+    verdicts = _checked_groups(messages, runs)
+    groups = verdicts.groups
     spec, spec_seq, decided = decoded.spec, -1, 0
     if spec is None:
         spec, spec_seq, decided = _first_valid(verdicts, runs)
@@ -465,6 +473,7 @@ def _resolve_observations(messages: _Messages, decoded: Any, rejections: Any,
                 verdicts.rows.parts.append((seq, layout.matrix(), mine, obs_layout))
             else:
                 shaped += [(int(seq[r]), layout.raw(r)) for r in np.flatnonzero(mine)]
+
         def bound(raw: bytes) -> Any:  # the run is known: decoded for the expected shape
             return _decode_one(raw, lambda m: ifc.decode_observation(m, spec))
 
@@ -750,18 +759,7 @@ def _observed_runs(collected: dict[str, _Stream]) -> Counter:
     only read)."""
     tally = _RunTally(RunFilter(None, every=True))
     for stream in collected.values():
-        messages = stream.observations
-        slow = list(messages.others)
-        for layout in messages.layout_groups():
-            obs_layout = _observation_layout(layout)
-            if obs_layout is None:
-                slow += [(0, layout.raw(r)) for r in range(len(layout.seq))]
-                continue
-            values = layout.matrix()
-            valid = _observations_ok(values, obs_layout)
-            tally.observations(_observation_runs(values, obs_layout), valid)
-            slow += [(0, layout.raw(r)) for r in np.flatnonzero(~valid)]
-        for _, raw in slow:
+        for _, raw in _checked_groups(stream.observations, tally).slow:
             _slow_observation(raw, None, tally)
     return tally.found
 
