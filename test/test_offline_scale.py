@@ -410,7 +410,7 @@ def test_learn_offline_and_inspect_name_the_run(tmp_path, ros_env):
          "--out", str(tmp_path / "chosen.npz")],
         [*cli, "learn-offline", str(tmp_path / "mixed.mcap"), "--run-id", "eleven"],
         [*cli, "inspect", str(tmp_path / "noted.mcap")]], env=ros_env)
-    assert refused.returncode == 2 and "choose the run to learn from with --run-id" in \
+    assert refused.returncode == 2 and "choose the run with --run-id N" in \
         refused.stderr and not (tmp_path / "refused.npz").exists()
     assert chosen.returncode == 0, chosen.stderr
     assert "learned from run 11 (--run-id); left out, as other runs': " in chosen.stdout

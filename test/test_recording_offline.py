@@ -195,6 +195,51 @@ def test_plot_draws_the_learning_curve_and_omega_of_a_recorded_run(gridworld_log
     assert all(p.read_bytes().startswith(b"\x89PNG") for p in written)
 
 
+def test_plot_draws_one_runs_episodes_and_statistics(tmp_path, ros_env):
+    """Two learners' episodes and statistics in one file: refused without a choice (exit 2),
+    one run's curve with --run-id or the recorder's note, the others left out and counted;
+    statistics without a run id (a learner's before it serves one) are kept."""
+    import math
+    import subprocess
+    import sys
+
+    from marl_ros.recording.synthetic import write_messages
+
+    def episode(run: int, k: int) -> tuple[str, bytes]:
+        return "/episodes", serialize_message(ifc.encode_episode({
+            "stream": 0, "session": 1, "episode": k, "length": 10, "return": float(run),
+            "steps": 10 * (k + 1), "run": run}))
+
+    def stats(run: float, steps: int) -> tuple[str, bytes]:
+        values = dict.fromkeys(ifc.STATS_FIELDS, 0.0)
+        return "/learner_stats", serialize_message(ifc.encode_stats(
+            dict(values, steps=steps, omega_abs_sum=2.0, run=run)))
+
+    logged = [stats(math.nan, 0)] + [m for k in range(12) for m in (episode(7, k),
+                                                                    episode(9, k))]
+    logged += [stats(7, 120), stats(9, 120)]
+    write_messages(tmp_path / "mixed.mcap", logged)
+    write_messages(tmp_path / "noted.mcap", logged, noted_run=9)
+    with pytest.raises(UserError, match=r"holds episodes and statistics of run (7|9) \(13 "
+                       r"episodes and statistics\), run (7|9) .* choose the run with --run-id"):
+        read_series(open_recording(tmp_path / "mixed.mcap"))
+    for path, run, kept in (("mixed.mcap", 7, 7), ("noted.mcap", None, 9)):
+        series = read_series(open_recording(tmp_path / path), run)
+        assert [e["return"] for e in series.episodes] == [float(kept)] * 12
+        assert [s["steps"] for s in series.stats] == [0, 120] and series.other_runs == 13
+    every = read_series(open_recording(tmp_path / "mixed.mcap"), "all")
+    assert len(every.episodes) == 24 and every.other_runs == 0
+    cli = [sys.executable, "-m", "marl_ros.cli", "plot", str(tmp_path / "mixed.mcap")]
+    refused = subprocess.run([*cli, "--out", str(tmp_path / "no")], capture_output=True,
+                             text=True, env=ros_env, timeout=60)
+    chosen = subprocess.run([*cli, "--out", str(tmp_path / "fig"), "--run-id", "9"],
+                            capture_output=True, text=True, env=ros_env, timeout=60)
+    assert refused.returncode == 2 and "--run-id" in refused.stderr
+    assert chosen.returncode == 0, chosen.stderr
+    assert "plotted run 9 (--run-id); left out, as other runs': 13 episodes" in chosen.stderr
+    assert (tmp_path / "fig" / "learning_curve.png").read_bytes().startswith(b"\x89PNG")
+
+
 def test_plot_draws_the_helicopter_positions_visited(tmp_path):
     from builtin_interfaces.msg import Time
 

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 from marl_ros.errors import UserError
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import RecordingPath, open_recording
+from marl_ros.recording.run_choice import add_run_id_argument
 
 if TYPE_CHECKING:
     import numpy as np
@@ -276,20 +277,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_choice(text: str) -> int | str:
-    """--run-id: a run id (1..2^53-1) or 'all'."""
-    if text == "all":
-        return text
-    try:
-        run = int(text)
-    except ValueError:
-        run = 0
-    if not 1 <= run < 2**53:
-        raise argparse.ArgumentTypeError(
-            f"a run id is an integer in 1..2^53-1 (or 'all' for every run), got {text!r}")
-    return run
-
-
 def add_parser(subparsers: Any) -> None:
     """Register `marl-ros learn-offline` and `marl-ros evaluate`."""
     learn = recording_command(
@@ -304,10 +291,7 @@ def add_parser(subparsers: Any) -> None:
     learn.add_argument("--epochs", type=int, default=1, help="passes over the log (gtd)")
     learn.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="a learner hyper-parameter, e.g. --set lambda2=0.01")
-    learn.add_argument("--run-id", type=_run_choice, metavar="N|all",
-                       help="learn from the messages of run N only (default: the run the "
-                       "recorder noted, else the only run in the recording; a recording "
-                       "holding several needs it), or of every run ('all')")
+    add_run_id_argument(learn, "observations and commands")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     evaluate = subparsers.add_parser(
         "evaluate", help="run a model's greedy policy on the simulator",

@@ -9,20 +9,27 @@
   (paper Fig. 2): the horizontal plane, and the altitude over time.
 
 Curves reuse `marl_ros.experiments.plots` (the experiment's figures); only the heatmap and the
-positions are
-drawn here. A recording without any of these topics is refused with the list of its topics.
+positions are drawn here. A recording without any of these topics is refused with the list of
+its topics.
+
+The episodes and statistics are one run's (`run_choice`: `--run-id`, else the run the recorder
+noted, else the only one in the file; a file of several runs and no note is refused); the
+others' are left out and counted. Omega and the poses carry no run id: they are drawn from
+every run in the file (a recording of one run, as `marl-ros launch` makes, has no others).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, RecordingError, RecordingPath, open_recording
+from marl_ros.recording.run_choice import RunFilter, add_run_id_argument
 
 if TYPE_CHECKING:
     import numpy as np
@@ -42,11 +49,14 @@ class RunSeries:
     positions: dict[str, np.ndarray] = field(default_factory=dict)  # namespace -> (T, 4): t,x,y,z
     domain: str = ""
     rejected: int = 0
+    runs: RunFilter | None = None  # whose episodes and statistics these are
+    other_runs: int = 0  # episodes and statistics of other runs, left out
 
 
-def read_series(recording: Recording) -> RunSeries:
+def read_series(recording: Recording, run: int | str | None = None) -> RunSeries:
     """Decode the learner's outputs and the poses of a recording (malformed messages are
-    counted in `rejected` and skipped)."""
+    counted in `rejected` and skipped), the episodes and statistics of one run (`run`, see
+    the module docstring; RecordingError when several are found and none is chosen)."""
     import numpy as np
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
@@ -86,7 +96,30 @@ def read_series(recording: Recording) -> RunSeries:
         except (ifc.MalformedMessage, ValueError, TypeError):
             series.rejected += 1
     series.positions = {ns: np.array(p) for ns, p in poses.items()}
+    _keep_one_run(recording, series, run)
     return series
+
+
+def _keep_one_run(recording: Recording, series: RunSeries, run: int | str | None) -> None:
+    """Keep the episodes and statistics of the chosen run (and statistics without a run id:
+    a learner's before it serves one); count the others."""
+    from marl_ros.recording.run_choice import choose, tally
+
+    def found() -> Counter:
+        import numpy as np
+
+        counts: Counter = Counter()
+        ids = np.array([row["run"] for row in series.episodes + series.stats], float)
+        tally(counts, ids[~np.isnan(ids)])
+        return counts
+
+    series.runs = choose(recording.label, recording.run_ids, found, run,
+                         "episodes and statistics")
+    for name in ("episodes", "stats"):
+        rows = getattr(series, name)
+        kept = [row for row in rows if series.runs.keeps_one(row["run"], bound=True)]
+        series.other_runs += len(rows) - len(kept)
+        setattr(series, name, kept)
 
 
 def _rows(series: RunSeries) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -153,13 +186,19 @@ def positions_figure(positions: dict[str, np.ndarray], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def plot_recording(path: RecordingPath, out: str | os.PathLike[str]) -> list[Path]:
+def plot_recording(path: RecordingPath, out: str | os.PathLike[str],
+                   run: int | str | None = None) -> list[Path]:
     """Write the figures a recording (a file, a folder, or a split recording's parts) allows
-    into `out`; the files written."""
+    into `out`, of run `run` (`read_series`); the files written."""
+    return _plot(open_recording(path), out, run)[0]
+
+
+def _plot(recording: Recording, out: str | os.PathLike[str],
+          run: int | str | None) -> tuple[list[Path], RunSeries]:
+    """`plot_recording`, and the series drawn."""
     from marl_ros.experiments.plots import curve_figure, omega_figure
 
-    recording = open_recording(path)
-    series = read_series(recording)
+    series = read_series(recording, run)
     name = recording.path.name
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -179,12 +218,19 @@ def plot_recording(path: RecordingPath, out: str | os.PathLike[str]) -> list[Pat
     if not written:
         raise RecordingError(f"{recording.label} has the learner's topics but no message on "
                              "them to plot")
-    return written
+    return written, series
 
 
 def _run(args: argparse.Namespace) -> int:
-    for path in plot_recording(args.file, args.out):
+    import sys
+
+    written, series = _plot(open_recording(args.file), args.out, args.run_id)
+    for path in written:
         print(path)
+    if series.other_runs:
+        print(f"plotted {series.runs.describe() if series.runs else 'every run'}; left out, as "
+              f"other runs': {series.other_runs} episodes and statistics (Omega and the poses "
+              "carry no run id: those of every run are drawn)", file=sys.stderr)
     return 0
 
 
@@ -195,3 +241,4 @@ def add_parser(subparsers: Any) -> None:
         "Draw from a recording the learning curve, Omega as a heatmap, the sum of |Omega| over "
         "learning and, for the helicopter, the positions visited (paper Fig. 2).", _run)
     parser.add_argument("--out", required=True, help="directory for the figures (.png)")
+    add_run_id_argument(parser, "episodes and statistics")

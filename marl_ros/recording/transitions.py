@@ -36,47 +36,12 @@ from typing import Any
 import numpy as np
 
 from marl_ros.recording.mcap_io import Recording, RecordingError
+from marl_ros.recording.run_choice import NO_RUN, RunFilter, choose, describe_found, tally
 
 MAX_LAYOUTS = 16  # per stream and topic: more distinct layouts are decoded one by one
 _CDR_LE = b"\x00\x01"  # the encapsulation of little-endian CDR, which numpy reads natively
 _KEY = np.dtype([("session", "<i8"), ("episode", "<i8"), ("step", "<i8")])
 _EXACT = 2.0 ** 53  # ids must be integers below this (marl_ros.ros.records.MAX_EXACT_INT)
-ALL_RUNS = "all"  # `read_transitions(run=ALL_RUNS)`: every run's messages
-_NO_RUN = -1.0  # the run id column of a header of before run ids
-
-
-@dataclass(frozen=True)
-class RunFilter:
-    """Whose messages a reading learns from: those of run `run` (None: a log of before run
-    ids, whose headers have none), or of every run (`every`); `chosen_by` says why."""
-
-    run: int | None
-    every: bool = False
-    chosen_by: str = "given"
-
-    def keeps(self, run_ids: np.ndarray) -> np.ndarray:
-        """Which observations (their run ids, -1 for none) are this run's."""
-        if self.every:
-            return np.ones(len(run_ids), bool)
-        return run_ids == (_NO_RUN if self.run is None else self.run)
-
-    def keeps_command(self, run_ids: np.ndarray) -> np.ndarray:
-        """Which commands are this run's: those of its run id, and those without one (their
-        session binds them to the sim that sent the observation, as a sim takes them)."""
-        return self.keeps(run_ids) | (run_ids == _NO_RUN)
-
-    def keeps_one(self, run: int | None, command: bool = False) -> bool:
-        """Whether one decoded observation (or command) of run `run` is this run's."""
-        ids = np.array([_NO_RUN if run is None else run], float)
-        return bool((self.keeps_command if command else self.keeps)(ids)[0])
-
-    def describe(self) -> str:
-        """How the summary of a reading names the run learned from."""
-        if self.every:
-            return "every run"
-        if self.run is None:
-            return "the messages without a run id (a log of before run ids)"
-        return f"run {self.run} ({self.chosen_by})"
 
 
 @dataclass
@@ -372,9 +337,7 @@ class _RunTally:
 
     def observations(self, run_ids: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """The valid observations (rows) that are the kept run's; the others counted."""
-        found = run_ids[valid]
-        for run, n in zip(*np.unique(found, return_counts=True), strict=True):
-            self.found[None if run == _NO_RUN else int(run)] += int(n)
+        tally(self.found, run_ids[valid])
         mine = valid & self.keep.keeps(run_ids)
         self.other_observations += int(valid.sum() - mine.sum())
         return mine
@@ -390,7 +353,7 @@ class _RunTally:
 def _observation_runs(values: np.ndarray, layout: Any) -> np.ndarray:
     """The run id of every row of one observation layout (-1: a header without one)."""
     if layout.run is None:
-        return np.full(len(values), _NO_RUN)
+        return np.full(len(values), NO_RUN)
     return values[:, layout.run]
 
 
@@ -531,8 +494,8 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any, counts: d
         ok = _commands_ok(matrix, sizes) if good else np.zeros(len(seq), bool)
         header = layout.total - len(sizes)  # the ids, and the run id if the log has them
         run_ids = matrix[:, len(ifc.CMD_HEADER)] if header > len(ifc.CMD_HEADER) else \
-            np.full(len(seq), _NO_RUN)
-        mine = ok & runs.keep.keeps_command(run_ids)
+            np.full(len(seq), NO_RUN)
+        mine = ok & runs.keep.keeps_bound(run_ids)
         runs.other_commands += int(ok.sum() - mine.sum())
         rows = slice(None) if mine.all() else mine  # the usual case: no copy of the buffer
         seqs.append(seq[rows])
@@ -544,7 +507,7 @@ def _resolve_commands(messages: _Messages, spec: Any, rejections: Any, counts: d
             "cdr" if _decode_one(raw, lambda m: m) == "cdr" else None)
         if isinstance(verdict, str):
             rejections.add(verdict)
-        elif verdict is not None and not runs.keep.keeps_one(verdict.run, command=True):
+        elif verdict is not None and not runs.keep.keeps_one(verdict.run, bound=True):
             runs.other_commands += 1
         elif verdict is not None:
             seqs.append(np.array([s], np.int64))
@@ -648,7 +611,7 @@ def _resolve_infos(infos: list[bytes], decoded: _Decoded, rejections: Any,
             except ifc.MalformedMessage as err:
                 rejections.add(err.kind)
                 continue
-            if keep.keeps_one(info.get("run"), command=True):
+            if keep.keeps_one(info.get("run"), bound=True):
                 decoded.info = info
 
 
@@ -706,7 +669,8 @@ def read_transitions(recording: Recording, progress: Callable[[int], None] | Non
     if not counts["observations"] and runs.other_observations:
         raise RecordingError(
             f"{recording.label} holds no valid observation of {runs.keep.describe()}; its "
-            f"observations are of {_runs_found(runs.found)}: choose one with --run-id")
+            f"observations are of {describe_found(runs.found, 'observations')}: choose one "
+            "with --run-id")
     if decoded.spec is None or not total:
         raise RecordingError(
             f"{recording.label} holds no complete transition (an observation, the command "
@@ -731,27 +695,10 @@ def read_transitions(recording: Recording, progress: Callable[[int], None] | Non
 
 def choose_run(recording: Recording, collected: dict[str, _Stream],
                run: int | str | None) -> RunFilter:
-    """Whose messages to learn from. `run` given: that run id, or ALL_RUNS. Else the run the
-    recorder noted (`marl-ros launch` tells it), else the only run whose observations are in
-    the recording; RecordingError when it holds several and none is noted or given (a
-    recorder hears every run on its topics: another run on the same ROS graph, a replay)."""
-    if run == ALL_RUNS:
-        return RunFilter(None, every=True, chosen_by="--run-id all")
-    if run is not None:
-        if isinstance(run, bool) or not isinstance(run, int) or not 1 <= run < _EXACT:
-            raise RecordingError(f"--run-id must be a run id (an integer in 1..2^53-1) or "
-                                 f"'{ALL_RUNS}', got {run!r}")
-        return RunFilter(run, chosen_by="--run-id")
-    if len(recording.run_ids) == 1:
-        return RunFilter(recording.run_ids[0], chosen_by="noted by the recorder")
-    found = _observed_runs(collected)
-    if len(found) <= 1 and not recording.run_ids:
-        return RunFilter(next(iter(found), None), chosen_by="the only run in it")
-    noted = f"its parts' recorders noted runs {', '.join(map(str, recording.run_ids))}" \
-        if recording.run_ids else "its recorder noted none"
-    raise RecordingError(
-        f"{recording.label} holds observations of {_runs_found(found)} and {noted}: choose "
-        f"the run to learn from with --run-id N (or --run-id {ALL_RUNS} for every run)")
+    """Whose messages to learn from (`run_choice.choose`): `run`, else the run the recorder
+    noted, else the only run whose valid observations are in the collected streams."""
+    return choose(recording.label, recording.run_ids, lambda: _observed_runs(collected), run,
+                  "observations")
 
 
 def _observed_runs(collected: dict[str, _Stream]) -> Counter:
@@ -762,11 +709,3 @@ def _observed_runs(collected: dict[str, _Stream]) -> Counter:
         for _, raw in _checked_groups(stream.observations, tally).slow:
             _slow_observation(raw, None, tally)
     return tally.found
-
-
-def _runs_found(found: Counter) -> str:
-    """`run 12 (300 observations), ...`, most observations first."""
-    if not found:
-        return "no run"
-    return ", ".join(f"{'no run id' if r is None else f'run {r}'} ({n} observations)"
-                     for r, n in found.most_common())
