@@ -371,6 +371,10 @@ def test_offline_reading_of_the_recording_equals_one_decode_per_message(live):
 
     logged, _ = assert_same_transitions([live["hand"]["recording"]])
     assert len(logged) > 1000 and logged.rejections
+    # the run its recorder noted; the forged steps of other runs are left out, not learned
+    assert (logged.runs.run, logged.runs.chosen_by) == (RUN, "noted by the recorder")
+    others = {run: n for run, n in logged.run_counts.items() if run != RUN}
+    assert others and logged.counts["other_run_observations"] == sum(others.values())
 
 
 # ----- marl-ros launch: side by side, forged episodes, a replay -------------------------------

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 from marl_ros.recording.commands import recording_command
 from marl_ros.recording.mcap_io import Recording, RecordingError, RecordingPath, open_recording
-from marl_ros.recording.run_choice import RunFilter, add_run_id_argument
+from marl_ros.recording.run_choice import RunFilter, add_run_id_argument, choose, tally
 
 if TYPE_CHECKING:
     import numpy as np
@@ -103,7 +103,6 @@ def read_series(recording: Recording, run: int | str | None = None) -> RunSeries
 def _keep_one_run(recording: Recording, series: RunSeries, run: int | str | None) -> None:
     """Keep the episodes and statistics of the chosen run (and statistics without a run id:
     a learner's before it serves one); count the others."""
-    from marl_ros.recording.run_choice import choose, tally
 
     def found() -> Counter:
         import numpy as np
