@@ -408,7 +408,9 @@ def test_learn_offline_fits_method_joint(tmp_path):
     log = tmp_path / "pst.mcap"
     write_run(log, SyntheticRun(domain="pst", steps=1500, seed=2))
     model, logged, agent = learn_offline(log, "gtd", "joint", tmp_path / "model.npz",
-                                         hyper={"target": "greedy", "alpha": 0.05})
+                                         hyper={"target": "greedy", "alpha": 0.05},
+                                         compiled=True)  # the inner learner's compiled steps
+    assert logged.counts["fitted_compiled"] == logged.counts["used"] > 1000
     loaded = Agent.load(model)
     assert isinstance(loaded.learner, JointLearner) and loaded.learner.config()["method"] == \
         "joint"

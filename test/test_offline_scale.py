@@ -257,12 +257,18 @@ def test_streaming_transitions_equal_the_reference_on_a_hostile_split_log(tmp_pa
 @pytest.mark.parametrize("algo", ["lspi", "lstdq", "gtd"])
 def test_models_are_those_of_fitting_the_reference_transitions(tmp_path, algo):
     """learn-offline's model equals, array for array, fitting the reference's transitions in
-    one batch (gtd fitted 100 transitions at a time, over 2 epochs)."""
+    one batch (gtd fitted 100 transitions at a time, over 2 epochs: by the compiled steps once
+    loaded, after waiting for them, and by the Python path alone)."""
     path = tmp_path / "run.mcap"
     write_messages(path, run_messages(SyntheticRun("gridworld", steps=600, seed=5,
                                                    resend_every=11)))
-    model, _, _ = learn_offline(path, algo, "mar", tmp_path / "model.npz", epochs=2,
-                                fit_chunk=100)
+    models = {}
+    for compiled in (None, True, False) if algo == "gtd" else (None,):
+        models[compiled], logged, _ = learn_offline(
+            path, algo, "mar", tmp_path / f"model_{compiled}.npz", epochs=2, fit_chunk=100,
+            compiled=compiled)
+        if compiled is not None:
+            assert logged.counts["fitted_compiled"] == compiled * 2 * logged.counts["used"]
     ref = reference_transitions([path])
     cfg = resolve_config("gridworld", algo)
     cfg["domain_params"] = dict(ref["info"]["params"])
@@ -281,11 +287,12 @@ def test_models_are_those_of_fitting_the_reference_transitions(tmp_path, algo):
         agent.fit(batch)
     agent.total_steps = int(keep.sum())
     expected = agent.state_dict()
-    with np.load(model, allow_pickle=False) as data:
-        got = {k: data[k] for k in data.files if k != "offline_meta"}
-    assert set(got) == set(expected)
-    for key, value in expected.items():
-        assert np.array_equal(got[key], value), key
+    for compiled, model in models.items():
+        with np.load(model, allow_pickle=False) as data:
+            got = {k: data[k] for k in data.files if k != "offline_meta"}
+        assert set(got) == set(expected)
+        for key, value in expected.items():
+            assert np.array_equal(got[key], value), (compiled, key)
 
 
 def test_the_commands_take_a_split_recording_or_its_folder(tmp_path, ros_env):

@@ -55,6 +55,7 @@ META_KEY = "offline_meta"
 
 
 FIT_CHUNK = 65536  # gtd: transitions turned into features and fitted at a time
+LOAD_WAIT = 20.0  # s: gtd waits this long for the compiled steps before fitting in Python
 
 
 def learn_offline(
@@ -69,12 +70,17 @@ def learn_offline(
     progress: bool = False,
     fit_chunk: int = FIT_CHUNK,
     run: int | str | None = None,
+    compiled: bool | None = None,
 ) -> tuple[Path, LoggedTransitions, Any]:
     """Fit `algo`/`method` to the transitions of a recording (a file, a bag folder, a split
     set's folder or its parts in order) and save the agent to `out`; `progress` shows tqdm
     bars; gtd turns `fit_chunk` transitions into features at a time; `run` chooses whose
     messages (`read_transitions`: by default the run the recorder noted, or the only one).
-    Returns (model path, the transitions, the agent)."""
+    gtd's updates run in compiled code (`core.fast.steps`: the same bits as the Python path):
+    `compiled` None after waiting up to LOAD_WAIT for the kernels to load (if they compile
+    instead, the Python path fits until they are ready), True after waiting for them however
+    long, False never. Returns (model path, the
+    transitions, the agent)."""
     import numpy as np
 
     from marl_ros.recording.transitions import read_transitions
@@ -106,11 +112,14 @@ def learn_offline(
     if algo == "gtd":
         # online updates in order: fitting chunk after chunk is the same as one fit over all,
         # and only one chunk's features are in memory
+        steps = _compiled_steps(compiled)
+        logged.counts["fitted_compiled"] = 0
         with _bar(progress, epochs * len(rows), "fitting gtd", "transition") as bar:
             for _ in range(int(epochs)):
                 for start in range(0, len(rows), fit_chunk):
                     part = rows[start:start + fit_chunk]
-                    agent.learner.fit(batch(part), epochs=1)
+                    if _fit_in_order(agent.learner, batch(part), steps.steps_for(agent.learner)):
+                        logged.counts["fitted_compiled"] += len(part)
                     bar.update(len(part))
     else:  # policy iteration needs the whole batch at once
         agent.fit(batch(rows))
@@ -125,6 +134,41 @@ def learn_offline(
     except OSError as err:
         raise UserError(f"cannot write the model {err.filename or out}: "
                         f"{err.strerror or err}") from None
+
+
+def _compiled_steps(compiled: bool | None) -> Any:
+    """The compiled steps' loader (`BackgroundSteps`) for `learn_offline`'s `compiled`."""
+    import threading
+
+    from marl_ros.core.fast.background import BackgroundSteps
+
+    loaded = threading.Event()
+    steps = BackgroundSteps(enabled=compiled is not False,
+                            on_ready=lambda seconds, problem: loaded.set())
+    # A cached load takes seconds when nothing else runs, several times that beside a Python
+    # fit (the GIL): wait for it; only a compile (an empty cache) is worth fitting beside.
+    loaded.wait(None if compiled else LOAD_WAIT if compiled is None else 0.0)
+    if compiled:
+        if not steps.ready:
+            raise UserError(f"the compiled steps are not available: {steps.problem}")
+    return steps
+
+
+def _fit_in_order(learner: Any, batch: Any, steps: Any) -> bool:
+    """One pass of online updates over `batch` in order, by `steps`: the learner's compiled
+    steps, the same bits as its own `fit` (or the learner itself); whether compiled."""
+    from marl_ros.core.joint import JointLearner
+
+    if steps is learner:
+        learner.fit(batch, epochs=1)
+        return False
+    if isinstance(learner, JointLearner):  # its inner learner's updates, of the joint batch
+        checked, steps = learner.joint_batch(batch), steps.inner
+    else:
+        checked = learner.check_batch(batch)
+    for t in range(len(checked)):
+        steps.update(checked[t])
+    return True
 
 
 def _agent_for(source: Any, logged: LoggedTransitions, algo: str, method: str, seed: int,
@@ -253,6 +297,9 @@ def _learn(args: argparse.Namespace) -> int:
           + (f"; left out, as other runs': {c['other_run_observations']} observations and "
              f"{c['other_run_commands']} commands" if others else ""))
     omega = np.array2string(agent.omega, precision=4, suppress_small=True)
+    if "fitted_compiled" in c:
+        print(f"gtd: {c['fitted_compiled']} of {args.epochs * c['used']} updates in compiled "
+              "code (the Python path fits until the kernels have loaded; the same numbers)")
     print(f"{args.algo}/{args.method}: Omega = {omega}, sum|Omega| = "
           f"{float(np.abs(agent.omega).sum()):.4f}")
     print(f"model written to {model} (Agent checkpoint; learner node: -p resume_from:={model})")
