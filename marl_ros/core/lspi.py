@@ -301,7 +301,10 @@ class BatchLayout:
     """What `PsiRows` needs of a batch that its policy does not change: the chunks' bounds,
     the flat positions of a chunk's entries, and which entries of phi and phi' are written
     (`entries`). Made once per `fit` and shared by its policy evaluations (finding the written
-    entries was a third of an evaluation's sums on one-hot GridWorld)."""
+    entries was a third of an evaluation's sums on one-hot GridWorld, and nine tenths of a fit
+    of 150,000 transitions when they were found again for every pass). The entries are kept
+    whatever the batch's size: two index arrays per written entry, at most a quarter of phi's
+    entries (else two aranges), so at most half of phi's own memory."""
 
     def __init__(self, batch: Transitions, f: int, a: int, n: int) -> None:
         t = len(batch)
@@ -310,7 +313,7 @@ class BatchLayout:
         # flat position of (row r, feature j, index 0) in a chunk; index k is at + k
         rows = min(t, PSI_CHUNK)
         self.at = (f * a) * np.arange(rows)[:, None] + a * np.arange(f)[None, :]
-        # Psi (and the entries) kept between the passes of an evaluation up to PSI_KEEP_BYTES
+        # Psi kept between the passes of an evaluation up to PSI_KEEP_BYTES
         self.keep = len(self.bounds) == 1 or n * t * f * a * 8 <= PSI_KEEP_BYTES
         self._entries_kept: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
@@ -329,8 +332,7 @@ class BatchLayout:
             entries = (start + rows, features)
         else:
             entries = (np.arange(start, stop)[:, None], np.arange(self.f)[None, :])
-        if self.keep:
-            self._entries_kept[key] = entries
+        self._entries_kept[key] = entries
         return entries
 
 
