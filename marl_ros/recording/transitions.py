@@ -670,7 +670,8 @@ def read_transitions(recording: Recording, progress: Callable[[int], None] | Non
         raise RecordingError(
             f"{recording.label} holds no valid observation of {runs.keep.describe()}; its "
             f"observations are of {describe_found(runs.found, 'observations')}: choose one "
-            "with --run-id")
+            "with --run-id N (without --run-id: the only run or the noted one; --run-id all: "
+            "every run)")
     if decoded.spec is None or not total:
         raise RecordingError(
             f"{recording.label} holds no complete transition (an observation, the command "
