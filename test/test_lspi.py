@@ -222,7 +222,9 @@ def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
     negative entries among them and terminal rows (gamma * a negative entry is -0.0 there):
     every chunk of Psi has the bytes of the whole-batch formulas, its sparse form the same
     numbers, and the sparse products agree with the dense ones to 1e-14 (relative to the
-    largest entry: another summation)."""
+    largest entry: another summation). Beyond `PSI_KEEP_BYTES` the sparse chunks are kept up
+    to `SPARSE_PSI_KEEP_BYTES` (here: all of them, or none), and a residual is the same either
+    way, bit for bit."""
     rng = np.random.default_rng(30)
     batch = sparse_batch(rng)
     learner = make_learner("lspi", "mar", F, SIZES, 0.9, lambda1=1e-3)
@@ -235,7 +237,11 @@ def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
         assert np.abs(gram - dense_gram).max() <= 1e-14 * np.abs(dense_gram).max()
         assert np.abs(rhs - dense_rhs).max() <= 1e-14 * np.abs(dense_rhs).max()
     monkeypatch.setattr(lspi, "PSI_CHUNK", 256)
+    monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", 0)
+    monkeypatch.setattr(lspi, "SPARSE_PSI_KEEP_BYTES", 0)
+    remade = PsiRows(learner, batch).squared_residuals(theta)  # nothing kept
     monkeypatch.setattr(lspi, "PSI_KEEP_BYTES", keep_bytes)
+    monkeypatch.setattr(lspi, "SPARSE_PSI_KEEP_BYTES", keep_bytes)
     rows = PsiRows(learner, batch)
     assert len(rows.bounds) == 6
     for i in range(len(SIZES)):
@@ -243,6 +249,9 @@ def test_sparse_features_give_the_whole_batch_psi_bit_for_bit(
             for start, stop, psi in rows.chunks(i):
                 assert psi.tobytes() == ref[i][start:stop].tobytes()
                 assert np.array_equal(rows.sparse_psi(i, start, stop).toarray(), psi)
+                again = rows.sparse_psi(i, start, stop) is rows.sparse_psi(i, start, stop)
+                assert again == bool(keep_bytes)
+    assert rows.squared_residuals(theta) == remade
 
 
 @pytest.mark.parametrize("method", ["mar", "independent"])

@@ -295,6 +295,7 @@ def _solve(k: np.ndarray, b: np.ndarray, symmetric: bool) -> np.ndarray:
 PSI_CHUNK = 16384  # rows of Psi_i made at a time (a multiple of 64: see `PsiRows`)
 SPARSE_FRACTION = 0.25  # a chunk of phi with at most this fraction of its entries written is sparse
 PSI_KEEP_BYTES = 256 * 2**20  # Psi kept between the passes of one evaluation up to this size
+SPARSE_PSI_KEEP_BYTES = 512 * 2**20  # sparse Psi (CSR) kept, whatever Psi's dense size, up to this
 
 
 class BatchLayout:
@@ -342,9 +343,11 @@ class PsiRows:
     chunk after chunk.
 
     When all of Psi takes at most `PSI_KEEP_BYTES` (always for a single chunk), the chunks are
-    kept for the data term of every alternation. Else memory is a chunk at a time: Psi is made
-    once per policy evaluation (for Psi^T Psi and Psi^T r), and the data term's residuals come
-    from their two parts, r^i_t - (theta_i(s_t, a^i_t) - gamma theta_i(s'_t, pi_i(s'_t))),
+    kept for the data term of every alternation. Chunks of sparse features are kept in any
+    case, as CSR matrices, up to `SPARSE_PSI_KEEP_BYTES` of them. Else memory is a chunk at a
+    time: Psi is made once per policy evaluation (for Psi^T Psi and Psi^T r), and the data
+    term's residuals come from their two parts, r^i_t - (theta_i(s_t, a^i_t) - gamma
+    theta_i(s'_t, pi_i(s'_t))),
     without Psi (the same numbers up to the last bits: products over phi's f entries instead of
     psi's f x A).
 
@@ -370,6 +373,7 @@ class PsiRows:
         self.bounds, self._at, self._entries = layout.bounds, layout.at, layout.entries
         self._kept: dict[tuple[int, int], np.ndarray] | None = {} if layout.keep else None
         self._sparse_kept: dict[tuple[str, int, int], scipy.sparse.csr_matrix] = {}
+        self._sparse_bytes = 0  # of the CSR Psi kept beyond a kept (small) batch's
 
     def phi(self, i: int, start: int, stop: int) -> np.ndarray:
         """phi_i(s_t, a_t^i) for rows start..stop-1, (rows, f * a): phi in the columns of the
@@ -397,7 +401,7 @@ class PsiRows:
         phi at (feature, a^i_t) and -(discount phi') at (feature, pi_i(s'_t)), the two added
         where they meet (phi - discount phi' in `psi`)."""
         key = ("sparse", i, start)
-        if self._kept is not None and key in self._sparse_kept:
+        if key in self._sparse_kept:
             return self._sparse_kept[key]
         if not self._is_sparse(start, stop):
             return None
@@ -412,8 +416,12 @@ class PsiRows:
               np.concatenate([features * a + batch.actions[rows, i],
                               next_features * a + self.pi[next_rows, i]]))),
             shape=(stop - start, self.f * a))
-        if self._kept is not None:
+        # kept for the evaluation's other passes (rebuilding it for each was four fifths of a
+        # fit of 500,000 one-hot transitions): in memory the nonzeros only
+        size = psi.data.nbytes + psi.indices.nbytes + psi.indptr.nbytes
+        if self._kept is not None or self._sparse_bytes + size <= SPARSE_PSI_KEEP_BYTES:
             self._sparse_kept[key] = psi
+            self._sparse_bytes += 0 if self._kept is not None else size
         return psi
 
     def _sparse_phi(self, i: int, start: int, stop: int) -> scipy.sparse.csr_matrix:
