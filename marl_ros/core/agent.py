@@ -171,8 +171,8 @@ class Agent:
     def _phi_rows(self, states: Any, live: np.ndarray) -> np.ndarray:
         """phi of the `live` rows of `states` (T, D), +0.0 elsewhere, as (T, F): written
         `PHI_ROWS` rows at a time into one array (`Features.many`: row k equal to phi of
-        state k, bit for bit) rather than stacked from T vectors (twice the memory of the
-        result, as long as the result took), and each state checked as `_phi_of` does."""
+        state k, bit for bit) rather than stacked from T vectors (they and their stacked copy
+        took twice the result's memory), each state checked as `_phi_of` does."""
         states = np.asarray(states, dtype=float)
         if not len(states) and not len(live):
             return np.zeros((0, self.features.n_features))
