@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -295,3 +296,63 @@ def test_a_negative_zero_left_by_the_other_path_is_seen():
     twin.update(step)
     assert np.signbit(learner.theta).any()
     assert learner.theta.tobytes() == twin.theta.tobytes()
+
+
+def _logged(domain: str, agent: Agent, seed: int, steps: int, next_actions: bool = True):
+    """A random policy's log of `steps` steps as `agent.transitions` (two halves, as
+    learn-offline fits it chunk by chunk)."""
+    env, rng = make_env(resolve_config(domain, "gtd")), np.random.default_rng(seed)
+    rows = {k: [] for k in ("s", "a", "r", "s2", "t", "m")}
+    state = env.reset(seed=seed)
+    for _ in range(steps):
+        action = [int(rng.choice(np.flatnonzero(m))) for m in env.valid_mask()]
+        result = env.step(action)
+        for key, value in zip(rows, (state, action, result.rewards, result.state,
+                                     result.terminal, env.valid_mask()), strict=True):
+            rows[key].append(value)
+        state = env.reset() if result.done else result.state
+    log = {k: np.array(v) for k, v in rows.items() if k != "m"}
+    width = max(len(m) for m in rows["m"][0])
+    masks = np.zeros((steps, len(rows["m"][0]), width), bool)
+    for t, ms in enumerate(rows["m"]):
+        for i, m in enumerate(ms):
+            masks[t, i, :len(m)] = m
+    later = np.roll(log["a"], -1, axis=0)  # the next step's action (any legal index will do)
+    half = steps // 2
+    return [agent.transitions(log["s"][part], log["a"][part], log["r"][part], log["s2"][part],
+                              log["t"][part], masks[part],
+                              later[part] if next_actions else None)
+            for part in (slice(0, half), slice(half, steps))]
+
+
+@pytest.mark.parametrize("domain, algo, method, hyper, next_actions", [
+    ("gridworld", "gtd", "mar", {"target": "sarsa"}, True),
+    ("pst", "gtd", "independent", {"target": "greedy", "step_size": "boyan"}, True),
+    ("helicopter", "gtd", "mar", {"target": "greedy"}, False),
+    ("helicopter", "gq", "mar", {}, True),
+    ("pst", "gtd", "joint", {"target": "sarsa"}, True),
+    ("gridworld", "gtd", "mar", {"target": "sarsa"}, False),  # one by one: no a'
+])
+def test_a_batch_in_one_compiled_call_is_the_python_fit(domain, algo, method, hyper,
+                                                         next_actions):
+    """`update_batch` (learn-offline's gtd fit) gives `fit`'s Theta, Omega, counters and TD
+    errors bit for bit, chunk after chunk; a planted 1e-15 in Theta is caught."""
+    def fitted(how: str) -> Any:
+        _, agent = _agent(domain, algo, method, 3, **hyper)
+        learner = agent.learner
+        steps = compiled_steps(learner, (150, 1e-15) if how == "perturbed" else None)
+        for batch in _logged(domain, agent, 5, 500, next_actions):
+            if how == "python":
+                learner.fit(batch, epochs=1)
+            else:
+                steps.update_batch(batch)
+        return learner
+
+    want, got = fitted("python"), fitted("compiled")
+    assert want.theta.any() and want.n_updates + want.n_rejected == 500
+    for name in ("theta", "omega", "last_td_error"):
+        assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), name
+    assert (got.n_updates, got.n_rejected, got.n_omega_updates) == \
+        (want.n_updates, want.n_rejected, want.n_omega_updates)
+    if next_actions:
+        assert fitted("perturbed").theta.tobytes() != want.theta.tobytes()

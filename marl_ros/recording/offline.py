@@ -156,18 +156,12 @@ def _compiled_steps(compiled: bool | None) -> Any:
 
 def _fit_in_order(learner: Any, batch: Any, steps: Any) -> bool:
     """One pass of online updates over `batch` in order, by `steps`: the learner's compiled
-    steps, the same bits as its own `fit` (or the learner itself); whether compiled."""
-    from marl_ros.core.joint import JointLearner
-
+    steps (one call for the batch: `update_batch`), the same bits as its own `fit`, or the
+    learner itself; whether compiled."""
     if steps is learner:
         learner.fit(batch, epochs=1)
         return False
-    if isinstance(learner, JointLearner):  # its inner learner's updates, of the joint batch
-        checked, steps = learner.joint_batch(batch), steps.inner
-    else:
-        checked = learner.check_batch(batch)
-    for t in range(len(checked)):
-        steps.update(checked[t])
+    steps.update_batch(batch)
     return True
 
 

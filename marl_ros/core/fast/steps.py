@@ -46,7 +46,7 @@ from marl_ros.core.fast.gtd import (
 )
 from marl_ros.core.fast.native import borrowed, vec_mat
 from marl_ros.core.joint import JointLearner
-from marl_ros.core.transitions import Transition
+from marl_ros.core.transitions import Transition, Transitions
 
 
 @structref.register
@@ -99,6 +99,21 @@ def _update(bound, phi, actions, rewards, next_phi, next_actions, legal, termina
     update(p, st, w, phi, actions, rewards, next_phi, next_actions, legal, terminal)
     updates[0], rejected[0] = c[UPDATES], c[REJECTED]
     omega_updates[0], episodes[0] = c[OMEGA_UPDATES], c[EPISODES]
+
+
+@njit(cache=True)
+def _update_rows(bound, phi, actions, rewards, next_phi, next_actions, legal, terminal, updates,
+                 rejected, omega_updates, episodes):
+    """`_update` of every row of a batch, in order (offline learning: one call a chunk)."""
+    for t in range(phi.shape[0]):
+        _update(bound, phi[t], actions[t], rewards[t], next_phi[t], next_actions[t], legal[t],
+                terminal[t], updates, rejected, omega_updates, episodes)
+
+
+def _kernel_array(values: Any, dtype: Any) -> np.ndarray:
+    """`values` as a writable C-contiguous array of `dtype` (copied only if it is not one):
+    the one array type the cached kernels are compiled for."""
+    return np.require(values, dtype, ["C", "W"])
 
 
 def steps_problem(learner: Any) -> str | None:
@@ -207,6 +222,31 @@ class CompiledSteps:
                 ts.n_rejected, ts.n_omega_updates, ts.n_episodes)
         self._updated_to = seen + 1  # an update is counted as done or as rejected
 
+    def update_batch(self, batch: Transitions) -> None:
+        """`update` of each transition of `batch` in order (`GTD.fit` for one epoch), in one
+        compiled call; one by one when SARSA lacks the next actions (`update`'s fallback)."""
+        learner = self.learner
+        batch = learner.check_batch(batch)
+        if batch.next_actions is None and learner.target == "sarsa":
+            for t in range(len(batch)):
+                self.update(batch[t])
+            return
+        bound = self._current()
+        ts = learner.td_state
+        if self._update_count() != self._updated_to:  # as in `update`
+            self._signed_zero[0] = holds_negative_zero(ts)
+        next_actions = batch.next_actions if batch.next_actions is not None else np.zeros(
+            batch.actions.shape, np.int64)
+        _update_rows(bound, _kernel_array(batch.phi, np.float64),
+                     _kernel_array(batch.actions, np.int64),
+                     _kernel_array(batch.rewards, np.float64),
+                     _kernel_array(batch.next_phi, np.float64),
+                     _kernel_array(next_actions, np.int64),
+                     _kernel_array(batch.next_legal, np.bool_),
+                     _kernel_array(batch.terminal, np.bool_), ts.n_updates, ts.n_rejected,
+                     ts.n_omega_updates, ts.n_episodes)
+        self._updated_to = self._update_count()
+
 
 class JointSteps:
     """`act` and `update` of a joint learner (`JointLearner`): its own mapping between joint
@@ -226,6 +266,11 @@ class JointSteps:
         """`JointLearner.update`, the inner learner's part compiled."""
         self.learner.update(transition, inner=self.inner)
 
+    def update_batch(self, batch: Transitions) -> None:
+        """`JointLearner.fit` for one epoch: the inner learner's compiled updates of the joint
+        batch."""
+        self.inner.update_batch(self.learner.joint_batch(batch))
+
 
 def warm_up() -> float:
     """Compile (or load from the cache) the kernels on a throw-away learner; the seconds it
@@ -241,5 +286,9 @@ def warm_up() -> float:
         legal = np.ones((2, 2), bool)
         actions = steps.act(phi, legal)
         steps.update(Transition(phi, actions, np.ones(2), phi, actions, legal, False))
+        two = np.stack([actions, actions])
+        steps.update_batch(Transitions(np.stack([phi, phi]), two, np.ones((2, 2)),
+                                       np.stack([phi, phi]), np.array([False, True]),
+                                       np.stack([legal, legal]), two))
     return time.perf_counter() - started
 
