@@ -418,10 +418,12 @@ class PsiRows:
             shape=(stop - start, self.f * a))
         # kept for the evaluation's other passes (rebuilding it for each was four fifths of a
         # fit of 500,000 one-hot transitions): in memory the nonzeros only
-        size = psi.data.nbytes + psi.indices.nbytes + psi.indptr.nbytes
-        if self._kept is not None or self._sparse_bytes + size <= SPARSE_PSI_KEEP_BYTES:
-            self._sparse_kept[key] = psi
-            self._sparse_bytes += 0 if self._kept is not None else size
+        if self._kept is None:  # a large batch: its CSR chunks count against their own budget
+            size = psi.data.nbytes + psi.indices.nbytes + psi.indptr.nbytes
+            if self._sparse_bytes + size > SPARSE_PSI_KEEP_BYTES:
+                return psi
+            self._sparse_bytes += size
+        self._sparse_kept[key] = psi
         return psi
 
     def _sparse_phi(self, i: int, start: int, stop: int) -> scipy.sparse.csr_matrix:

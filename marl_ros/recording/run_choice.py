@@ -52,11 +52,13 @@ class RunFilter:
         return self.keeps(run_ids) | (run_ids == NO_RUN)
 
     def keeps_one(self, run: float | None, bound: bool = False) -> bool:
-        """Whether one message of run `run` (None or NaN: without one) is this run's."""
-        import numpy as np
-
-        ids = np.array([NO_RUN if run is None or run != run else run], float)
-        return bool((self.keeps_bound if bound else self.keeps)(ids)[0])
+        """Whether one message of run `run` (None or NaN: without one) is this run's (`keeps`,
+        or `keeps_bound` if `bound`, for one message)."""
+        if self.every:
+            return True
+        if run is None or run != run:  # no run id
+            return bound or self.run is None
+        return run == self.run
 
     def describe(self) -> str:
         """How a reading's summary names the run it kept."""
